@@ -1,0 +1,48 @@
+"""HS-CAN contract of the DCT HIL rig: the shipped DBC and its frame codec.
+
+``dct_hscan.dbc`` (package data) is the contract between the plant, the TCM
+and the rig: 500 kbit/s, 11-bit identifiers, classic 8-byte frames, Intel
+byte order; every frame carries a CRC-8 SAE J1850 in byte 0 and a 4-bit alive
+counter in bits 8..11.
+
+* :func:`load_database` -- the cached cantools database, :data:`DBC_FILE`;
+* :func:`crc8_sae_j1850`, :func:`frame_crc` -- the frame checksum;
+* :class:`Encoder` -- one per sending node (counters, CRC, saturation);
+* :class:`Receiver` -- one per receiving node (checks, last good values,
+  timeouts), :class:`MessageStatus`.
+
+>>> from dbc import Encoder, Receiver
+>>> rx = Receiver(messages=messages_received_by("TCM"))
+>>> rx.feed(Encoder().encode("ECM_EngineData", {"EngineSpeed": 812.3}, 0.0), 0.0)
+'ECM_EngineData'
+>>> rx.get("ECM_EngineData", "EngineSpeed", now_s=0.01)
+812.25
+"""
+
+from .codec import ERROR_KINDS, TIMEOUT_TOLERANCE_S, Encoder, MessageStatus, Receiver
+from .crc import crc8_sae_j1850, data_id_bytes, frame_crc
+from .database import (
+    DBC_FILE,
+    cycle_time_s,
+    e2e_signal_names,
+    load_database,
+    messages_received_by,
+    messages_sent_by,
+)
+
+__all__ = [
+    "DBC_FILE",
+    "ERROR_KINDS",
+    "TIMEOUT_TOLERANCE_S",
+    "Encoder",
+    "MessageStatus",
+    "Receiver",
+    "crc8_sae_j1850",
+    "cycle_time_s",
+    "data_id_bytes",
+    "e2e_signal_names",
+    "frame_crc",
+    "load_database",
+    "messages_received_by",
+    "messages_sent_by",
+]

@@ -1,0 +1,645 @@
+"""Frame codec of the HS-CAN contract: one :class:`Encoder` per sending node,
+one :class:`Receiver` per receiving node.
+
+The encoder fills in the alive counter and the CRC of every frame and
+saturates out-of-range physical values instead of raising.  The receiver
+checks every frame (data frame, known id, DLC, CRC, alive counter, value
+ranges), keeps the last good values of each message it consumes and reports
+timeouts; it never raises on bus input.
+
+>>> enc = Encoder()
+>>> rx = Receiver(messages=["GSM_Lever"])
+>>> frame = enc.encode("GSM_Lever", {"LeverPosition": 3}, timestamp_s=0.0)
+>>> rx.feed(frame, now_s=0.0)
+'GSM_Lever'
+>>> rx.get("GSM_Lever", "LeverPosition", now_s=0.005)
+3
+>>> rx.feed(frame, now_s=0.01) is None          # same counter again: frozen
+True
+>>> rx.errors["counter_repeat"]
+1
+>>> rx.get("GSM_Lever", "LeverPosition", now_s=0.030)   # 3 cycles: still valid
+3
+>>> rx.value("GSM_Lever", now_s=0.031) is None          # more than 3 cycles: timed out
+True
+>>> rx.status("GSM_Lever", now_s=0.031).timeouts
+1
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import can
+from cantools.database.can import Database, Message, Signal
+
+from .crc import CRC8_TABLE, CRC8_XOR_OUT, _crc8_update, _crc_seed
+from .database import e2e_signal_names, initial_raw, load_database
+
+__all__ = [
+    "ERROR_KINDS",
+    "TIMEOUT_TOLERANCE_S",
+    "Encoder",
+    "Receiver",
+    "MessageStatus",
+]
+
+#: Every kind of rejected frame counted in :attr:`Receiver.errors`.
+ERROR_KINDS: tuple[str, ...] = (
+    "unknown_id",
+    "wrong_dlc",
+    "checksum",
+    "counter_repeat",
+    "counter_jump",
+    "out_of_range",
+    "malformed",
+    "not_data_frame",
+)
+
+#: A message is timed out when its age exceeds ``timeout_cycles * cycle time``
+#: by more than this (absorbs float rounding of ``now_s - last_rx_s``).
+TIMEOUT_TOLERANCE_S = 1e-9
+
+_MISSING = object()
+_IGNORED = "ignored"
+_INF = math.inf
+_FLOAT_MAX = sys.float_info.max
+_ISFINITE = math.isfinite
+_T = CRC8_TABLE
+_XOR = CRC8_XOR_OUT
+
+
+def _bit_range(sig: Signal) -> tuple[int, int]:
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
+
+
+def _raw_limits(sig: Signal) -> tuple[int, int, bool]:
+    """``(raw_lo, raw_hi, wider)`` for an integer signal.
+
+    ``[raw_lo, raw_hi]`` are the raw values whose physical value lies inside
+    ``[minimum, maximum]`` (and inside the bit field); ``wider`` tells whether
+    the bit field can carry raw values outside that interval.
+    """
+    bit_lo, bit_hi = _bit_range(sig)
+    lo, hi = bit_lo, bit_hi
+    scale, offset = sig.scale, sig.offset
+    if scale:
+        bounds = []
+        for phys in (sig.minimum, sig.maximum):
+            bounds.append(None if phys is None else (phys - offset) / scale)
+        if scale < 0:
+            bounds.reverse()
+        if bounds[0] is not None:
+            lo = max(lo, math.ceil(bounds[0] - 1e-9))
+        if bounds[1] is not None:
+            hi = min(hi, math.floor(bounds[1] + 1e-9))
+    if lo > hi:  # inconsistent DBC: fall back to the bit field
+        lo, hi = bit_lo, bit_hi
+    return lo, hi, (lo > bit_lo or hi < bit_hi)
+
+
+def _phys(sig: Signal, raw: float) -> float:
+    return raw * sig.scale + sig.offset
+
+
+# --------------------------------------------------------------------------
+# Encoder
+# --------------------------------------------------------------------------
+
+
+class _TxField:
+    __slots__ = (
+        "name", "shift", "mask", "scale", "offset", "minimum", "maximum",
+        "raw_lo", "raw_hi", "initial_raw", "initial_phys", "choices", "is_float",
+    )
+
+    def __init__(self, sig: Signal, db: Database) -> None:
+        self.name = sig.name
+        self.shift = sig.start
+        self.mask = (1 << sig.length) - 1
+        self.scale = sig.scale
+        self.offset = sig.offset
+        self.is_float = sig.is_float
+        self.choices = (
+            {str(v): int(k) for k, v in sig.choices.items()} if sig.choices else {}
+        )
+        if sig.is_float:
+            self.raw_lo = self.raw_hi = None
+            self.minimum = -_INF if sig.minimum is None else sig.minimum
+            self.maximum = _INF if sig.maximum is None else sig.maximum
+            raw0 = initial_raw(sig, db)
+            self.initial_raw = raw0
+            self.initial_phys = min(max(_phys(sig, raw0), self.minimum), self.maximum)
+            return
+        self.raw_lo, self.raw_hi, _ = _raw_limits(sig)
+        lims = sorted((_phys(sig, self.raw_lo), _phys(sig, self.raw_hi)))
+        self.minimum = lims[0] if sig.minimum is None else max(sig.minimum, lims[0])
+        self.maximum = lims[1] if sig.maximum is None else min(sig.maximum, lims[1])
+        raw0 = int(round(initial_raw(sig, db)))
+        self.initial_raw = min(max(raw0, self.raw_lo), self.raw_hi)
+        self.initial_phys = _phys(sig, self.initial_raw)
+
+
+class _TxMessage:
+    __slots__ = (
+        "name", "message", "frame_id", "length", "fields", "accepts",
+        "fast", "crc_seed", "crc_name", "counter_name", "cycle_time_s",
+    )
+
+    def __init__(self, msg: Message, db: Database) -> None:
+        self.name = msg.name
+        self.message = msg
+        self.frame_id = msg.frame_id
+        self.length = msg.length
+        self.crc_name, self.counter_name = e2e_signal_names(msg)
+        e2e = {self.crc_name, self.counter_name}
+        self.fields = tuple(_TxField(s, db) for s in msg.signals if s.name not in e2e)
+        self.accepts = frozenset(s.name for s in msg.signals)
+        # Own bit packer for Intel integer signals; cantools for anything else.
+        self.fast = not msg.is_multiplexed() and all(
+            s.byte_order == "little_endian" and not s.is_float for s in msg.signals
+        )
+        self.crc_seed = None
+        if self.crc_name is not None:
+            if msg.is_extended_frame or self.length < 8:
+                raise ValueError(f"{msg.name}: the CRC needs an 11-bit id and 8 bytes")
+            self.crc_seed = _crc_seed(msg.frame_id)
+        self.cycle_time_s = msg.cycle_time / 1000.0 if msg.cycle_time else 0.0
+
+
+class Encoder:
+    """Builds the frames of one sending node.
+
+    ``Encoder(db=None)`` uses the shipped contract when ``db`` is None.  It
+    keeps one alive counter per message (starting at 0, +1 modulo 16 on every
+    :meth:`encode` of that message) and counts per message in
+    :attr:`saturations` every signal value it had to replace:
+
+    * physical values outside the DBC ``[minimum, maximum]`` are saturated to
+      the limit;
+    * NaN and +-inf are replaced by the signal's initial value;
+    * signals not given take their initial value (``GenSigStartValue``, else
+      the attribute default); this is not counted.
+
+    Values are rounded to the raw grid the way cantools does (``round``, i.e.
+    half to even).  Enumerations are passed as ints (a choice name string is
+    accepted too).  The CRC and counter signals are always computed by the
+    encoder; values given for them are ignored.  Unknown message or signal
+    names raise ``KeyError`` and non-numeric values ``TypeError`` (programming
+    errors); no numeric value ever raises.
+
+    >>> enc = Encoder()
+    >>> m = enc.encode("ABS_VehicleData", {"VehicleSpeed": 400.0}, timestamp_s=1.5)
+    >>> (hex(m.arbitration_id), m.dlc, m.is_extended_id, m.timestamp)
+    ('0x120', 8, False, 1.5)
+    >>> enc.saturations["ABS_VehicleData"]
+    1
+    >>> load_database().decode_message(m.arbitration_id, m.data)["VehicleSpeed"]
+    300.0
+    >>> enc.cycle_time_s("ABS_VehicleData")
+    0.01
+    """
+
+    def __init__(self, db: Database | None = None) -> None:
+        self.db: Database = load_database() if db is None else db
+        self._tx: dict[str, _TxMessage] = {
+            m.name: _TxMessage(m, self.db) for m in self.db.messages
+        }
+        self._counters: dict[str, int] = dict.fromkeys(self._tx, 0)
+        #: message name -> number of saturated / replaced signal values so far
+        self.saturations: dict[str, int] = dict.fromkeys(self._tx, 0)
+        #: (message, signal) -> number of saturated / replaced values so far
+        self.saturated_signals: dict[tuple[str, str], int] = {}
+
+    def _lookup(self, message: str) -> _TxMessage:
+        try:
+            return self._tx[message]
+        except (KeyError, TypeError):
+            raise KeyError(f"unknown message {message!r}") from None
+
+    def cycle_time_s(self, message: str) -> float:
+        """``GenMsgCycleTime`` of ``message`` in seconds (0.0 if none)."""
+        return self._lookup(message).cycle_time_s
+
+    def next_counter(self, message: str) -> int:
+        """Alive counter value the next frame of ``message`` will carry."""
+        return self._counters[self._lookup(message).name]
+
+    def encode(
+        self, message: str, signals: Mapping[str, Any], timestamp_s: float
+    ) -> can.Message:
+        """Frame of ``message`` carrying the physical ``signals``."""
+        tx = self._lookup(message)
+        if not tx.accepts.issuperset(signals):
+            unknown = sorted(set(signals) - tx.accepts)
+            raise KeyError(f"{message}: unknown signal(s) {unknown}")
+
+        replaced = 0
+        get = signals.get
+        if tx.fast:
+            payload = 0
+            for f in tx.fields:
+                value = get(f.name, _MISSING)
+                if value is _MISSING:
+                    raw = f.initial_raw
+                else:
+                    x = value if value.__class__ is float else _as_float(value, f)
+                    if not _ISFINITE(x):
+                        raw = f.initial_raw
+                        replaced += 1
+                        self._note(tx.name, f.name)
+                    else:
+                        if x < f.minimum:
+                            x = f.minimum
+                            replaced += 1
+                            self._note(tx.name, f.name)
+                        elif x > f.maximum:
+                            x = f.maximum
+                            replaced += 1
+                            self._note(tx.name, f.name)
+                        raw = round((x - f.offset) / f.scale)
+                        if raw < f.raw_lo:
+                            raw = f.raw_lo
+                        elif raw > f.raw_hi:
+                            raw = f.raw_hi
+                payload |= (raw & f.mask) << f.shift
+            data = bytearray(payload.to_bytes(tx.length, "little"))
+        else:
+            physical: dict[str, float] = {}
+            for f in tx.fields:
+                value = get(f.name, _MISSING)
+                if value is _MISSING:
+                    physical[f.name] = f.initial_phys
+                    continue
+                x = value if value.__class__ is float else _as_float(value, f)
+                if not _ISFINITE(x):
+                    x = f.initial_phys
+                    replaced += 1
+                    self._note(tx.name, f.name)
+                elif x < f.minimum or x > f.maximum:
+                    x = f.minimum if x < f.minimum else f.maximum
+                    replaced += 1
+                    self._note(tx.name, f.name)
+                physical[f.name] = x
+            for name in (tx.crc_name, tx.counter_name):
+                if name is not None:
+                    physical[name] = 0
+            data = bytearray(
+                tx.message.encode(physical, scaling=True, padding=False, strict=False)
+            )
+
+        if tx.counter_name is not None:
+            counter = self._counters[tx.name]
+            self._counters[tx.name] = (counter + 1) & 0x0F
+            data[1] = (data[1] & 0xF0) | counter
+        if tx.crc_seed is not None:
+            data[0] = _crc8_update(tx.crc_seed, data[1:8]) ^ _XOR
+        if replaced:
+            self.saturations[tx.name] += replaced
+        return can.Message(
+            timestamp=timestamp_s,
+            arbitration_id=tx.frame_id,
+            is_extended_id=False,
+            dlc=tx.length,
+            data=data,
+        )
+
+    def _note(self, message: str, signal: str) -> None:
+        key = (message, signal)
+        self.saturated_signals[key] = self.saturated_signals.get(key, 0) + 1
+
+
+def _as_float(value: Any, field: _TxField) -> float:
+    if isinstance(value, str):
+        try:
+            return float(field.choices[value])
+        except KeyError:
+            raise ValueError(
+                f"{field.name}: {value!r} is not one of its choices {sorted(field.choices)}"
+            ) from None
+    inner = getattr(value, "value", _MISSING)  # cantools NamedSignalValue
+    if inner is not _MISSING and not isinstance(value, (int, float)):
+        value = inner
+    try:
+        return float(value)
+    except OverflowError:  # a finite int beyond float range: saturates
+        return _FLOAT_MAX if value > 0 else -_FLOAT_MAX
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"{field.name}: value {value!r} of type {type(value).__name__} is not a number"
+        ) from None
+
+
+# --------------------------------------------------------------------------
+# Receiver
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class MessageStatus:
+    """Reception state of one consumed message at the time it was asked for."""
+
+    name: str
+    #: time of the last accepted frame, None if none ever was
+    last_rx_s: float | None
+    #: ``now_s - last_rx_s``; ``inf`` if never received
+    age_s: float
+    #: frames accepted
+    accepted: int
+    #: frames rejected for a repeated (frozen) or jumping alive counter
+    counter_errors: int
+    checksum_errors: int
+    dlc_errors: int
+    range_errors: int
+    malformed: int
+    #: no valid value right now (never received, or older than the timeout)
+    timed_out: bool
+    #: valid -> timed-out transitions seen so far
+    timeouts: int
+
+    @property
+    def errors_total(self) -> int:
+        """All frames of this message rejected so far."""
+        return (
+            self.counter_errors + self.checksum_errors + self.dlc_errors
+            + self.range_errors + self.malformed
+        )
+
+
+class _RxMessage:
+    __slots__ = (
+        "name", "message", "frame_id", "length", "crc_seed", "has_counter",
+        "range_checks", "signal_names", "cycle_time_s", "timeout_s", "limit_s",
+        "values", "last_rx_s", "last_counter", "valid", "accepted", "timeouts",
+        "errors",
+    )
+
+    def __init__(self, msg: Message, timeout_cycles: float) -> None:
+        self.name = msg.name
+        self.message = msg
+        self.frame_id = msg.frame_id
+        self.length = msg.length
+        crc_name, counter_name = e2e_signal_names(msg)
+        self.crc_seed = None
+        if crc_name is not None:
+            if msg.length < 8:
+                raise ValueError(f"{msg.name}: the CRC needs 8 bytes")
+            self.crc_seed = _crc_seed(msg.frame_id)
+        self.has_counter = counter_name is not None
+        checks = []
+        for sig in msg.signals:
+            if sig.is_float:
+                lo = -_INF if sig.minimum is None else sig.minimum
+                hi = _INF if sig.maximum is None else sig.maximum
+                checks.append((sig.name, lo, hi))
+                continue
+            raw_lo, raw_hi, wider = _raw_limits(sig)
+            if wider:  # only those signals can carry an out-of-range value
+                lo, hi = sorted((_phys(sig, raw_lo), _phys(sig, raw_hi)))
+                tol = 1e-6 * abs(sig.scale)
+                checks.append((sig.name, lo - tol, hi + tol))
+        self.range_checks = tuple(checks)
+        self.signal_names = frozenset(s.name for s in msg.signals)
+        self.cycle_time_s = msg.cycle_time / 1000.0 if msg.cycle_time else 0.0
+        self.timeout_s = timeout_cycles * self.cycle_time_s if self.cycle_time_s else _INF
+        self.limit_s = self.timeout_s + TIMEOUT_TOLERANCE_S
+        self.values: dict[str, float] | None = None
+        self.last_rx_s: float | None = None
+        self.last_counter: int | None = None
+        self.valid = False
+        self.accepted = 0
+        self.timeouts = 0
+        self.errors = dict.fromkeys(ERROR_KINDS, 0)
+
+    def age_out(self, now_s: float) -> None:
+        if self.valid and now_s - self.last_rx_s > self.limit_s:
+            self.valid = False
+            self.timeouts += 1
+
+
+class Receiver:
+    """Checks and stores the frames one receiving node consumes.
+
+    ``messages`` names the messages this node consumes (default: all of the
+    database); frames of the database's other messages are counted in
+    :attr:`ignored` and otherwise ignored.  A message times out when no frame
+    was accepted for more than ``timeout_cycles`` cycle times (strictly more,
+    with a tolerance of :data:`TIMEOUT_TOLERANCE_S`).  ``now_s`` must not go
+    backwards.
+
+    :meth:`feed` classifies every frame as accepted, ignored, or rejected with
+    exactly one kind of :data:`ERROR_KINDS`, checked in this order:
+
+    1. ``not_data_frame``: remote, error, extended-id or CAN FD frame;
+    2. ``unknown_id``: id not in the database (a known id the node does not
+       consume is *ignored*, not an error);
+    3. ``wrong_dlc``: DLC or data length not 8 (also ``data`` None);
+    4. ``checksum``: byte 0 is not the CRC-8 SAE J1850 of data ID + bytes 1..7;
+    5. ``counter_repeat`` / ``counter_jump``: the alive counter is compared
+       with the last counter of a checksum-valid frame of the message (whether
+       that frame was accepted or not): a repeat (frozen counter) is always
+       rejected; any step other than +1 is rejected but resynchronises, so the
+       next +1 is accepted.  While the message has no valid value (never
+       received, or timed out) a jump is accepted (sender restart) -- but a
+       repeat is not, so a frozen sender stays timed out;
+    6. ``malformed``: cantools could not decode the frame, or the input was
+       not a usable ``can.Message`` at all (or ``now_s`` not a finite number);
+    7. ``out_of_range``: a decoded physical value lies outside the signal's
+       DBC ``[minimum, maximum]``; the whole frame is rejected.
+
+    Counts add up: ``accepted + errors_total + ignored == frames_fed``.
+    """
+
+    def __init__(
+        self,
+        db: Database | None = None,
+        messages: Iterable[str] | None = None,
+        timeout_cycles: int = 3,
+    ) -> None:
+        self.db: Database = load_database() if db is None else db
+        if not timeout_cycles > 0:
+            raise ValueError(f"timeout_cycles must be > 0, got {timeout_cycles!r}")
+        self.timeout_cycles = timeout_cycles
+        if messages is None:
+            names = [m.name for m in self.db.messages]
+        elif isinstance(messages, str):
+            raise TypeError("messages must be an iterable of message names, not a str")
+        else:
+            names = list(dict.fromkeys(messages))
+        by_name = {}
+        for name in names:
+            try:
+                msg = self.db.get_message_by_name(name)
+            except KeyError:
+                raise KeyError(f"unknown message {name!r}") from None
+            if msg.is_extended_frame:
+                raise ValueError(f"{name}: only 11-bit identifiers are supported")
+            by_name[name] = _RxMessage(msg, timeout_cycles)
+        self._by_name: dict[str, _RxMessage] = by_name
+        self._by_id: dict[int, _RxMessage] = {rx.frame_id: rx for rx in by_name.values()}
+        self._ignored_ids = frozenset(
+            m.frame_id for m in self.db.messages
+            if not m.is_extended_frame and m.frame_id not in self._by_id
+        )
+        #: names of the consumed messages, in the order given
+        self.messages: tuple[str, ...] = tuple(by_name)
+        #: error kind -> number of frames rejected for it (all kinds present)
+        self.errors: dict[str, int] = dict.fromkeys(ERROR_KINDS, 0)
+        #: frames accepted, of all consumed messages
+        self.accepted = 0
+        #: frames of known messages this node does not consume
+        self.ignored = 0
+        #: every call of :meth:`feed`
+        self.frames_fed = 0
+
+    # -- bus side -----------------------------------------------------------
+
+    def feed(self, msg: can.Message, now_s: float) -> str | None:
+        """Check one received frame; the accepted message's name, else None.
+
+        Never raises, whatever ``msg`` is.
+        """
+        self.frames_fed += 1
+        try:
+            kind, rx = self._classify(msg, now_s)
+        except Exception:  # noqa: BLE001 - feed must never raise on bus input
+            kind, rx = "malformed", None
+        if kind is None:
+            self.accepted += 1
+            rx.accepted += 1
+            return rx.name
+        if kind is _IGNORED:
+            self.ignored += 1
+            return None
+        self.errors[kind] += 1
+        if rx is not None:
+            rx.errors[kind] += 1
+        return None
+
+    def _classify(self, msg: can.Message, now_s: float) -> tuple[str | None, _RxMessage | None]:
+        if not _ISFINITE(now_s):
+            return "malformed", None
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            return "not_data_frame", None
+        rx = self._by_id.get(msg.arbitration_id)
+        if rx is None:
+            if msg.arbitration_id in self._ignored_ids:
+                return _IGNORED, None
+            return "unknown_id", None
+        if rx.valid and now_s - rx.last_rx_s > rx.limit_s:
+            rx.valid = False
+            rx.timeouts += 1
+
+        data = msg.data
+        if data is None:
+            return "wrong_dlc", rx
+        if data.__class__ is not bytearray and data.__class__ is not bytes:
+            try:
+                data = bytes(data)
+            except Exception:  # noqa: BLE001
+                return "malformed", rx
+        if msg.dlc != rx.length or len(data) != rx.length:
+            return "wrong_dlc", rx
+
+        seed = rx.crc_seed
+        if seed is not None:
+            t = _T
+            c = t[seed ^ data[1]]
+            c = t[c ^ data[2]]
+            c = t[c ^ data[3]]
+            c = t[c ^ data[4]]
+            c = t[c ^ data[5]]
+            c = t[c ^ data[6]]
+            c = t[c ^ data[7]]
+            if c ^ _XOR != data[0]:
+                return "checksum", rx
+
+        if rx.has_counter:
+            counter = data[1] & 0x0F
+            last = rx.last_counter
+            rx.last_counter = counter
+            if last is not None:
+                delta = (counter - last) & 0x0F
+                if delta == 0:
+                    return "counter_repeat", rx
+                if delta != 1 and rx.valid:
+                    return "counter_jump", rx
+
+        try:
+            values = rx.message.decode(data, decode_choices=False, scaling=True)
+        except Exception:  # noqa: BLE001
+            return "malformed", rx
+        for name, lo, hi in rx.range_checks:
+            if not lo <= values[name] <= hi:
+                return "out_of_range", rx
+
+        rx.values = values
+        rx.last_rx_s = now_s
+        rx.valid = True
+        return None, rx
+
+    # -- application side ---------------------------------------------------
+
+    def _rx(self, message: str) -> _RxMessage:
+        try:
+            return self._by_name[message]
+        except (KeyError, TypeError):
+            raise KeyError(f"message {message!r} is not consumed by this receiver") from None
+
+    def value(self, message: str, now_s: float) -> dict[str, float] | None:
+        """Copy of the last accepted values of ``message`` (all its signals,
+        CRC and counter included), or None if never received or timed out."""
+        rx = self._rx(message)
+        rx.age_out(now_s)
+        return dict(rx.values) if rx.valid else None
+
+    def get(self, message: str, signal: str, now_s: float, default: Any = None) -> Any:
+        """Last accepted value of one signal, or ``default`` if the message was
+        never received or has timed out.  Unknown names raise ``KeyError``."""
+        rx = self._rx(message)
+        if signal not in rx.signal_names:
+            raise KeyError(f"{message} has no signal {signal!r}")
+        rx.age_out(now_s)
+        return rx.values[signal] if rx.valid else default
+
+    def status(self, message: str, now_s: float) -> MessageStatus:
+        """Reception state of ``message`` at ``now_s``."""
+        rx = self._rx(message)
+        rx.age_out(now_s)
+        e = rx.errors
+        return MessageStatus(
+            name=rx.name,
+            last_rx_s=rx.last_rx_s,
+            age_s=_INF if rx.last_rx_s is None else now_s - rx.last_rx_s,
+            accepted=rx.accepted,
+            counter_errors=e["counter_repeat"] + e["counter_jump"],
+            checksum_errors=e["checksum"],
+            dlc_errors=e["wrong_dlc"],
+            range_errors=e["out_of_range"],
+            malformed=e["malformed"],
+            timed_out=not rx.valid,
+            timeouts=rx.timeouts,
+        )
+
+    def statuses(self, now_s: float) -> dict[str, MessageStatus]:
+        """:meth:`status` of every consumed message, by name."""
+        return {name: self.status(name, now_s) for name in self._by_name}
+
+    def timeout_s(self, message: str) -> float:
+        """Timeout of ``message``: ``timeout_cycles`` cycle times (inf if none)."""
+        return self._rx(message).timeout_s
+
+    def cycle_time_s(self, message: str) -> float:
+        """``GenMsgCycleTime`` of a consumed message in seconds."""
+        return self._rx(message).cycle_time_s
+
+    @property
+    def errors_total(self) -> int:
+        """All frames rejected so far (sum of :attr:`errors`)."""
+        return sum(self.errors.values())

@@ -1,0 +1,130 @@
+"""Shift and launch metrics from a run's trace (10 ms) — the plant's truth, not the TCM's word.
+
+Definitions (also in the README):
+- A shift starts when the TCM status shows a target gear different from the current gear (the
+  TCM's decision, preselection included) and ends when the on-coming clutch locks in the plant.
+  ``duration_s`` is the time between the two.
+- ``kind``: upshift or downshift from the gears; power-on when the off-going clutch carried more than
+  POWER_ON_CLUTCH_TORQUE_NM (mean over the first 50 ms after the decision), power-off otherwise.
+- ``max_abs_jerk_m_s3`` and ``min_accel_m_s2``: over the shift and the JERK_TAIL_S after lock, from
+  the vehicle acceleration averaged over each 10 ms frame.
+- ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
+- ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
+  it still had force, between the start and the moment its actual force reached zero.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+POWER_ON_CLUTCH_TORQUE_NM = 10.0
+NEG_TORQUE_TOL_NM = 1.0
+JERK_TAIL_S = 0.3
+LAUNCH_PHASE = 5
+GEARS = range(1, 8)
+
+
+def _shaft(gear: int) -> int:
+    return 1 if gear in (1, 3, 5) else 2
+
+
+def _first(mask: np.ndarray, start: int = 0) -> int | None:
+    idx = np.flatnonzero(mask[start:])
+    return int(idx[0]) + start if idx.size else None
+
+
+def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    t, gear, tgt = tr["t_s"], tr["gear"], tr["target_gear"]
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.01
+    accel = tr["accel_m_s2"]
+    jerk = np.gradient(accel, dt) if len(t) > 2 else np.zeros_like(accel)
+    shifts = []
+    i = 1
+    n = len(t)
+    while i < n:
+        start_cond = tgt[i] != gear[i] and gear[i] in GEARS and tgt[i] in GEARS and \
+            not (tgt[i - 1] != gear[i - 1] and tgt[i - 1] == tgt[i])
+        if not start_cond:
+            i += 1
+            continue
+        g_from, g_to = int(gear[i]), int(tgt[i])
+        on = _shaft(g_to)
+        off = _shaft(g_from)
+        locked_on = tr[f"locked_c{on}"]
+        # the on-coming clutch must first be open (it is, on the free shaft), then lock
+        open_idx = _first(locked_on == 0, i)
+        end = _first(locked_on == 1, open_idx) if open_idx is not None else None
+        done = _first(gear == g_to, i)
+        if end is None:
+            shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "incomplete", "t_start_s": float(t[i]),
+                           "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
+                           "min_accel_m_s2": None, "negative_offgoing_torque": None})
+            break
+        w0 = slice(i, min(i + 5, n))
+        t_off = float(np.mean(tr[f"torque_c{off}_nm"][w0]))
+        up = g_to > g_from
+        power_on = t_off > POWER_ON_CLUTCH_TORQUE_NM
+        kind = ("power_on_" if power_on else "power_off_") + ("upshift" if up else "downshift")
+        tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+        free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
+        free = end if free is None else min(free, end)
+        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][i:free + 1] < -NEG_TORQUE_TOL_NM)
+                          & (tr[f"force_c{off}_n"][i:free + 1] > 0.0))) if free >= i else False
+        e = tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"]
+        shifts.append({
+            "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),
+            "duration_s": round(float(t[end] - t[i]), 3),
+            "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:tail]))), 3),
+            "friction_energy_j": round(float(e[end] - e[i]), 1),
+            "min_accel_m_s2": round(float(np.min(accel[i:tail])), 3),
+            "negative_offgoing_torque": neg,
+        })
+        i = max(end, done or end) + 1
+    return shifts
+
+
+def launch_event(tr: dict[str, np.ndarray]) -> dict[str, Any] | None:
+    t = tr["t_s"]
+    start = _first(tr["shift_phase"] == LAUNCH_PHASE)
+    if start is None:
+        return None
+    gear = int(tr["gear"][start]) or 1
+    c = _shaft(gear)
+    end = _first(tr[f"locked_c{c}"] == 1, start)
+    if end is None:
+        return {"duration_s": None, "engagement_force_n": None, "friction_energy_j": None}
+    dt = float(t[1] - t[0])
+    after = min(len(t), end + int(round(0.5 / dt)) + 1)
+    e = tr[f"friction_energy_c{c}_j"]
+    return {"duration_s": round(float(t[end] - t[start]), 3),
+            "engagement_force_n": round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
+            "friction_energy_j": round(float(e[end] - e[start]), 1)}
+
+
+def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
+    t, v = tr["t_s"], tr["v_kmh"]
+    pedal = _first(tr["app_pct"] > 0.0)
+    hit = _first(v >= 100.0)
+    return {
+        "time_0_100_kmh_s": None if hit is None or pedal is None else round(float(t[hit] - t[pedal]), 3),
+        "gear_at_100_kmh": None if hit is None else int(tr["gear"][hit]),
+        "v_max_kmh": round(float(np.max(v)), 3),
+        "engine_rpm_min_in_gear": round(float(np.min(tr["engine_rpm"])), 1),
+        "launch": launch_event(tr),
+        "shifts": shift_events(tr),
+    }
+
+
+def format_shift_table(shifts: list[dict[str, Any]]) -> str:
+    head = f"{'shift':>6} {'kind':<20} {'t_start_s':>9} {'dur_s':>6} {'jerk_m_s3':>9} {'E_fric_kJ':>9} {'a_min':>6} {'neg_T':>5}"
+    lines = [head, "-" * len(head)]
+    for s in shifts:
+        def f(key, fmt, scale=1.0):
+            val = s.get(key)
+            return format(val * scale, fmt) if isinstance(val, (int, float)) and val is not None else "-"
+        lines.append(f"{s['from_gear']}-{s['to_gear']:<4} {s['kind']:<20} {f('t_start_s', '9.2f')} "
+                     f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} "
+                     f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
+                     f"{'yes' if s.get('negative_offgoing_torque') else 'no':>5}")
+    return "\n".join(lines)

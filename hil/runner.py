@@ -1,0 +1,138 @@
+"""Lockstep runner: plant and TCM on a python-can virtual bus under a simulated clock.
+
+Every 10 ms tick: the plant reads what reached its bus, integrates to now and sends its frames;
+the TCM reads what reached its bus and sends its commands. Every frame is really encoded, sent
+through python-can's virtual bus, received and decoded. A third bus instance taps the bus for the
+CAN log and the trace, as a bus monitor would. Timestamps are the simulated time of the sender
+(``preserve_timestamps``), so the same scenario gives byte-identical trace and log.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import load_database
+from plant import kernel as K
+from plant.node import PlantNode
+from plant.params import ParamSet, load_params
+from plant.physics import RPM_PER_RAD_S
+from tcm.calibration import Calibration, load_calibration
+from tcm.node import TcmNode
+
+from .scenario import Scenario
+
+TICK_S = 0.01
+_channel_ids = itertools.count()
+
+TRACE_COLUMNS = (
+    "t_s", "app_pct", "brake_pct", "grade_rad", "lever", "gear", "target_gear", "shift_phase",
+    "engine_rpm", "input1_rpm", "input2_rpm", "co1_rpm", "co2_rpm", "v_kmh", "accel_m_s2",
+    "force_c1_n", "force_c2_n", "force_c1_set_n", "force_c2_set_n", "torque_c1_nm", "torque_c2_nm",
+    "torque_c1_min_nm", "torque_c2_min_nm", "engine_torque_nm", "locked_c1", "locked_c2",
+    "sync_p1", "sync_p2", "clutch_temp_c1_c", "clutch_temp_c2_c", "friction_energy_c1_j",
+    "friction_energy_c2_j", "distance_m",
+)
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    trace: dict[str, np.ndarray]
+    plant: PlantNode
+    tcm: Any
+    frames_sent: int
+    frames_received: int
+    frame_errors: int
+    wall_s: float
+    log: list[can.Message] = field(default_factory=list)
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while True:
+        m = bus.recv(timeout=0.0)
+        if m is None:
+            return out
+        out.append(m)
+
+
+def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None) -> RunResult:
+    params = params or load_params()
+    cal = cal or load_calibration()
+    db = load_database()
+    status_msg = db.get_message_by_name("TCM_Status")
+    plant = PlantNode(params, scenario, ambient_c=scenario.ambient_c)
+    tcm = TcmNode(cal)
+    channel = f"dct-hil-lockstep-{next(_channel_ids)}"
+    kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
+    plant_bus, tcm_bus, tap = can.Bus(**kw), can.Bus(**kw), can.Bus(**kw)
+    rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
+    log: list[can.Message] = []
+    sent = 0
+    status = {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0}
+    n_ticks = int(round(scenario.duration_s / TICK_S))
+    t_wall = time.perf_counter()
+    pt = plant.powertrain
+    stopped_after = scenario.end_when_stopped_after_s
+    try:
+        for k in range(n_ticks + 1):
+            now = k * TICK_S
+            for m in plant.step(now, _drain(plant_bus)):
+                plant_bus.send(m)
+                sent += 1
+            for m in tcm.step(now, _drain(tcm_bus)):
+                tcm_bus.send(m)
+                sent += 1
+            for m in _drain(tap):
+                log.append(m)
+                if m.arbitration_id == status_msg.frame_id:
+                    try:
+                        status = status_msg.decode(m.data, decode_choices=False)
+                    except Exception:       # a broken status frame leaves the last good one
+                        pass
+            d = plant.driver_now
+            x, out = pt.x, pt.out
+            row = (now, 100 * d.app, 100 * d.brake, d.grade_rad, int(d.lever), int(status["CurrentGear"]),
+                   int(status["TargetGear"]), int(status["ShiftPhase"]),
+                   x[K.X_WE] * RPM_PER_RAD_S, abs(x[K.X_WP1]) * RPM_PER_RAD_S, abs(x[K.X_WP2]) * RPM_PER_RAD_S,
+                   x[K.X_WCO1] * RPM_PER_RAD_S, x[K.X_WCO2] * RPM_PER_RAD_S, pt.v_vehicle_m_s * 3.6,
+                   plant._accel_m_s2, x[K.X_F1], x[K.X_F2], plant.inputs.force_c1_set_n,
+                   plant.inputs.force_c2_set_n, out[K.O_TC1_MEAN], out[K.O_TC2_MEAN],
+                   out[K.O_TC1_MIN] if k else 0.0, out[K.O_TC2_MIN] if k else 0.0, out[K.O_TE_MEAN],
+                   int(x[K.X_LOCK1] > 0), int(x[K.X_LOCK2] > 0), pt.sync_engaged(1), pt.sync_engaged(2),
+                   x[K.X_TEMP1], x[K.X_TEMP2], x[K.X_E_FRIC1], x[K.X_E_FRIC2], x[K.X_POS])
+            for c, v in zip(TRACE_COLUMNS, row):
+                rows[c].append(v)
+            if stopped_after is not None and now > stopped_after and abs(pt.v_vehicle_m_s) < 0.05:
+                break
+    finally:
+        for b in (plant_bus, tcm_bus, tap):
+            b.shutdown()
+    wall = time.perf_counter() - t_wall
+    trace = {c: np.asarray(v) for c, v in rows.items()}
+    errors = plant.receiver.errors_total + tcm.receiver.errors_total
+    return RunResult(scenario, trace, plant, tcm, sent, plant.frames_received + tcm.frames_received,
+                     errors, wall, log)
+
+
+def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:
+    ints = {"lever", "gear", "target_gear", "shift_phase", "locked_c1", "locked_c2", "sync_p1", "sync_p2"}
+    cols = list(trace)
+    n = len(trace[cols[0]])
+    with open(path, "w", encoding="utf-8", newline="") as f:
+        f.write(",".join(cols) + "\n")
+        for i in range(n):
+            f.write(",".join(str(int(trace[c][i])) if c in ints else f"{trace[c][i]:.6g}" for c in cols) + "\n")
+
+
+def write_can_log(messages: list[can.Message], path: Path, channel: str = "vcan0") -> None:
+    """candump -L format, written by python-can's own writer."""
+    with can.CanutilsLogWriter(str(path), channel=channel) as w:
+        for m in messages:
+            w.on_message_received(m)

@@ -1,0 +1,542 @@
+"""Fixed-step numba kernel of the 5-DoF dry dual-clutch powertrain (thesis chapter 3).
+
+A pure function of (state, params, inputs): ``advance(x, p, u, n_steps, out)`` integrates
+``n_steps`` steps of ``p[P_DT]`` in place and writes per-call aggregates into ``out``.
+
+Degrees of freedom (eq. 3.1-3.13, 3.36-3.46): engine + clutch input side (w_e), the two clutch
+output sides (w_co1, w_co2), the differential (w_d, with the primary shafts reflected through the
+selected gears, eq. 3.44) and the lumped wheel (w_w, which carries the vehicle mass, eq. 3.53),
+coupled by the clutch torsion springs / primary shafts (k1 c1, k2 c2) and the lumped halfshafts
+(k3 c3). A locked clutch merges its output side with the engine (4 DoF, eq. 3.9-3.11); its torque
+follows eq. 3.21 (generalised to the other clutch slipping or locked) until it exceeds the static
+capacity F mu_st Rm Z (3.14, 3.23); a slipping clutch transmits F mu_dyn(S) Rm Z sign(slip)
+(3.22, 3.25-3.28) and locks when its slip crosses zero with the required torque within capacity
+(3.24).
+
+A primary shaft with a gear selected turns at r * w_d, r being gear ratio times the final drive of
+the output shaft that carries the gear; a synchronizer change ramps r (section 4.5) and the ramp's
+reaction on the differential (J_P r dr/dt w_d) is kept, so the ramp is lossless like an ideal
+variator and the energy balance closes. A shaft in neutral is a free rotor on its spring.
+
+Integrator: semi-implicit (symplectic) Euler: velocities from the forces at the start of the step,
+then spring angles from the new velocities. Every power term is accumulated as force times the
+midpoint velocity of the step, which makes the kinetic-energy bookkeeping exact; the only discrete
+residue is O(k dphi^2) in the springs, so the energy balance is a real check of the equations.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- state vector x -------------------------------------------------------------------------
+X_WE, X_WCO1, X_WCO2, X_WP1, X_WP2, X_WD, X_WW = 0, 1, 2, 3, 4, 5, 6
+X_PHI1, X_PHI2, X_PHI3 = 7, 8, 9
+X_F1, X_F2 = 10, 11            # actual clutch normal forces [N]
+X_R1, X_R2 = 12, 13            # effective ratio primary shaft / differential (0 in neutral)
+X_TE = 14                      # engine torque produced (gross, before c_e losses) [N m]
+X_IDLE_I = 15                  # idle governor integrator [N m]
+X_TEMP1, X_TEMP2 = 16, 17      # clutch temperatures [degC]
+X_POS = 18                     # distance travelled [m]
+X_LOCK1, X_LOCK2, X_BLOCK = 19, 20, 21   # clutch 1, clutch 2, wheel brake stuck (0/1)
+# synchronizer per half h (0: P1, 1: P2): base + 6*h
+X_SYN = 22
+S_ENG, S_TGT, S_RFROM, S_RTO, S_EL, S_DUR = 0, 1, 2, 3, 4, 5
+X_STALLED, X_RUNNING = 34, 35
+# energy accumulators [J]
+X_E_ENGINE, X_E_ACC, X_E_FRIC1, X_E_FRIC2, X_E_DAMP = 36, 37, 38, 39, 40
+X_E_ROLL, X_E_AERO, X_E_GRADE, X_E_BRAKE, X_E_JUMP = 41, 42, 43, 44, 45
+X_T = 46                       # plant time [s]
+X_IDLE_ACTIVE, X_INTERV_ACTIVE = 47, 48
+N_STATE = 49
+
+# ---- parameter vector p ---------------------------------------------------------------------
+(P_DT, P_JE, P_CE, P_W_IDLE, P_KP_IDLE, P_KI_IDLE, P_TIDLE_MAX, P_TAU_E, P_TAU_INT, P_W_STALL,
+ P_RM, P_Z, P_MU_ST, P_MU_C, P_STRIB_C, P_MU_A, P_MU_B, P_MU_C3, P_JCO, P_K1, P_C1,
+ P_F_RISE, P_F_FALL, P_F_MAX, P_HEAT_C, P_COOL, P_HOUSING_OFF,
+ P_JP1, P_JP2, P_JFIX, P_CG, P_CD, P_SYNC_T, P_SYNC_TMIN, P_SYNC_OPEN,
+ P_K3, P_C3, P_JW, P_MEFF, P_M, P_R, P_CDA, P_F, P_G, P_V_FADE,
+ P_BRAKE_MAX, P_PARK_T, P_PARK_V, P_W_LIMIT, P_W_LIMIT_BAND) = range(50)
+N_PARAM = 50
+# gear ratio table: overall ratio of gear code g at p[P_RATIO + g] (0 for neutral)
+P_RATIO = N_PARAM
+N_PARAM_TOTAL = N_PARAM + 8
+
+# ---- inputs u -------------------------------------------------------------------------------
+(U_APP, U_F1_SET, U_F2_SET, U_SYNC1, U_SYNC2, U_TRQ_MODE, U_TRQ_NET, U_GRADE, U_BRAKE, U_PARK,
+ U_AMBIENT) = range(11)
+N_INPUT = 11
+
+# ---- aggregates over one advance() call -----------------------------------------------------
+(O_TC1_MEAN, O_TC2_MEAN, O_TC1_MIN, O_TC2_MIN, O_TC1_MAX, O_TC2_MAX, O_TE_MEAN, O_LOCK1_T,
+ O_UNLOCK1_T, O_LOCK2_T, O_UNLOCK2_T, O_TK3_MEAN, O_TC1, O_TC2) = range(14)
+N_OUT = 14
+
+
+@njit(cache=True)
+def interp(x, xs, ys):
+    """Linear interpolation with constant extrapolation (np.interp semantics)."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    lo = 0
+    hi = n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    f = (x - xs[lo]) / (xs[hi] - xs[lo])
+    return ys[lo] + f * (ys[hi] - ys[lo])
+
+
+@njit(cache=True)
+def mu_dyn(p, slip_rad_s):
+    """Dynamic friction coefficient of eq. 3.27 at slip speed |slip| (S of eq. 3.28 in m/s)."""
+    s = abs(slip_rad_s) * p[P_RM]
+    return (p[P_MU_C] + (p[P_MU_ST] - p[P_MU_C]) / math.log(p[P_STRIB_C] * s + math.e)
+            + p[P_MU_A] * s + p[P_MU_B] * s * s + p[P_MU_C3] * s * s * s)
+
+
+@njit(cache=True)
+def _sign(v):
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
+    """Accelerations of engine and clutch output sides, and the clutch torques.
+
+    Slipping clutches keep the torque passed in; a locked clutch's torque follows from the
+    merged body (eq. 3.21 and its two-clutch generalisation).
+    Returns (a_e, a_co1, a_co2, tc1, tc2).
+    """
+    je = p[P_JE]
+    jco = p[P_JCO]
+    drive = t_e - p[P_CE] * x[X_WE]
+    if lock1 and lock2:
+        a = (drive - tk1 - tk2) / (je + 2.0 * jco)
+        return a, a, a, jco * a + tk1, jco * a + tk2
+    if lock1:
+        a = (drive - tc2 - tk1) / (je + jco)
+        return a, a, (tc2 - tk2) / jco, jco * a + tk1, tc2
+    if lock2:
+        a = (drive - tc1 - tk2) / (je + jco)
+        return a, (tc1 - tk1) / jco, a, tc1, jco * a + tk2
+    a = (drive - tc1 - tc2) / je
+    return a, (tc1 - tk1) / jco, (tc2 - tk2) / jco, tc1, tc2
+
+
+@njit(cache=True)
+def _sync_update(x, p, h, target, dt):
+    """Synchronizer of half h (0: P1/C1, 1: P2/C2): ramp the effective ratio toward target.
+
+    Returns (r, dr/dt). Moves only while the half's clutch is open (section 4.5).
+    """
+    b = X_SYN + 6 * h
+    f_act = x[X_F1 + h]
+    w_d = x[X_WD]
+    if x[b + S_DUR] > 0.0:                      # ramp in progress
+        x[b + S_EL] += dt
+        frac = x[b + S_EL] / x[b + S_DUR]
+        if frac >= 1.0:
+            x[b + S_ENG] = x[b + S_TGT]
+            x[b + S_DUR] = 0.0
+            x[b + S_EL] = 0.0
+            return x[b + S_RTO], 0.0
+        rdot = (x[b + S_RTO] - x[b + S_RFROM]) / x[b + S_DUR]
+        return x[b + S_RFROM] + frac * (x[b + S_RTO] - x[b + S_RFROM]), rdot
+    r_now = x[X_R1 + h]
+    if target == x[b + S_ENG] or f_act > p[P_SYNC_OPEN]:
+        return r_now, 0.0
+    if target == 0.0:                           # dog out: the shaft is free from now on
+        x[b + S_ENG] = 0.0
+        return 0.0, 0.0
+    r_to = p[P_RATIO + int(target)]
+    if x[b + S_ENG] == 0.0:                     # from neutral: start at the free shaft's speed
+        r_from = x[X_WP1 + h] / w_d if abs(w_d) > 1.0 else r_to
+    else:
+        r_from = r_now
+    j_sync = (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
+    dur = j_sync * abs(r_to - r_from) * abs(w_d) / p[P_SYNC_T]
+    if dur < p[P_SYNC_TMIN]:
+        dur = p[P_SYNC_TMIN]
+    x[b + S_TGT] = target
+    x[b + S_RFROM] = r_from
+    x[b + S_RTO] = r_to
+    x[b + S_EL] = dt
+    x[b + S_DUR] = dur
+    x[b + S_ENG] = 8.0                          # "synchronizing" on the bus
+    return r_from + (r_to - r_from) * dt / dur, (r_to - r_from) / dur
+
+
+@njit(cache=True)
+def _kinetic(x, p):
+    jp1 = p[P_JP1]
+    jp2 = p[P_JP2]
+    return 0.5 * (p[P_JE] * x[X_WE] ** 2 + p[P_JCO] * (x[X_WCO1] ** 2 + x[X_WCO2] ** 2)
+                  + jp1 * x[X_WP1] ** 2 + jp2 * x[X_WP2] ** 2 + p[P_JFIX] * x[X_WD] ** 2
+                  + p[P_MEFF] * x[X_WW] ** 2)
+
+
+@njit(cache=True)
+def kinetic_energy(x, p):
+    """Kinetic energy of every inertia [J]."""
+    return _kinetic(x, p)
+
+
+@njit(cache=True)
+def spring_energy(x, p):
+    """Potential energy in the three spring elements [J]."""
+    return 0.5 * (p[P_K1] * (x[X_PHI1] ** 2 + x[X_PHI2] ** 2) + p[P_K3] * x[X_PHI3] ** 2)
+
+
+@njit(cache=True)
+def _engine_torque_target(x, p, u, dt, tmap_w, tmap_t):
+    """ECM: driver demand APP * full load, idle governor, TCM torque request. Gross torque."""
+    w = x[X_WE]
+    if x[X_STALLED] > 0.0:
+        x[X_IDLE_ACTIVE] = 0.0
+        x[X_INTERV_ACTIVE] = 0.0
+        return 0.0, p[P_TAU_E]
+    t_full = interp(w, tmap_w, tmap_t)
+    loss = p[P_CE] * w
+    target = u[U_APP] * t_full
+    if w > p[P_W_LIMIT]:                     # rev limiter: fuel cut fades the torque out
+        cut = 1.0 - (w - p[P_W_LIMIT]) / p[P_W_LIMIT_BAND]
+        target *= cut if cut > 0.0 else 0.0
+    tau = p[P_TAU_E]
+    interv = 0.0
+    mode = u[U_TRQ_MODE]
+    if mode == 1.0:                          # limit: at most the requested net crank torque
+        lim = u[U_TRQ_NET] + loss
+        if lim < target:
+            target = lim if lim > 0.0 else 0.0
+            tau = p[P_TAU_INT]
+            interv = 1.0
+    elif mode == 2.0:                        # raise: at least the requested net crank torque
+        rai = u[U_TRQ_NET] + loss
+        if rai > t_full:
+            rai = t_full
+        if rai > target:
+            target = rai
+            tau = p[P_TAU_INT]
+            interv = 1.0
+    # idle governor (PI on engine speed, integrator kept in [0, max], priority over a limit)
+    err = p[P_W_IDLE] - w
+    x[X_IDLE_I] += p[P_KI_IDLE] * err * dt
+    if x[X_IDLE_I] < 0.0:
+        x[X_IDLE_I] = 0.0
+    elif x[X_IDLE_I] > p[P_TIDLE_MAX]:
+        x[X_IDLE_I] = p[P_TIDLE_MAX]
+    gov = p[P_KP_IDLE] * err + x[X_IDLE_I]
+    if gov > t_full:
+        gov = t_full
+    x[X_IDLE_ACTIVE] = 0.0
+    if gov > target:
+        target = gov
+        tau = p[P_TAU_INT]                   # governor acts on spark as well as air
+        x[X_IDLE_ACTIVE] = 1.0
+        interv = 0.0
+    x[X_INTERV_ACTIVE] = interv
+    return target, tau
+
+
+@njit(cache=True)
+def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
+    """Integrate n_steps fixed steps in place. Inputs u are held constant (zero-order hold)."""
+    dt = p[P_DT]
+    je = p[P_JE]
+    jco = p[P_JCO]
+    cap_per_n_st = p[P_MU_ST] * p[P_RM] * p[P_Z]
+    grade = u[U_GRADE]
+    sin_a = math.sin(grade)
+    cos_a = math.cos(grade)
+    r_t = p[P_R]
+    for k in range(N_OUT):
+        out[k] = 0.0
+    out[O_TC1_MIN] = 1e300
+    out[O_TC2_MIN] = 1e300
+    out[O_TC1_MAX] = -1e300
+    out[O_TC2_MAX] = -1e300
+    out[O_LOCK1_T] = -1.0
+    out[O_UNLOCK1_T] = -1.0
+    out[O_LOCK2_T] = -1.0
+    out[O_UNLOCK2_T] = -1.0
+    t_cool = u[U_AMBIENT] + p[P_HOUSING_OFF]
+
+    for _ in range(n_steps):
+        # --- actuators: clutch forces follow the set-points at limited rates
+        for h in range(2):
+            f = x[X_F1 + h]
+            fset = u[U_F1_SET + h]
+            if fset < 0.0:
+                fset = 0.0
+            elif fset > p[P_F_MAX]:
+                fset = p[P_F_MAX]
+            if fset > f:
+                f = min(fset, f + p[P_F_RISE] * dt)
+            else:
+                f = max(fset, f - p[P_F_FALL] * dt)
+            x[X_F1 + h] = f
+
+        # --- synchronizers (kinematic ratio ramps)
+        r1_prev = x[X_R1]
+        r2_prev = x[X_R2]
+        r1, rdot1 = _sync_update(x, p, 0, u[U_SYNC1], dt)
+        r2, rdot2 = _sync_update(x, p, 1, u[U_SYNC2], dt)
+        if r1_prev == 0.0 and r1 != 0.0:   # dog into a free shaft: it takes the geared speed
+            w_new = r1 * x[X_WD]
+            x[X_E_JUMP] += 0.5 * p[P_JP1] * (x[X_WP1] ** 2 - w_new ** 2)
+            x[X_WP1] = w_new
+        if r2_prev == 0.0 and r2 != 0.0:
+            w_new = r2 * x[X_WD]
+            x[X_E_JUMP] += 0.5 * p[P_JP2] * (x[X_WP2] ** 2 - w_new ** 2)
+            x[X_WP2] = w_new
+        x[X_R1] = r1
+        x[X_R2] = r2
+
+        # --- engine torque (first-order lag toward the ECM target)
+        t_target, tau = _engine_torque_target(x, p, u, dt, tmap_w, tmap_t)
+        x[X_TE] += (t_target - x[X_TE]) * (dt / tau if tau > dt else 1.0)
+        t_e = x[X_TE] if x[X_RUNNING] > 0.0 else 0.0
+
+        # --- spring torques
+        w_e = x[X_WE]
+        w_co1 = x[X_WCO1]
+        w_co2 = x[X_WCO2]
+        w_p1 = x[X_WP1]
+        w_p2 = x[X_WP2]
+        w_d = x[X_WD]
+        w_w = x[X_WW]
+        dw1 = w_co1 - w_p1
+        dw2 = w_co2 - w_p2
+        dw3 = w_d - w_w
+        tk1 = p[P_K1] * x[X_PHI1] + p[P_C1] * dw1
+        tk2 = p[P_K1] * x[X_PHI2] + p[P_C1] * dw2
+        tk3 = p[P_K3] * x[X_PHI3] + p[P_C3] * dw3
+
+        # --- clutch torques with stick-slip (eq. 3.21-3.24)
+        f1 = x[X_F1]
+        f2 = x[X_F2]
+        cap1 = f1 * cap_per_n_st
+        cap2 = f2 * cap_per_n_st
+        s1 = w_e - w_co1
+        s2 = w_e - w_co2
+        lock1 = x[X_LOCK1] > 0.0
+        lock2 = x[X_LOCK2] > 0.0
+        tc1 = 0.0 if lock1 else f1 * mu_dyn(p, s1) * p[P_RM] * p[P_Z] * _sign(s1)
+        tc2 = 0.0 if lock2 else f2 * mu_dyn(p, s2) * p[P_RM] * p[P_Z] * _sign(s2)
+        a_e, a_co1, a_co2, tc1, tc2 = _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2)
+        for _it in range(2):           # break-away of a locked clutch (eq. 3.23)
+            broke = False
+            if lock1 and abs(tc1) > cap1:
+                lock1 = False
+                tc1 = cap1 * _sign(tc1)
+                broke = True
+                x[X_LOCK1] = 0.0
+                out[O_UNLOCK1_T] = x[X_T]
+            if lock2 and abs(tc2) > cap2:
+                lock2 = False
+                tc2 = cap2 * _sign(tc2)
+                broke = True
+                x[X_LOCK2] = 0.0
+                out[O_UNLOCK2_T] = x[X_T]
+            if not broke:
+                break
+            a_e, a_co1, a_co2, tc1, tc2 = _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2)
+
+        # --- primary shafts, differential (eq. 3.36-3.44 with the ramp reaction)
+        jd = p[P_JFIX]
+        td = -tk3 - p[P_CD] * w_d
+        a_p1 = 0.0
+        a_p2 = 0.0
+        if r1 != 0.0:
+            jd += p[P_JP1] * r1 * r1
+            td += r1 * (tk1 - p[P_CG] * w_p1 - p[P_JP1] * rdot1 * w_d)
+        else:
+            a_p1 = (tk1 - p[P_CG] * w_p1) / p[P_JP1]
+        if r2 != 0.0:
+            jd += p[P_JP2] * r2 * r2
+            td += r2 * (tk2 - p[P_CG] * w_p2 - p[P_JP2] * rdot2 * w_d)
+        else:
+            a_p2 = (tk2 - p[P_CG] * w_p2) / p[P_JP2]
+        a_d = td / jd
+
+        # --- wheel and vehicle (eq. 3.45-3.54), wheel brake and park pawl with stiction
+        v = w_w * r_t
+        fade = v / p[P_V_FADE]
+        if fade > 1.0:
+            fade = 1.0
+        elif fade < -1.0:
+            fade = -1.0
+        f_roll = p[P_F] * p[P_M] * p[P_G] * cos_a * fade
+        f_aero = 0.5 * p[P_CDA] * v * abs(v)
+        f_grade = p[P_M] * p[P_G] * sin_a
+        t_brake_cap = u[U_BRAKE] * p[P_BRAKE_MAX]
+        if u[U_PARK] > 0.0 and abs(v) < p[P_PARK_V]:
+            t_brake_cap += p[P_PARK_T]
+        t_drive_w = tk3 - (f_roll + f_aero + f_grade) * r_t
+        t_brake = 0.0
+        if x[X_BLOCK] > 0.0:
+            if abs(t_drive_w) <= t_brake_cap:
+                t_brake = t_drive_w           # stuck: the brake holds the wheel
+            else:
+                x[X_BLOCK] = 0.0
+                t_brake = t_brake_cap * _sign(t_drive_w)
+        else:
+            sw = _sign(w_w)
+            if sw == 0.0:
+                sw = _sign(t_drive_w)
+            t_brake = t_brake_cap * sw
+        a_w = (t_drive_w - t_brake) / p[P_MEFF]
+
+        # --- velocity update
+        nw_e = w_e + a_e * dt
+        nw_co1 = w_co1 + a_co1 * dt
+        nw_co2 = w_co2 + a_co2 * dt
+        nw_d = w_d + a_d * dt
+        nw_w = w_w + a_w * dt
+        if x[X_BLOCK] > 0.0:
+            nw_w = 0.0
+        elif t_brake_cap > 0.0 and (nw_w * w_w <= 0.0) and abs(t_drive_w) <= t_brake_cap:
+            x[X_E_BRAKE] += 0.5 * p[P_MEFF] * nw_w * nw_w   # the last bit of speed goes into the pads
+            nw_w = 0.0
+            x[X_BLOCK] = 1.0
+        nw_p1 = r1 * nw_d if r1 != 0.0 else w_p1 + a_p1 * dt
+        nw_p2 = r2 * nw_d if r2 != 0.0 else w_p2 + a_p2 * dt
+
+        # --- power accounting with midpoint velocities
+        m_e = 0.5 * (w_e + nw_e)
+        m_co1 = 0.5 * (w_co1 + nw_co1)
+        m_co2 = 0.5 * (w_co2 + nw_co2)
+        m_p1 = 0.5 * (w_p1 + nw_p1)
+        m_p2 = 0.5 * (w_p2 + nw_p2)
+        m_d = 0.5 * (w_d + nw_d)
+        m_w = 0.5 * (w_w + nw_w)
+        x[X_E_ENGINE] += t_e * m_e * dt
+        x[X_E_ACC] += p[P_CE] * w_e * m_e * dt
+        pf1 = tc1 * (m_e - m_co1) * dt
+        pf2 = tc2 * (m_e - m_co2) * dt
+        x[X_E_FRIC1] += pf1
+        x[X_E_FRIC2] += pf2
+        x[X_E_DAMP] += (p[P_C1] * (dw1 * (m_co1 - m_p1) + dw2 * (m_co2 - m_p2))
+                        + p[P_C3] * dw3 * (m_d - m_w)
+                        + p[P_CG] * (w_p1 * m_p1 + w_p2 * m_p2) + p[P_CD] * w_d * m_d) * dt
+        x[X_E_ROLL] += f_roll * r_t * m_w * dt
+        x[X_E_AERO] += f_aero * r_t * m_w * dt
+        x[X_E_GRADE] += f_grade * r_t * m_w * dt
+        x[X_E_BRAKE] += t_brake * m_w * dt
+        x[X_POS] += m_w * r_t * dt
+
+        # --- clutch heat: friction power in, convection to the bell-housing air out
+        x[X_TEMP1] += (pf1 - p[P_COOL] * (x[X_TEMP1] - t_cool) * dt) / p[P_HEAT_C]
+        x[X_TEMP2] += (pf2 - p[P_COOL] * (x[X_TEMP2] - t_cool) * dt) / p[P_HEAT_C]
+
+        # --- commit velocities, then spring angles from the new velocities
+        x[X_WE] = nw_e
+        x[X_WCO1] = nw_co1
+        x[X_WCO2] = nw_co2
+        x[X_WP1] = nw_p1
+        x[X_WP2] = nw_p2
+        x[X_WD] = nw_d
+        x[X_WW] = nw_w
+        x[X_PHI1] += (nw_co1 - nw_p1) * dt
+        x[X_PHI2] += (nw_co2 - nw_p2) * dt
+        x[X_PHI3] += (nw_d - nw_w) * dt
+        x[X_T] += dt
+
+        # --- lock-up when a slipping clutch's slip crosses zero within capacity (eq. 3.24)
+        for h in range(2):
+            locked = x[X_LOCK1 + h] > 0.0
+            f_h = x[X_F1 + h]
+            if locked or f_h <= 0.0:
+                continue
+            s_old = s1 if h == 0 else s2
+            wco_new = x[X_WCO1 + h]
+            s_new = x[X_WE] - wco_new
+            if s_old * s_new > 0.0:
+                continue
+            other_locked = x[X_LOCK1 + (1 - h)] > 0.0
+            j_eng = je + (jco if other_locked else 0.0)
+            w_m = (j_eng * x[X_WE] + jco * wco_new) / (j_eng + jco)
+            # required torque if locked, at the new state
+            tk_h = (p[P_K1] * x[X_PHI1 + h] + p[P_C1] * (w_m - x[X_WP1 + h]))
+            tk_o = (p[P_K1] * x[X_PHI1 + 1 - h] + p[P_C1] * (x[X_WCO1 + 1 - h] - x[X_WP1 + 1 - h]))
+            s_o = x[X_WE] - x[X_WCO1 + 1 - h]
+            f_o = x[X_F1 + 1 - h]
+            tc_o = 0.0 if other_locked else f_o * mu_dyn(p, s_o) * p[P_RM] * p[P_Z] * _sign(s_o)
+            drive = t_e - p[P_CE] * w_m
+            if other_locked:
+                a = (drive - tk_h - tk_o) / (je + 2.0 * jco)
+            else:
+                a = (drive - tc_o - tk_h) / (je + jco)
+            t_req = jco * a + tk_h
+            if abs(t_req) <= f_h * cap_per_n_st:
+                ke_before = 0.5 * (j_eng * x[X_WE] ** 2 + jco * wco_new ** 2)
+                ke_after = 0.5 * (j_eng + jco) * w_m * w_m
+                if h == 0:
+                    x[X_E_FRIC1] += ke_before - ke_after
+                else:
+                    x[X_E_FRIC2] += ke_before - ke_after
+                x[X_WE] = w_m
+                x[X_WCO1 + h] = w_m
+                if other_locked:
+                    x[X_WCO1 + 1 - h] = w_m
+                x[X_LOCK1 + h] = 1.0
+                if h == 0:
+                    out[O_LOCK1_T] = x[X_T]
+                else:
+                    out[O_LOCK2_T] = x[X_T]
+
+        # --- engine: stall and no reverse rotation
+        if x[X_RUNNING] > 0.0 and x[X_WE] < p[P_W_STALL]:
+            x[X_RUNNING] = 0.0
+            x[X_STALLED] = 1.0
+            x[X_TE] = 0.0
+        if x[X_WE] < 0.0:
+            j_eng = je + jco * (x[X_LOCK1] + x[X_LOCK2])
+            x[X_E_JUMP] += 0.5 * j_eng * x[X_WE] ** 2
+            x[X_WE] = 0.0
+            if x[X_LOCK1] > 0.0:
+                x[X_WCO1] = 0.0
+            if x[X_LOCK2] > 0.0:
+                x[X_WCO2] = 0.0
+
+        # --- aggregates
+        out[O_TC1_MEAN] += tc1
+        out[O_TC2_MEAN] += tc2
+        out[O_TE_MEAN] += t_e - p[P_CE] * w_e
+        out[O_TK3_MEAN] += tk3
+        if tc1 < out[O_TC1_MIN]:
+            out[O_TC1_MIN] = tc1
+        if tc2 < out[O_TC2_MIN]:
+            out[O_TC2_MIN] = tc2
+        if tc1 > out[O_TC1_MAX]:
+            out[O_TC1_MAX] = tc1
+        if tc2 > out[O_TC2_MAX]:
+            out[O_TC2_MAX] = tc2
+        out[O_TC1] = tc1
+        out[O_TC2] = tc2
+
+    if n_steps > 0:
+        out[O_TC1_MEAN] /= n_steps
+        out[O_TC2_MEAN] /= n_steps
+        out[O_TE_MEAN] /= n_steps
+        out[O_TK3_MEAN] /= n_steps
+
+
+def new_state() -> np.ndarray:
+    return np.zeros(N_STATE)
+
+
+def new_out() -> np.ndarray:
+    return np.zeros(N_OUT)

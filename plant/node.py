@@ -1,0 +1,200 @@
+"""The plant as a CAN node: the powertrain plus the rest of the bus it plays.
+
+It sends what the ECM, the ABS, the gear lever (GSM) and the HIL I/O (the TCM's wired speed
+sensors and actuator feedback) would send, at their DBC cycle times, from the powertrain state and
+the driver's inputs; it reads the TCM's actuator commands, torque request and status. It knows
+the TCM only through these frames.
+
+``step(now_s, frames) -> frames``: apply what was received, integrate the physics from the last
+call to ``now_s``, then send the frames that are due at ``now_s``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import can
+
+from dbc import Encoder, Receiver, load_database
+from dbc.enums import SYNCHRONIZING, Lever, TorqueRequestMode
+
+from .params import NEUTRAL, P1_GEARS, P2_GEARS, ParamSet
+from .physics import RPM_PER_RAD_S, Inputs, Powertrain
+
+MS_TO_KMH = 3.6
+
+
+@dataclass
+class DriverInputs:
+    """What the driver and the road do at one instant (SI; pedal positions as fractions 0..1)."""
+
+    app: float = 0.0
+    brake: float = 0.0
+    lever: Lever = Lever.P
+    tip_up: bool = False
+    tip_down: bool = False
+    grade_rad: float = 0.0
+    steering_rad: float = 0.0
+    ambient_c: float = 20.0
+
+
+def _stand_still(_t: float) -> DriverInputs:
+    return DriverInputs(lever=Lever.D)
+
+
+@dataclass
+class PlantEvent:
+    t_s: float
+    kind: str
+    detail: str = ""
+
+
+@dataclass
+class _Schedule:
+    cycle_ms: int
+    next_ms: int = 0
+
+
+TX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever",
+               "HIL_ShaftSpeeds", "HIL_ActuatorFeedback")
+RX_MESSAGES = ("TCM_ClutchCmd", "TCM_TorqueRequest", "TCM_Status")
+
+
+class PlantNode:
+    """Powertrain + ECM + ABS + GSM + HIL I/O on the bus."""
+
+    def __init__(self, params: ParamSet | None = None,
+                 driver: Callable[[float], DriverInputs] | None = None, *,
+                 v0_m_s: float = 0.0, ambient_c: float = 20.0):
+        self.powertrain = Powertrain(params, ambient_c=ambient_c, v0_m_s=v0_m_s)
+        self.driver = driver or _stand_still
+        db = load_database()
+        self.encoder = Encoder(db)
+        self.receiver = Receiver(db, messages=RX_MESSAGES)
+        self.schedule = {m: _Schedule(int(round(self.encoder.cycle_time_s(m) * 1000))) for m in TX_MESSAGES}
+        self.inputs = Inputs(sync_p1=self.powertrain.sync_engaged(1), sync_p2=self.powertrain.sync_engaged(2),
+                             ambient_c=ambient_c)
+        self.t_last_s: float | None = None
+        self.events: list[PlantEvent] = []
+        self.invalid_commands = 0
+        self.commands_lost = True        # no TCM heard yet: actuators unpowered
+        self.driver_now = self.driver(0.0)
+        self.frames_sent = 0
+        self.frames_received = 0
+        self._accel_m_s2 = 0.0
+
+    # ----------------------------------------------------------------------------------------
+    def step(self, now_s: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
+        for f in frames:
+            self.frames_received += 1
+            self.receiver.feed(f, now_s)
+        t_last = self.t_last_s
+        if t_last is None or now_s > t_last:
+            self._apply_commands(now_s)
+            if t_last is not None:
+                self._apply_driver(self.driver_now)      # the driver as he was at t_last (ZOH)
+                v_before = self.powertrain.v_vehicle_m_s
+                self.powertrain.advance(now_s - t_last)
+                self._accel_m_s2 = (self.powertrain.v_vehicle_m_s - v_before) / (now_s - t_last)
+                self.driver_now = self.driver(now_s)
+            self.t_last_s = now_s
+        return self._due_frames(now_s)
+
+    # ---- what the TCM asks for --------------------------------------------------------------
+    def _apply_commands(self, now_s: float) -> None:
+        cmd = self.receiver.value("TCM_ClutchCmd", now_s)
+        i = self.inputs
+        if cmd is None:
+            if not self.commands_lost:
+                self.events.append(PlantEvent(now_s, "tcm_commands_lost",
+                                              "actuators unpowered: both clutches open, synchronizers hold"))
+            self.commands_lost = True
+            i.force_c1_set_n = 0.0
+            i.force_c2_set_n = 0.0
+        else:
+            if self.commands_lost and self.t_last_s is not None:
+                self.events.append(PlantEvent(now_s, "tcm_commands_resumed"))
+            self.commands_lost = False
+            i.force_c1_set_n = float(cmd["ClutchForceC1Setpoint"])
+            i.force_c2_set_n = float(cmd["ClutchForceC2Setpoint"])
+            g1, g2 = int(cmd["SyncTargetP1"]), int(cmd["SyncTargetP2"])
+            if g1 in (NEUTRAL, *P1_GEARS):
+                i.sync_p1 = g1
+            else:
+                self.invalid_commands += 1
+            if g2 in (NEUTRAL, *P2_GEARS):
+                i.sync_p2 = g2
+            else:
+                self.invalid_commands += 1
+        req = self.receiver.value("TCM_TorqueRequest", now_s)
+        if req is None:
+            i.torque_request_mode = TorqueRequestMode.NONE
+        else:
+            i.torque_request_mode = int(req["TorqueRequestMode"])
+            i.torque_request_nm = float(req["TorqueRequestValue"])
+
+    def _apply_driver(self, d: DriverInputs) -> None:
+        i = self.inputs
+        i.app = d.app
+        i.brake = d.brake
+        i.grade_rad = d.grade_rad
+        i.park = d.lever == Lever.P
+        i.ambient_c = d.ambient_c
+        self.powertrain.set_inputs(i)
+
+    # ---- what the plant sends ---------------------------------------------------------------
+    def _due_frames(self, now_s: float) -> list[can.Message]:
+        now_ms = int(round(now_s * 1000))
+        out = []
+        for name, sch in self.schedule.items():
+            if now_ms >= sch.next_ms:
+                out.append(self.encoder.encode(name, self._signals(name), now_s))
+                sch.next_ms += sch.cycle_ms * max(1, (now_ms - sch.next_ms) // sch.cycle_ms + 1)
+        self.frames_sent += len(out)
+        return out
+
+    def _signals(self, name: str) -> dict[str, float]:
+        pt = self.powertrain
+        d = self.driver_now
+        if name == "ECM_EngineData":
+            return {
+                "EngineRunning": 0 if pt.stalled else 1,
+                "IdleActive": int(pt.idle_active),
+                "TorqueInterventionActive": int(pt.intervention_active),
+                "EngineSpeed": pt.omega_engine_rad_s * RPM_PER_RAD_S,
+                "EngineTorqueActual": pt.engine_torque_net_nm,
+                "EngineTorqueDriverDemand": pt.driver_demand_net_nm(),
+                "AccelPedalPosition": 100.0 * d.app,
+            }
+        if name == "ECM_EngineTemp":
+            return {"EngineCoolantTemp": pt.params["engine.coolant_temp_c"], "AmbientAirTemp": d.ambient_c}
+        if name == "ABS_VehicleData":
+            return {
+                "BrakePedalPressed": int(d.brake > 0.02),
+                "VehicleSpeed": abs(pt.v_vehicle_m_s) * MS_TO_KMH,
+                "BrakePedalPosition": 100.0 * d.brake,
+                "SteeringWheelAngle": math.degrees(d.steering_rad),
+                "VehicleAccelLong": self._accel_m_s2,
+            }
+        if name == "GSM_Lever":
+            return {"LeverPosition": int(d.lever), "TipUp": int(d.tip_up), "TipDown": int(d.tip_down)}
+        if name == "HIL_ShaftSpeeds":
+            return {
+                "InputShaft1Speed": abs(pt.omega_p1_rad_s) * RPM_PER_RAD_S,
+                "InputShaft2Speed": abs(pt.omega_p2_rad_s) * RPM_PER_RAD_S,
+                "OutputShaftSpeed": pt.omega_output_s1_rad_s * RPM_PER_RAD_S,
+            }
+        if name == "HIL_ActuatorFeedback":
+            return {
+                "SyncEngagedP1": pt.sync_engaged(1),
+                "SyncEngagedP2": pt.sync_engaged(2),
+                "ClutchForceC1Actual": pt.force_c1_n,
+                "ClutchForceC2Actual": pt.force_c2_n,
+                "ClutchTempC1": pt.clutch_temp_c1_c,
+                "ClutchTempC2": pt.clutch_temp_c2_c,
+            }
+        raise KeyError(name)
+
+
+__all__ = ["PlantNode", "DriverInputs", "PlantEvent", "SYNCHRONIZING", "TX_MESSAGES", "RX_MESSAGES"]

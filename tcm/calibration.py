@@ -1,0 +1,80 @@
+"""TCM calibration: the shipped TOML tables, overridable by dotted name.
+
+>>> cal = load_calibration({"shift.offgoing_slip_rpm": 60})
+>>> cal.shift.offgoing_slip_rpm
+60.0
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from types import SimpleNamespace
+from typing import Any, Mapping
+
+
+class CalibrationError(ValueError):
+    """A calibration name or value the TCM does not accept."""
+
+
+class Calibration:
+    """Sections as attributes (``cal.launch.engine_accel_rad_s2``) plus a flat dotted view."""
+
+    def __init__(self, flat: Mapping[str, Any]):
+        self.flat = dict(flat)
+        sections: dict[str, dict[str, Any]] = {}
+        for name, value in self.flat.items():
+            sec, key = name.split(".", 1)
+            sections.setdefault(sec, {})[key] = value
+        for sec, values in sections.items():
+            setattr(self, sec, SimpleNamespace(**values))
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(sorted(self.flat.items()))
+
+
+def _flatten(raw: Mapping[str, Any]) -> dict[str, Any]:
+    flat = {}
+    for sec, table in raw.items():
+        for key, value in table.items():
+            flat[f"{sec}.{key}"] = value
+    return flat
+
+
+def _coerce(name: str, old: Any, value: Any) -> Any:
+    if isinstance(old, bool):
+        if isinstance(value, str):
+            low = value.strip().lower()
+            if low in ("1", "true", "on", "yes"):
+                return True
+            if low in ("0", "false", "off", "no"):
+                return False
+            raise CalibrationError(f"{name}: {value!r} is not a boolean (true/false)")
+        return bool(value)
+    if isinstance(old, list):
+        if isinstance(value, str):
+            value = [float(v) for v in value.strip("[] ").split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)) or len(value) != len(old):
+            raise CalibrationError(f"{name}: expected a list of {len(old)} values")
+        return list(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{name}: {value!r} is not a number") from None
+    if not math.isfinite(v):
+        raise CalibrationError(f"{name}: value must be finite")
+    return v
+
+
+def load_calibration(overrides: Mapping[str, Any] | None = None, text: str | None = None) -> Calibration:
+    if text is None:
+        text = resources.files("tcm").joinpath("calibration.toml").read_text(encoding="utf-8")
+    flat = _flatten(tomllib.loads(text))
+    for name, value in (overrides or {}).items():
+        if name not in flat:
+            raise CalibrationError(f"unknown TCM calibration {name!r}; see `dct-hil params`")
+        flat[name] = _coerce(name, flat[name], value)
+    for name, value in flat.items():
+        if isinstance(value, int) and not isinstance(value, bool):
+            flat[name] = float(value)
+    return Calibration(flat)

@@ -1,0 +1,103 @@
+"""Control laws: small pure functions of (inputs, state, calibration). No I/O, no globals.
+
+Clutch laws work in clutch-torque terms and convert to normal force through the TCM's k-factor,
+as a production TCM does (torque-based clutch control); the speed feedback corrects what the
+k-factor gets wrong.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .calibration import Calibration
+
+RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+
+
+def rate_limit(value: float, target: float, rate_up: float, rate_down: float, dt_s: float) -> float:
+    if target > value:
+        return min(target, value + rate_up * dt_s)
+    return max(target, value - rate_down * dt_s)
+
+
+def pi_step(err: float, integ: float, kp: float, ki: float, dt_s: float, limit: float) -> tuple[float, float]:
+    """One PI step with the integrator clamped to +-limit (anti-windup). Returns (output, integ)."""
+    integ = min(max(integ + ki * err * dt_s, -limit), limit)
+    return kp * err + integ, integ
+
+
+def force_for_torque_n(torque_nm: float, slip_rad_s: float, cal: Calibration) -> float:
+    """Normal force that makes a slipping clutch transmit torque_nm (sign from the slip).
+
+    A clutch can only transmit torque in the direction of its slip: a request of the other sign
+    gives zero force.
+    """
+    if slip_rad_s < 0.0:
+        torque_nm = -torque_nm
+    return max(0.0, torque_nm) / cal.clutch.torque_per_force_slip_nm_n
+
+
+def clamp_force_n(torque_nm: float, cal: Calibration) -> float:
+    """Holding force of a locked clutch: the torque times a margin, within the actuator window."""
+    c = cal.clutch
+    f = c.clamp_margin * max(abs(torque_nm), 0.0) / c.torque_per_force_static_nm_n
+    return min(max(f, c.clamp_force_min_n), c.clamp_force_max_n)
+
+
+def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
+    """Constant engine speed of eq. 4.1 as a function of the pedal (table instead of fuzzy logic)."""
+    rpm = np.interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm)
+    return float(rpm) * RAD_S_PER_RPM
+
+
+def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: float, dt_s: float,
+                           cal: Calibration) -> tuple[float, float, bool]:
+    """Engine speed reference during launch (eq. 4.1, 4.2), one step.
+
+    Far from lock the engine rises at `a` to the APP-dependent constant speed and holds it; once
+    the clutch slip is below epsilon the reference follows the input shaft with a slip that decays
+    to zero in about close_time_s, so the engagement is gentle. Returns (w_ref, slip_ref, closing).
+    """
+    eps = cal.launch.close_slip_rpm * RAD_S_PER_RPM
+    if slip > eps and slip_ref <= 0.0:
+        target = launch_target_speed_rad_s(app, cal)
+        if w_ref < target:
+            w_ref = min(target, w_ref + cal.launch.engine_accel_rad_s2 * dt_s)   # eq. 4.1
+        return w_ref, 0.0, False                                                 # eq. 4.2: hold
+    if slip_ref <= 0.0:
+        slip_ref = slip
+    tau = cal.launch.close_time_s / 3.0
+    slip_ref = slip_ref * math.exp(-dt_s / tau) - 2.0 * RAD_S_PER_RPM * dt_s / tau
+    return w_ref, max(slip_ref, 1e-6), True
+
+
+def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibration) -> tuple[float, float]:
+    """Inertia-phase slip trajectory, one step: a ramp toward zero at `rate` [rad/s^2], eased below
+    ease_slip_rpm into an exponential approach that crosses zero (improved strategy, fig. 5.6).
+    Works for positive slip (upshifts: engine pulled down) and negative slip (power-off downshifts:
+    engine dragged up). Returns (new slip_ref, d slip_ref / dt).
+    """
+    ease = cal.shift.ease_slip_rpm * RAD_S_PER_RPM
+    sgn = 1.0 if slip_ref >= 0.0 else -1.0
+    mag = abs(slip_ref)
+    if mag > ease:
+        new = max(mag - rate * dt_s, ease)
+    else:
+        tau = cal.shift.ease_time_s
+        beyond = 20.0 * RAD_S_PER_RPM           # aim past zero so the clutch really locks
+        new = (mag + beyond) * math.exp(-dt_s / tau) - beyond
+    new_ref = sgn * new
+    return new_ref, (new_ref - slip_ref) / dt_s
+
+
+def inertia_time_s(app: float, cal: Calibration) -> float:
+    return float(np.interp(100.0 * app, cal.shift.inertia_app_pct, cal.shift.inertia_time_s))
+
+
+def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: float, err_rad_s: float,
+                                 integ: float, cal: Calibration) -> float:
+    """Torque a clutch must take from the engine so the engine follows its acceleration reference
+    (eq. 3.1 solved for the clutch torque), plus the PI correction."""
+    return engine_torque_nm - cal.model.engine_inertia_kgm2 * engine_accel_ref \
+        + cal.shift.slip_kp_nm_s_rad * err_rad_s + integ
