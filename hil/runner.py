@@ -135,4 +135,5 @@ def write_can_log(messages: list[can.Message], path: Path, channel: str = "vcan0
     """candump -L format, written by python-can's own writer."""
     with can.CanutilsLogWriter(str(path), channel=channel) as w:
         for m in messages:
+            m.channel = None          # the virtual bus's channel name is ours, not the log's
             w.on_message_received(m)

@@ -89,6 +89,8 @@ class TcmState:
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
     shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    engine_speed_prev: float = 0.0
+    engine_accel: float = 0.0
     controlling: int = 0               # gear whose clutch controls the inertia phase
     aborted_shifts: int = 0
 
@@ -135,6 +137,9 @@ class TcmController:
     def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
         s = self.s
         a = dt / (self.cal.model.shaft_accel_filter_s + dt)
+        raw_e = (inp.omega_engine_rad_s - s.engine_speed_prev) / dt
+        s.engine_accel += a * (raw_e - s.engine_accel)
+        s.engine_speed_prev = inp.omega_engine_rad_s
         for h in (0, 1):
             w = inp.omega_in(h + 1)
             raw = (w - s.shaft_speed_prev[h]) / dt
@@ -222,6 +227,8 @@ class TcmController:
         g = s.gear
         self._ramp_force(g, self._clamp_target(inp), dt)
         other = preselect_while_driving(g, cal, inp.omega_in(shaft_of(g)))
+        if g < 6 and desired_gear(cal, g, inp.app, inp.v_vehicle_m_s) > g:
+            other = g + 1             # the schedule already wants the next gear: preselect it now
         if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
             self._set_force(other, 0.0)
             self._select(other)
@@ -242,7 +249,8 @@ class TcmController:
         s, cal = self.s, self.cal
         s.target = target
         s.t_shift_s = 0.0
-        power_on = inp.torque_engine_nm > cal.shift.power_on_torque_nm
+        clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
+        power_on = clutch_torque > cal.shift.power_on_torque_nm
         up = target > s.gear
         s.kind = (ShiftType.POWER_ON_UPSHIFT if up else ShiftType.POWER_ON_DOWNSHIFT) if power_on else \
             (ShiftType.POWER_OFF_UPSHIFT if up else ShiftType.POWER_OFF_DOWNSHIFT)
@@ -270,6 +278,8 @@ class TcmController:
     def _release(self, inp: TcmInputs, dt: float) -> None:
         """Power-on upshift, first part: off-going force down until the off-going clutch slips."""
         s, cal = self.s, self.cal
+        if self._lost_power(inp):
+            return
         slip_off = self._slip(inp, s.gear)
         floor = 0.6 * laws.force_for_torque_n(inp.torque_engine_nm, 1.0, cal)
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
@@ -283,6 +293,8 @@ class TcmController:
                                          (ShiftType.POWER_ON_UPSHIFT, ShiftType.POWER_ON_DOWNSHIFT)
                                          else cal.shift.crossover_s))
         t_e = inp.torque_engine_nm
+        if s.kind is ShiftType.POWER_ON_UPSHIFT and self._lost_power(inp):
+            return
         if s.kind is ShiftType.POWER_ON_UPSHIFT:
             # on-coming takes the torque; off-going slip held positive by a slip controller
             t_on = s.ramp * max(t_e, 0.0)
@@ -313,6 +325,17 @@ class TcmController:
             else:
                 self._set_force(s.target, 0.0)
 
+    def _lost_power(self, inp: TcmInputs) -> bool:
+        """Pedal dropped during a power-on upshift: continue as a power-off crossover."""
+        s = self.s
+        if inp.torque_engine_nm >= self.cal.shift.power_on_torque_nm:
+            return False
+        s.kind = ShiftType.POWER_OFF_UPSHIFT
+        s.force_entry_n = self._force(s.gear)
+        s.ramp = 0.0
+        self._enter(Phase.TORQUE)
+        return True
+
     def _begin_inertia(self, inp: TcmInputs, controlling: int) -> None:
         s, cal = self.s, self.cal
         slip_on = self._slip(inp, s.target)
@@ -323,7 +346,10 @@ class TcmController:
             s.slip_rate = max(goal - slip_on, 0.0) / laws.inertia_time_s(inp.app, cal)
         else:
             s.slip_ref = slip_on
-            s.slip_rate = abs(slip_on) / laws.inertia_time_s(inp.app, cal)
+            t_ip = laws.inertia_time_s(inp.app, cal)
+            if s.kind in (ShiftType.POWER_OFF_UPSHIFT, ShiftType.POWER_OFF_DOWNSHIFT):
+                t_ip = cal.shift.inertia_time_poweroff_s
+            s.slip_rate = abs(slip_on) / t_ip
         self._enter(Phase.INERTIA)
         s.controlling = controlling
 
@@ -372,7 +398,7 @@ class TcmController:
         if s.gear != s.target:
             self._set_force(s.gear, 0.0)
         self._ramp_force(s.target, self._clamp_target(inp), dt)
-        if s.t_phase_s >= 0.1 or self._force(s.target) >= self._clamp_target(inp):
+        if s.t_phase_s >= 0.05 or self._force(s.target) >= self._clamp_target(inp):
             s.gear = s.target
             s.kind = ShiftType.NONE
             s.t_since_shift_s = 0.0

@@ -1,0 +1,160 @@
+"""dct-hil: the command line of the DCT HIL rig.
+
+    dct-hil run case1 [--out DIR] [--set plant.vehicle.mass_kg=1500 --set tcm.shift.torque_phase_s=0.2]
+    dct-hil params [--json]
+    dct-hil scenarios
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from plant.params import ParamError, derived_figures, load_params
+from tcm.calibration import CalibrationError, load_calibration
+
+from .metrics import format_shift_table, summarize
+from .runner import run_lockstep, write_can_log, write_trace_csv
+from .scenario import ScenarioError, builtin_names, load_scenario
+
+
+class UsageError(Exception):
+    pass
+
+
+def split_overrides(pairs: Sequence[str]) -> tuple[dict[str, str], dict[str, str]]:
+    """--set plant.<section>.<key>=V / tcm.<section>.<key>=V -> (plant overrides, tcm overrides)."""
+    plant, tcm = {}, {}
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not value.strip():
+            raise UsageError(f"--set {item!r}: expected KEY=VALUE, e.g. plant.vehicle.mass_kg=1500")
+        room, _, name = key.partition(".")
+        if room == "plant":
+            plant[name] = value
+        elif room == "tcm":
+            tcm[name] = value
+        else:
+            raise UsageError(f"--set {key!r}: names start with plant. or tcm. (see `dct-hil params`)")
+    return plant, tcm
+
+
+def run_summary(result, plant_params) -> dict[str, Any]:
+    m = summarize(result.trace)
+    pt = result.plant.powertrain
+    duration = float(result.trace["t_s"][-1])
+    return {
+        "scenario": result.scenario.name,
+        "duration_s": round(duration, 3),
+        "wall_s": round(result.wall_s, 3),
+        "realtime_factor": round(duration / result.wall_s, 1) if result.wall_s > 0 else None,
+        "time_0_100_kmh_s": m["time_0_100_kmh_s"],
+        "gear_at_100_kmh": m["gear_at_100_kmh"],
+        "v_max_kmh": m["v_max_kmh"],
+        "stalled": pt.stalled,
+        "engine_rpm_min": m["engine_rpm_min_in_gear"],
+        "energy_balance_error": float(f"{pt.energy_balance_error():.3e}"),
+        "energy_j": {k: round(v, 1) for k, v in pt.energy_terms_j().items()},
+        "launch": m["launch"],
+        "shifts": m["shifts"],
+        "frames": {"sent": result.frames_sent, "received": result.frames_received, "errors": result.frame_errors},
+        "invariants": {
+            "both_clutches_locked_ticks": int(((result.trace["locked_c1"] == 1) & (result.trace["locked_c2"] == 1)).sum()),
+        },
+        "plant_events": [{"t_s": round(e.t_s, 3), "kind": e.kind, "detail": e.detail} for e in result.plant.events],
+        "definitions": {
+            "shift duration": "from the TCM's shift decision (target gear differs from current gear on TCM_Status, "
+                              "preselection included) to the lock of the on-coming clutch in the plant",
+            "kind": "power-on when the off-going clutch carried more than 10 N m in the first 50 ms",
+        },
+    }
+
+
+def cmd_run(args) -> int:
+    plant_over, tcm_over = split_overrides(args.set or [])
+    params = load_params().with_overrides(plant_over)
+    cal = load_calibration(tcm_over)
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_lockstep(scenario, params, cal)
+    summary = run_summary(result, params)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_trace_csv(result.trace, out / "trace.csv")
+    write_can_log(result.log, out / "can.log")
+    print(f"{scenario.name}: {summary['duration_s']} s simulated in {summary['wall_s']} s "
+          f"({summary['realtime_factor']}x real time), {summary['frames']['sent']} frames, "
+          f"{summary['frames']['errors']} frame errors")
+    launch = summary["launch"] or {}
+    print(f"launch: {launch.get('duration_s')} s, engagement force {launch.get('engagement_force_n')} N; "
+          f"0-100 km/h: {summary['time_0_100_kmh_s']} s (gear {summary['gear_at_100_kmh']}); "
+          f"v_max {summary['v_max_kmh']} km/h; stalled: {summary['stalled']}; "
+          f"energy balance error {summary['energy_balance_error']:.2e}")
+    print(format_shift_table(summary["shifts"]))
+    print(f"results in {out}/ (summary.json, trace.csv, can.log)")
+    return 0
+
+
+def cmd_params(args) -> int:
+    ps = load_params()
+    cal = load_calibration()
+    derived = derived_figures(ps)
+    doc = {"plant": {f"plant.{k}": v for k, v in ps.as_dict().items()},
+           "tcm": {f"tcm.{k}": v for k, v in cal.as_dict().items()},
+           "derived": derived,
+           "reflected_inertia_kgm2": derived["reflected_inertia_kgm2"]}
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print("# plant parameters (override with --set plant.NAME=VALUE)")
+    for k, v in doc["plant"].items():
+        print(f"{k} = {v['value']} [{v['unit']}]  -- {v['source']}")
+    print("\n# TCM calibration (override with --set tcm.NAME=VALUE)")
+    for k, v in doc["tcm"].items():
+        print(f"{k} = {v}")
+    print("\n# derived figures")
+    print(json.dumps(derived, indent=2))
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    for name in builtin_names():
+        s = load_scenario(name)
+        print(f"{name:10s} {s.duration_s:6.1f} s  {s.description.splitlines()[0] if s.description else ''}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dct-hil", description="DCT HIL emulator: plant and TCM on CAN")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario closed loop (lockstep, virtual bus)")
+    r.add_argument("scenario", help="built-in name (case1, case2, case3) or a path to a scenario .toml")
+    r.add_argument("--out", help="output directory (default runs/SCENARIO)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a plant parameter or TCM calibration by dotted name (repeatable)")
+    r.set_defaults(func=cmd_run)
+    pa = sub.add_parser("params", help="print the plant parameters, TCM calibration and derived figures")
+    pa.add_argument("--json", action="store_true")
+    pa.set_defaults(func=cmd_params)
+    sc = sub.add_parser("scenarios", help="list the built-in scenarios")
+    sc.set_defaults(func=cmd_scenarios)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (UsageError, ScenarioError, ParamError, CalibrationError) as e:
+        print(f"dct-hil: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"dct-hil: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""The one rule between the rooms: plant and tcm meet only as CAN frames through dbc."""
+import ast
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _imports(pkg: str) -> set[str]:
+    found = set()
+    for f in (ROOT / pkg).rglob("*.py"):
+        tree = ast.parse(f.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                found |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module.split(".")[0])
+    return found
+
+
+@pytest.mark.parametrize("pkg,forbidden", [("plant", {"tcm", "hil"}), ("tcm", {"plant", "hil"}),
+                                           ("dbc", {"plant", "tcm", "hil"})])
+def test_no_import_across_rooms(pkg, forbidden):
+    assert not (_imports(pkg) & forbidden), f"{pkg} imports {_imports(pkg) & forbidden}"
+
+
+def test_import_linter_contracts():
+    exe = shutil.which("lint-imports", path=str(pathlib.Path(sys.executable).parent)) or shutil.which("lint-imports")
+    if exe is None:
+        pytest.skip("import-linter is not installed (pip install -e .[test])")
+    p = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "3 kept, 0 broken" in p.stdout

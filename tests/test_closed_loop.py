@@ -1,0 +1,150 @@
+"""Closed loop on the virtual bus: the thesis's chapter 5 cases, determinism and invariants."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hil.cli import run_summary
+from hil.metrics import summarize
+from hil.runner import run_lockstep, write_can_log, write_trace_csv
+from hil.scenario import load_scenario
+from plant.params import load_params
+
+
+@pytest.fixture(scope="module")
+def runs():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            r = run_lockstep(load_scenario(name))
+            cache[name] = (r, run_summary(r, load_params()))
+        return cache[name]
+    return get
+
+
+def _shifts(summary, frm, to):
+    return [s for s in summary["shifts"] if s["from_gear"] == frm and s["to_gear"] == to]
+
+
+def test_case1_thesis_figures(runs):
+    r, s = runs("case1")
+    assert s["time_0_100_kmh_s"] is not None and s["time_0_100_kmh_s"] <= 15.5, s["time_0_100_kmh_s"]
+    assert s["gear_at_100_kmh"] == 3
+    one_two = _shifts(s, 1, 2)
+    assert len(one_two) == 1 and one_two[0]["kind"] == "power_on_upshift"
+    assert 0.4 <= one_two[0]["duration_s"] <= 0.8, one_two[0]
+    ups = [x for x in s["shifts"] if x["kind"] == "power_on_upshift"]
+    assert len(ups) >= 3
+    assert not any(x["negative_offgoing_torque"] for x in ups), ups
+    assert not s["stalled"]
+    assert abs(s["energy_balance_error"]) < 0.005
+    # the launch: engagement force in the region of the thesis's 2500 N
+    assert 2000 <= s["launch"]["engagement_force_n"] <= 3000, s["launch"]
+    assert s["frames"]["errors"] == 0 and s["frames"]["sent"] > 30000
+
+
+def test_case2_shift_sequence(runs):
+    r, s = runs("case2")
+    seq = [(x["from_gear"], x["to_gear"], x["kind"]) for x in s["shifts"]]
+    firsts = seq[:3]
+    assert firsts == [(1, 2, "power_off_upshift"), (2, 3, "power_off_upshift"), (3, 4, "power_off_upshift")], seq
+    assert (4, 3, "power_on_downshift") in seq, seq
+    i43 = seq.index((4, 3, "power_on_downshift"))
+    assert (3, 4, "power_on_upshift") in seq[i43:], seq
+    i45 = next(i for i, x in enumerate(seq) if x[:2] == (4, 5))
+    assert seq[i45 + 1][:2] == (5, 6), seq
+    a, b = s["shifts"][i45], s["shifts"][i45 + 1]
+    together = b["t_start_s"] + b["duration_s"] - a["t_start_s"]
+    assert together <= 1.3, together
+    assert not s["stalled"]
+    assert abs(s["energy_balance_error"]) < 0.005
+
+
+def test_case3_power_off_downshifts_without_stall(runs):
+    r, s = runs("case3")
+    downs = [x for x in s["shifts"] if x["to_gear"] < x["from_gear"]]
+    assert downs and all(x["kind"] == "power_off_downshift" for x in downs), downs
+    assert min(x["to_gear"] for x in downs) <= 2
+    idle = load_params()["engine.idle_speed_rpm"]
+    assert float(np.min(r.trace["engine_rpm"])) >= idle - 100
+    assert not s["stalled"]
+    assert r.trace["v_kmh"][-1] < 1.0          # the car came to a stop on the climb
+
+
+@pytest.mark.parametrize("name", ["case1", "case2", "case3"])
+def test_invariants(runs, name):
+    r, _ = runs(name)
+    tr = r.trace
+    assert not np.any((tr["locked_c1"] == 1) & (tr["locked_c2"] == 1)), "both clutches locked at once"
+    # one gear per shaft, on its own shaft: P1 carries 0/1/3/5, P2 0/2/4/6/R, 8 = synchronizing
+    assert set(np.unique(tr["sync_p1"])) <= {0, 1, 3, 5, 8}
+    assert set(np.unique(tr["sync_p2"])) <= {0, 2, 4, 6, 7, 8}
+    # a synchronizer never moves on a shaft whose clutch carries force
+    moving1 = tr["sync_p1"] == 8
+    moving2 = tr["sync_p2"] == 8
+    assert np.all(tr["force_c1_n"][moving1] <= 100.0)
+    assert np.all(tr["force_c2_n"][moving2] <= 100.0)
+
+
+def test_same_scenario_twice_is_byte_identical(tmp_path, runs):
+    first, _ = runs("case1")
+    second = run_lockstep(load_scenario("case1"))
+    for i, r in enumerate((first, second)):
+        write_trace_csv(r.trace, tmp_path / f"trace{i}.csv")
+        write_can_log(r.log, tmp_path / f"can{i}.log")
+    assert (tmp_path / "trace0.csv").read_bytes() == (tmp_path / "trace1.csv").read_bytes()
+    assert (tmp_path / "can0.log").read_bytes() == (tmp_path / "can1.log").read_bytes()
+    a, b = summarize(first.trace), summarize(second.trace)
+    assert a == b
+
+
+def test_cli_run_writes_results(tmp_path):
+    out = tmp_path / "c3"
+    p = subprocess.run([sys.executable, "-m", "hil", "run", "case3", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "power_off_downshift" in p.stdout
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("scenario", "duration_s", "wall_s", "realtime_factor", "time_0_100_kmh_s", "gear_at_100_kmh",
+                "v_max_kmh", "stalled", "energy_balance_error", "launch", "shifts", "frames"):
+        assert key in s
+    assert set(s["launch"]) == {"duration_s", "engagement_force_n", "friction_energy_j"}
+    for sh in s["shifts"]:
+        assert set(sh) >= {"from_gear", "to_gear", "kind", "t_start_s", "duration_s", "max_abs_jerk_m_s3",
+                           "friction_energy_j", "min_accel_m_s2", "negative_offgoing_torque"}
+    header = (out / "trace.csv").read_text().splitlines()[0].split(",")
+    for col in ("t_s", "app_pct", "grade_rad", "gear", "target_gear", "engine_rpm", "input1_rpm", "input2_rpm",
+                "v_kmh", "accel_m_s2", "force_c1_n", "force_c2_n", "torque_c1_nm", "torque_c2_nm"):
+        assert col in header
+    # the log is candump -L, readable by python-can's own reader
+    import can
+    msgs = list(can.CanutilsLogReader(str(out / "can.log")))
+    assert len(msgs) == s["frames"]["sent"]
+
+
+def test_cli_set_override_changes_the_run(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "hil", "run", "case3", "--out", str(tmp_path / "x"),
+                        "--set", "plant.vehicle.mass_kg=1800", "--set", "tcm.launch.engine_accel_rad_s2=120"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    bad = subprocess.run([sys.executable, "-m", "hil", "run", "case3", "--set", "plant.vehicle.nope=1"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown plant parameter" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "hil", "run", "no_such_case"], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "case1" in bad.stderr
+
+
+def test_params_json_has_reflected_inertia():
+    p = subprocess.run([sys.executable, "-m", "hil", "params", "--json"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    ri = doc["reflected_inertia_kgm2"]
+    assert abs(ri["1/2"] - 3.0299) / 3.0299 < 0.01
+    assert abs(ri["6/5"] - 0.4119) / 0.4119 < 0.01
+    assert "plant.vehicle.mass_kg" in doc["plant"] and "tcm.shift.torque_phase_s" in doc["tcm"]
