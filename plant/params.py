@@ -60,27 +60,27 @@ class ParamSet:
         return {k: {"value": p.value, "unit": p.unit, "source": p.source} for k, p in sorted(self.entries.items())}
 
 
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ParamError(f"{name}: {value!r} is not a number")
+    try:
+        v = float(value.strip() if isinstance(value, str) else value)
+    except ValueError:
+        raise ParamError(f"{name}: {value!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ParamError(f"{name}: value must be finite")
+    return v
+
+
 def _coerce(name: str, old: Any, value: Any) -> Any:
-    if isinstance(value, str):
-        text = value.strip()
-        if isinstance(old, list):
-            value = [float(v) for v in text.strip("[]").split(",") if v.strip()]
-        else:
-            try:
-                value = float(text)
-            except ValueError:
-                raise ParamError(f"{name}: {value!r} is not a number") from None
     if isinstance(old, list):
+        if isinstance(value, str):
+            value = [v for v in value.strip().strip("[]").split(",") if v.strip()]
         if not isinstance(value, (list, tuple)) or len(value) != len(old):
             raise ParamError(f"{name}: expected a list of {len(old)} numbers")
-        value = [float(v) for v in value]
-        if not all(math.isfinite(v) for v in value):
-            raise ParamError(f"{name}: values must be finite")
-        return value
-    value = float(value)
-    if not math.isfinite(value):
-        raise ParamError(f"{name}: value must be finite")
-    return type(old)(value) if isinstance(old, int) and value.is_integer() else value
+        return [_number(name, v) for v in value]
+    v = _number(name, value)
+    return type(old)(v) if isinstance(old, int) and v.is_integer() else v
 
 
 def load_params(text: str | None = None) -> ParamSet:

@@ -178,19 +178,12 @@ def test_override_with_non_number_raises_param_error(name, value):
         PS.with_overrides({name: value})
 
 
-BUG_TYPEERROR = ("plant/params.py:80 _coerce calls float(value) unguarded: a non-string non-number "
-                 "(None, list, dict) for a scalar parameter raises TypeError, not ParamError")
-BUG_LISTPARSE = ("plant/params.py:67/76 _coerce converts list items with unguarded float(): a "
-                 "non-numeric item raises a bare ValueError, not ParamError")
-
-
 @pytest.mark.parametrize("name, value", [
-    pytest.param("vehicle.mass_kg", None, marks=pytest.mark.xfail(reason=BUG_TYPEERROR, strict=True)),
-    pytest.param("vehicle.mass_kg", [1.0, 2.0], marks=pytest.mark.xfail(reason=BUG_TYPEERROR, strict=True)),
-    pytest.param("vehicle.mass_kg", {"v": 1.0}, marks=pytest.mark.xfail(reason=BUG_TYPEERROR, strict=True)),
-    pytest.param("gearbox.ratio_gear", "a, b, c, d, e, f",
-                 marks=pytest.mark.xfail(reason=BUG_LISTPARSE, strict=True)),
-    pytest.param("gearbox.ratio_gear", ["x"] * 6, marks=pytest.mark.xfail(reason=BUG_LISTPARSE, strict=True)),
+    pytest.param("vehicle.mass_kg", None),
+    pytest.param("vehicle.mass_kg", [1.0, 2.0]),
+    pytest.param("vehicle.mass_kg", {"v": 1.0}),
+    pytest.param("gearbox.ratio_gear", "a, b, c, d, e, f"),
+    pytest.param("gearbox.ratio_gear", ["x"] * 6),
 ])
 def test_override_with_other_non_numbers_raises_param_error(name, value):
     with pytest.raises(ParamError):
