@@ -123,9 +123,27 @@ class TcmController:
                 g = start_gear(cal, inp.app, inp.v_vehicle_m_s)
                 s.gear = g
                 self._enter(Phase.STANDSTILL)
+            if self._stall_guard(inp):
+                return self._outputs(inp, lever)
             handler = getattr(self, "_" + s.phase.name.lower())
             handler(inp, dt)
         return self._outputs(inp, lever)
+
+    def _stall_guard(self, inp: TcmInputs) -> bool:
+        """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
+        every clutch at once, whatever the phase, and wait in the gear that fits the speed."""
+        s, cal = self.s, self.cal
+        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not inp.engine_valid:
+            return False
+        if inp.app * 100.0 > cal.launch.app_min_pct or \
+                inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
+            return False
+        s.force_n = [0.0, 0.0]
+        s.gear = start_gear(cal, 0.0, inp.v_vehicle_m_s)
+        s.target = s.gear
+        s.kind = ShiftType.NONE
+        self._enter(Phase.STANDSTILL)
+        return True
 
     # ---- helpers -----------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
@@ -180,7 +198,11 @@ class TcmController:
         for h in (0, 1):
             s.force_n[h] = laws.rate_limit(s.force_n[h], 0.0, rate, rate, dt)
         if max(s.force_n) == 0.0:
-            s.sync = [1, 2]           # ready for D: 1st and 2nd on the shafts (table 4.1, G=1)
+            # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
+            g = start_gear(self.cal, 0.0, inp.v_vehicle_m_s)
+            other = preselect_while_driving(g, self.cal, inp.omega_in(shaft_of(g)))
+            s.sync[shaft_of(g) - 1] = g
+            s.sync[shaft_of(other) - 1] = other
 
     def _standstill(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -232,11 +254,6 @@ class TcmController:
         if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
             self._set_force(other, 0.0)
             self._select(other)
-        # in 1st with the pedal released and the engine near idle: open the clutch, do not stall
-        if g == 1 and inp.app * 100.0 <= cal.launch.app_min_pct and \
-                inp.omega_engine_rad_s < cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
-            self._enter(Phase.STANDSTILL)
-            return
         if not (inp.engine_valid and inp.vehicle_valid and inp.shafts_valid):
             return                                        # no shift decisions on missing data
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
@@ -250,7 +267,8 @@ class TcmController:
         s.target = target
         s.t_shift_s = 0.0
         clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
-        power_on = clutch_torque > cal.shift.power_on_torque_nm
+        # power-on needs the driver on the pedal: braking also makes the clutch carry engine inertia
+        power_on = clutch_torque > cal.shift.power_on_torque_nm and inp.app * 100.0 > cal.launch.app_min_pct
         up = target > s.gear
         s.kind = (ShiftType.POWER_ON_UPSHIFT if up else ShiftType.POWER_ON_DOWNSHIFT) if power_on else \
             (ShiftType.POWER_OFF_UPSHIFT if up else ShiftType.POWER_OFF_DOWNSHIFT)

@@ -148,3 +148,31 @@ def test_params_json_has_reflected_inertia():
     assert abs(ri["1/2"] - 3.0299) / 3.0299 < 0.01
     assert abs(ri["6/5"] - 0.4119) / 0.4119 < 0.01
     assert "plant.vehicle.mass_kg" in doc["plant"] and "tcm.shift.torque_phase_s" in doc["tcm"]
+
+
+def test_lever_p_n_d(runs):
+    """P at rest, D and drive off, N while rolling, D again, brake hard to a stop, P."""
+    r, s = runs("lever_pnd")
+    tr = r.trace
+    t = tr["t_s"]
+
+    def at(name, t0, t1):
+        m = (t >= t0) & (t < t1)
+        return tr[name][m]
+
+    assert np.all(at("gear", 0.1, 0.9) == 8)                      # Park on TCM_Status
+    assert np.all(at("force_c1_n", 0.0, 2.0) == 0) and np.all(at("force_c2_n", 0.0, 2.0) == 0)
+    assert np.max(at("v_kmh", 0.0, 2.0)) < 0.01
+    assert np.max(at("v_kmh", 7.0, 10.0)) > 10.0                  # drove off in D
+    # N while rolling: both clutches open within 0.2 s, gear Neutral, engine back to idle
+    assert np.all(at("force_c1_n", 10.8, 13.0) == 0) and np.all(at("force_c2_n", 10.8, 13.0) == 0)
+    assert np.all(at("gear", 10.8, 13.0) == 0)
+    assert abs(float(np.mean(at("engine_rpm", 12.5, 13.0))) - 800.0) < 50.0
+    assert np.all(at("v_kmh", 10.8, 13.0) > 15.0)                 # still rolling
+    # D again, pedal: a clutch locks and carries the car within 1.5 s
+    locked = at("locked_c1", 14.3, 15.8) + at("locked_c2", 14.3, 15.8)
+    assert np.any(locked > 0)
+    # hard braking to a stop: no stall, then P at standstill
+    assert not s["stalled"]
+    assert float(np.min(tr["engine_rpm"])) >= 700.0
+    assert np.all(at("gear", 27.2, 30.0) == 8) and np.max(at("v_kmh", 27.2, 30.0)) < 0.01
