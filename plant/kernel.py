@@ -20,8 +20,9 @@ variator and the energy balance closes. A shaft in neutral is a free rotor on it
 
 Integrator: semi-implicit (symplectic) Euler: velocities from the forces at the start of the step,
 then spring angles from the new velocities. Every power term is accumulated as force times the
-midpoint velocity of the step, which makes the kinetic-energy bookkeeping exact; the only discrete
-residue is O(k dphi^2) in the springs, so the energy balance is a real check of the equations.
+midpoint velocity of the step, which makes the kinetic-energy bookkeeping exact; the discrete
+residues are O(k dphi^2) in the springs and O(dt) in a synchronizer ramp (~0.07 % of the energy the
+ramp moves), so the energy balance is a real check of the equations.
 """
 from __future__ import annotations
 
@@ -405,12 +406,23 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         nw_co2 = w_co2 + a_co2 * dt
         nw_d = w_d + a_d * dt
         nw_w = w_w + a_w * dt
+        # One-way stops (a brake sticking at zero speed, an engine that cannot turn backwards) add
+        # an impulse J*delta to the step; its work J*delta*w_mid is booked to the sink it belongs to,
+        # so the midpoint bookkeeping stays exact.
         if x[X_BLOCK] > 0.0:
             nw_w = 0.0
         elif t_brake_cap > 0.0 and (nw_w * w_w <= 0.0) and abs(t_drive_w) <= t_brake_cap:
-            x[X_E_BRAKE] += 0.5 * p[P_MEFF] * nw_w * nw_w   # the last bit of speed goes into the pads
+            x[X_E_BRAKE] -= p[P_MEFF] * (-nw_w) * 0.5 * w_w
             nw_w = 0.0
             x[X_BLOCK] = 1.0
+        if nw_e < 0.0:
+            j_eng = je + jco * ((1.0 if lock1 else 0.0) + (1.0 if lock2 else 0.0))
+            x[X_E_JUMP] -= j_eng * (-nw_e) * 0.5 * w_e
+            nw_e = 0.0
+            if lock1:
+                nw_co1 = 0.0
+            if lock2:
+                nw_co2 = 0.0
         nw_p1 = r1 * nw_d if r1 != 0.0 else w_p1 + a_p1 * dt
         nw_p2 = r2 * nw_d if r2 != 0.0 else w_p2 + a_p2 * dt
 
@@ -497,19 +509,11 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
                 else:
                     out[O_LOCK2_T] = x[X_T]
 
-        # --- engine: stall and no reverse rotation
+        # --- engine stall
         if x[X_RUNNING] > 0.0 and x[X_WE] < p[P_W_STALL]:
             x[X_RUNNING] = 0.0
             x[X_STALLED] = 1.0
             x[X_TE] = 0.0
-        if x[X_WE] < 0.0:
-            j_eng = je + jco * (x[X_LOCK1] + x[X_LOCK2])
-            x[X_E_JUMP] += 0.5 * j_eng * x[X_WE] ** 2
-            x[X_WE] = 0.0
-            if x[X_LOCK1] > 0.0:
-                x[X_WCO1] = 0.0
-            if x[X_LOCK2] > 0.0:
-                x[X_WCO2] = 0.0
 
         # --- aggregates
         out[O_TC1_MEAN] += tc1

@@ -169,23 +169,16 @@ def test_override_of_unknown_name_raises():
     ("vehicle.mass_kg", ""),
     ("vehicle.mass_kg", "nan"),
     ("vehicle.mass_kg", float("inf")),
+    ("vehicle.mass_kg", None),
+    ("vehicle.mass_kg", [1.0, 2.0]),
+    ("vehicle.mass_kg", {"v": 1.0}),
     ("gearbox.ratio_gear", 5.0),
     ("gearbox.ratio_gear", [1.0, 2.0]),
     ("gearbox.ratio_gear", [1.0, 2.0, 3.0, 4.0, 5.0, float("nan")]),
+    ("gearbox.ratio_gear", "a, b, c, d, e, f"),
+    ("gearbox.ratio_gear", ["x"] * 6),
 ])
 def test_override_with_non_number_raises_param_error(name, value):
-    with pytest.raises(ParamError):
-        PS.with_overrides({name: value})
-
-
-@pytest.mark.parametrize("name, value", [
-    pytest.param("vehicle.mass_kg", None),
-    pytest.param("vehicle.mass_kg", [1.0, 2.0]),
-    pytest.param("vehicle.mass_kg", {"v": 1.0}),
-    pytest.param("gearbox.ratio_gear", "a, b, c, d, e, f"),
-    pytest.param("gearbox.ratio_gear", ["x"] * 6),
-])
-def test_override_with_other_non_numbers_raises_param_error(name, value):
     with pytest.raises(ParamError):
         PS.with_overrides({name: value})
 

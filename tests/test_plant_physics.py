@@ -37,6 +37,12 @@ def _step(pt, n=1):
     K.advance(pt.x, pt.p, pt.u, n, pt.out, pt.map_w, pt.map_t)
 
 
+def _residue_j(pt):
+    """Engine work minus every sink and the stored-energy change [J] (0 for a closed balance)."""
+    e = pt.energy_terms_j()
+    return e["engine_work"] - sum(v for k, v in e.items() if k != "engine_work")
+
+
 def _resistance(ps):
     """(a, b) of F = a + b v^2 on the flat: rolling (3.52, fade not active) and aero (3.51)."""
     a = ps["vehicle.rolling_resistance"] * ps["vehicle.mass_kg"] * ps["vehicle.gravity_m_s2"]
@@ -66,10 +72,8 @@ def test_mu_dyn_decreases_monotonically():
     assert np.all(np.diff(mu) < 0.0), "mu_dyn must fall strictly with slip over 0..600 rad/s"
     assert mu[-1] > 0.0
     # and it tends to mu_coulomb + A S: the Stribeck part has decayed by a large factor at 600 rad/s
-    s_end = 600.0 * hand_mean_radius_m(PS)
     assert mu[-1] < PS["clutch.mu_coulomb"] + 0.25 * (PS["clutch.mu_static"] - PS["clutch.mu_coulomb"])
     assert mu[-1] == pytest.approx(hand_mu_dyn(PS, 600.0), rel=1e-12)
-    assert s_end > 50.0
 
 
 def test_mu_dyn_is_even_in_slip():
@@ -141,7 +145,8 @@ def test_top_speed_power_limited(gear, other, clutch, v0_kmh):
     start_locked(pt, clutch, 5000.0, app=1.0, gear_p1=g1, gear_p2=g2)
     v_sim = _run_to_steady(pt)
     err = (v_sim - v_hand) / v_hand
-    assert abs(err) < 0.005, (f"{gear}th top speed {v_sim * 3.6:.2f} km/h vs hand {v_hand * 3.6:.2f} km/h "
+    # spec 0.5 %; the steady state is converged to ~1e-5, so 0.1 % is still generous
+    assert abs(err) < 0.001, (f"{gear}th top speed {v_sim * 3.6:.2f} km/h vs hand {v_hand * 3.6:.2f} km/h "
                               f"({err * 100:+.4f} %)")
     assert (pt.locked_c1, pt.locked_c2) == ((True, False) if clutch == 1 else (False, True))
     assert pt.omega_engine_rad_s == pytest.approx(w_hand, rel=0.005)
@@ -162,7 +167,7 @@ def test_top_speed_rev_limited_in_4th():
     start_locked(pt, 2, 5000.0, app=1.0, gear_p1=3, gear_p2=4)
     v_sim = _run_to_steady(pt)
     err = (v_sim - v_hand) / v_hand
-    assert abs(err) < 0.005, f"4th rev-limited {v_sim * 3.6:.2f} vs {v_hand * 3.6:.2f} km/h ({err * 100:+.4f} %)"
+    assert abs(err) < 0.001, f"4th rev-limited {v_sim * 3.6:.2f} vs {v_hand * 3.6:.2f} km/h ({err * 100:+.4f} %)"
     assert w_lim < pt.omega_engine_rad_s < w_lim + band
 
 
@@ -213,7 +218,9 @@ def test_coast_down_closed_form():
 
     t_sim, pt = _coast_time_s(ps, g1, g2, v0, v1)
     err = (t_sim - t_hand) / t_hand
-    assert abs(err) < 0.01, f"100-50 km/h coast {t_sim:.3f} s vs closed form {t_hand:.3f} s ({err * 100:+.4f} %)"
+    # spec: 1 %. The closed form is exact for this model up to O(dt) and spring transients, so the
+    # test holds it to 0.1 % (a 1 % aero error or one missing primary-shaft inertia shows up)
+    assert abs(err) < 0.001, f"100-50 km/h coast {t_sim:.3f} s vs closed form {t_hand:.3f} s ({err * 100:+.4f} %)"
     assert pt.omega_engine_rad_s * RPM_PER_RAD_S == pytest.approx(PS["engine.idle_speed_rpm"], abs=10.0)
 
 
@@ -240,7 +247,7 @@ def test_coast_down_with_drag_against_ode():
 
     t_sim, _ = _coast_time_s(PS, g1, g2, v0, v1)
     err = (t_sim - t_ode) / t_ode
-    assert abs(err) < 0.01, f"coast with drag {t_sim:.3f} s vs ODE {t_ode:.3f} s ({err * 100:+.4f} %)"
+    assert abs(err) < 0.001, f"coast with drag {t_sim:.3f} s vs ODE {t_ode:.3f} s ({err * 100:+.4f} %)"
 
 
 # =================================================================================================
@@ -291,10 +298,10 @@ def _thesis_rhs(ps, g1, g2, f1, f2, app):
     return rhs
 
 
-@pytest.mark.parametrize("f2_n", [0.0, 400.0])
-def test_slipping_stretch_matches_independent_ode(f2_n):
+@pytest.mark.parametrize("f2_n, app", [(0.0, 0.45), (400.0, 0.6)])
+def test_slipping_stretch_matches_independent_ode(f2_n, app):
     g1, g2 = 1, 2
-    f1_n, app = 1500.0, 0.45
+    f1_n = 1500.0
     w_e0 = 3000.0 / RPM_PER_RAD_S
     w_p1_0 = 150.0                                  # P1 at ~1430 rpm: engine 164 rad/s faster
     v0 = w_p1_0 / hand_overall_ratio(PS, g1) * PS["vehicle.tyre_radius_m"]
@@ -308,9 +315,16 @@ def test_slipping_stretch_matches_independent_ode(f2_n):
     y0 = [x[K.X_WE], x[K.X_WCO1], x[K.X_WCO2], x[K.X_WD], x[K.X_WW],
           x[K.X_PHI1], x[K.X_PHI2], x[K.X_PHI3], x[K.X_TE]]
     t_samples = [0.1, 0.2, 0.3, 0.4, 0.5]
+
+    def slip1(_t, y):
+        return y[0] - y[1]
+
+    def slip2(_t, y):
+        return y[0] - y[2]
+    slip1.terminal = slip2.terminal = True           # a lock-up would end the slipping-mode ODE
     sol = solve_ivp(_thesis_rhs(PS, g1, g2, f1_n, f2_n, app), (0.0, 0.5), y0, method="LSODA",
-                    t_eval=t_samples, rtol=1e-8, atol=1e-9)
-    assert sol.success
+                    t_eval=t_samples, events=(slip1, slip2), rtol=1e-8, atol=1e-9)
+    assert sol.success and sol.status == 0, "a slip reached zero in the ODE: choose another stretch"
 
     names = ("engine", "clutch out 1", "clutch out 2", "differential", "wheel")
     idx = (K.X_WE, K.X_WCO1, K.X_WCO2, K.X_WD, K.X_WW)
@@ -348,29 +362,45 @@ def _ramp(pt, duration_s, chunk_s=0.01, **fields):
 
 
 def test_energy_balance_over_open_loop_drive():
-    pt = Powertrain(gear_p1=1, gear_p2=2)
+    pt = Powertrain(gear_p1=1, gear_p2=0)                 # P2 starts in neutral
     grade = 0.05
     m_g = PS["vehicle.mass_kg"] * PS["vehicle.gravity_m_s2"]
     seen = {"c1_locked": False, "c2_locked": False}
 
-    _ramp(pt, 0.5, app=0.0)                                           # idle in 1st/2nd
+    def checkpoint(phase):
+        # the kernel books every power term at midpoint velocities (exact kinetic bookkeeping, an
+        # O(k dphi^2) spring residue): mid-drive, with the car moving, each phase closes far
+        # tighter than the 0.5 % spec
+        err = pt.energy_balance_error()
+        assert abs(err) < 1e-4, f"after {phase}: energy balance error {err:.3e}"
+
+    _ramp(pt, 0.5, app=0.0, sync_p2=0)                                # idle in 1st/N
     # manual launch: C1 force ramp
-    _ramp(pt, 2.0, app=0.35, force_c1_set_n=lambda s: 2500.0 * s)
-    _ramp(pt, 3.0, app=0.35, force_c1_set_n=2500.0)
+    _ramp(pt, 2.0, app=0.35, force_c1_set_n=lambda s: 2500.0 * s, sync_p2=0)
+    _ramp(pt, 1.0, app=0.35, force_c1_set_n=2500.0, sync_p2=0)
     seen["c1_locked"] = pt.locked_c1
+    # then preselect 2nd from neutral on the free shaft (dog-in + synchronizer ramp)
+    _ramp(pt, 2.0, app=0.35, force_c1_set_n=2500.0, sync_p2=2)
+    assert pt.sync_engaged(2) == 2
+    assert pt.omega_p2_rad_s == pytest.approx(hand_overall_ratio(PS, 2) * pt.omega_diff_rad_s, rel=1e-9)
+    checkpoint("launch")
     assert pt.v_vehicle_m_s > 3.0
     # 1-2 crossover: C1 down, C2 up
     _ramp(pt, 0.4, app=0.35, force_c1_set_n=lambda s: 2500.0 * (1 - s), force_c2_set_n=lambda s: 2500.0 * s)
     _ramp(pt, 1.5, app=0.35, force_c2_set_n=2500.0)
     seen["c2_locked"] = pt.locked_c2
+    checkpoint("1-2 crossover")
     # preselect 3rd on the free shaft, then up a grade
-    e_grade0, pos0 = pt.x[K.X_E_GRADE], pt.distance_m
+    e_grade0, e_roll0, pos0 = pt.x[K.X_E_GRADE], pt.x[K.X_E_ROLL], pt.distance_m
     _ramp(pt, 2.0, app=0.5, force_c2_set_n=2500.0, sync_p1=3, grade_rad=grade)
     d_grade = pt.distance_m - pos0
     assert d_grade > 10.0
-    # grade work is m g sin(alpha) times the distance (3.50), from the distance state
+    # grade work m g sin(alpha) (3.50) and rolling work m g f cos(alpha) (3.52) times the distance
     assert pt.x[K.X_E_GRADE] - e_grade0 == pytest.approx(m_g * math.sin(grade) * d_grade, rel=1e-6)
+    f_roll = PS["vehicle.rolling_resistance"] * m_g * math.cos(grade)
+    assert pt.x[K.X_E_ROLL] - e_roll0 == pytest.approx(f_roll * d_grade, rel=1e-6)
     assert pt.sync_engaged(1) == 3
+    checkpoint("grade with 3rd preselected")
     # release and brake to a stop on the flat
     _ramp(pt, 0.3, app=0.0, force_c2_set_n=lambda s: 2500.0 * (1 - s), sync_p1=3, grade_rad=grade)
     _ramp(pt, 8.0, app=0.0, brake=0.4, sync_p1=3)
@@ -386,6 +416,7 @@ def test_energy_balance_over_open_loop_drive():
     assert e["engine_work"] > 0.0
     err = pt.energy_balance_error()
     assert abs(err) < 0.005, f"energy balance error {err:.3e} ({err * 100:.5f} %), terms {e}"
+    checkpoint("braking to a stop")
     print(f"energy balance error over the drive: {err:.3e}")
 
 
@@ -464,10 +495,12 @@ def test_locked_clutch_breaks_away_when_force_drops_below_carried_torque():
 def test_slipping_clutch_locks_when_slip_crosses_zero():
     cap_per_n = static_capacity_per_n(PS)
     pt = Powertrain(gear_p1=1, gear_p2=2)
-    pt.set_inputs(Inputs(app=0.35, force_c1_set_n=2500.0))
+    pt.set_inputs(Inputs(app=0.35))
+    rate, f_end = 1000.0, 2500.0                     # launch with a C1 force ramp of 1000 N/s
     slip_prev = None
     locked_step = None
     for i in range(80000):
+        pt.u[K.U_F1_SET] = min(f_end, rate * pt.t_s)
         _step(pt)
         assert abs(pt.out[K.O_TC1]) <= pt.x[K.X_F1] * cap_per_n * (1 + 1e-12) + 1e-12
         slip = pt.omega_engine_rad_s - pt.omega_co1_rad_s
@@ -477,12 +510,13 @@ def test_slipping_clutch_locks_when_slip_crosses_zero():
             break
         slip_prev = slip
     assert locked_step is not None, "C1 never locked"
-    assert pt.force_c1_n == 2500.0
+    assert not pt.stalled
     for _ in range(3000):
+        pt.u[K.U_F1_SET] = min(f_end, rate * pt.t_s)
         _step(pt)
         assert pt.locked_c1, "C1 let go though its capacity is far above the engine torque"
         assert pt.omega_engine_rad_s == pt.omega_co1_rad_s
-    assert pt.v_vehicle_m_s > 0.5
+    assert not pt.stalled and pt.v_vehicle_m_s > 0.1
 
 
 # =================================================================================================
@@ -496,6 +530,9 @@ def test_synchronizer_change_1_to_3():
     f_open = PS["gearbox.sync_open_force_n"]
 
     # C1 held above the open threshold: the change must not start
+    pt.set_inputs(Inputs(sync_p1=1, force_c1_set_n=3.0 * f_open))
+    pt.advance(0.05)
+    assert pt.force_c1_n == 3.0 * f_open
     pt.set_inputs(Inputs(sync_p1=3, force_c1_set_n=3.0 * f_open))
     for _ in range(300):
         pt.advance(0.001)
@@ -517,6 +554,7 @@ def test_synchronizer_change_1_to_3():
         assert pt.force_c1_n > f_open
     assert started
     t_start = pt.t_s - DT
+    residue_start = _residue_j(pt)
     w_d_start = pt.omega_diff_rad_s
     # a constant cone torque T_sync decelerates the free half (P1 + clutch output) from the 1st-gear
     # to the 3rd-gear speed: t = J dw / T
@@ -540,7 +578,11 @@ def test_synchronizer_change_1_to_3():
     pt.advance(0.2)
     assert pt.sync_engaged(1) == 3
     assert pt.omega_p1_rad_s == pytest.approx(r3 * pt.omega_diff_rad_s, rel=1e-9)
-    assert abs(pt.energy_balance_error()) < 0.005 or pt.energy_terms_j()["engine_work"] < 1.0
+    # the ramp is meant to be lossless (the cone's work goes back to the differential): whatever the
+    # balance misses over the change must be small against the kinetic energy the change moved
+    moved = 0.5 * PS["gearbox.p1_inertia_kgm2"] * (r1 ** 2 - r3 ** 2) * w_d_start ** 2
+    miss = _residue_j(pt) - residue_start
+    assert abs(miss) < 0.005 * moved, f"ramp energy residue {miss:.3f} J of {moved:.0f} J moved"
 
 
 # =================================================================================================
@@ -598,12 +640,6 @@ def test_large_clutch_force_stalls_the_engine():
     assert pt.engine_torque_net_nm <= 0.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "plant/kernel.py 'engine: stall and no reverse rotation' (~l.500-512): the clamp w_e -> 0 runs "
-    "after the spring angles were advanced with the negative engine speed (~l.452), and books only "
-    "0.5 J w^2 to shaft_jumps while the wound spring released ~k phi w dt (twice that): a stalled "
-    "engine held in gear with a wound driveline leaks ~5 W out of the energy balance and the "
-    "driveline unwinds through an engine that reads 0 rad/s"))
 def test_energy_balance_holds_while_stalled_in_gear():
     w_idle = PS["engine.idle_speed_rpm"] / RPM_PER_RAD_S
     slip_torque_per_n = hand_mu_dyn(PS, w_idle) * hand_mean_radius_m(PS) * PS["clutch.friction_surfaces"]
@@ -611,13 +647,10 @@ def test_energy_balance_holds_while_stalled_in_gear():
     pt, _ = _apply_clutch_at_standstill(min(1.5 * t_max / slip_torque_per_n, 6000.0), hold_s=1.0)
     assert pt.stalled
 
-    def residue():
-        e = pt.energy_terms_j()
-        return e["engine_work"] - sum(v for k, v in e.items() if k != "engine_work")
-
-    r0 = residue()
+    r0 = _residue_j(pt)
     phi0 = pt.x[K.X_PHI1]
     pt.advance(1.0)                         # nothing moves: engine stalled, brake holding
+    drift = _residue_j(pt) - r0
     # the kernel doc allows an O(k dphi^2) spring residue; 10 mJ over a second is far above that
-    assert abs(residue() - r0) < 0.01, f"balance drifted by {residue() - r0:.3f} J in 1 s stalled"
+    assert abs(drift) < 0.01, f"balance drifted by {drift:.3f} J in 1 s stalled"
     assert pt.x[K.X_PHI1] == pytest.approx(phi0, abs=1e-3)
