@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -18,6 +19,10 @@ from tcm.calibration import CalibrationError, load_calibration
 from .metrics import format_shift_table, summarize
 from .runner import run_lockstep, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
+
+
+#: modules of hil that each add one subcommand with ``add_subparser(subparsers)``
+EXTRA_COMMANDS: tuple[str, ...] = ()
 
 
 class UsageError(Exception):
@@ -141,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     pa.set_defaults(func=cmd_params)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
+    for module in EXTRA_COMMANDS:          # one module per further subcommand (cantools style)
+        importlib.import_module(f"hil.{module}").add_subparser(sub)
     return p
 
 
