@@ -16,7 +16,8 @@ from typing import Any, Sequence
 from plant.params import ParamError, derived_figures, load_params
 from tcm.calibration import CalibrationError, load_calibration
 
-from .metrics import format_shift_table, summarize
+from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_shift_table,
+                      refused_requests, summarize)
 from .runner import run_lockstep, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
 
@@ -51,6 +52,7 @@ def run_summary(result, plant_params) -> dict[str, Any]:
     m = summarize(result.trace)
     pt = result.plant.powertrain
     duration = float(result.trace["t_s"][-1])
+    temps, temp_err = clutch_temperature_summary(result.trace)
     return {
         "scenario": result.scenario.name,
         "duration_s": round(duration, 3),
@@ -66,6 +68,11 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "launch": m["launch"],
         "shifts": m["shifts"],
         "frames": {"sent": result.frames_sent, "received": result.frames_received, "errors": result.frame_errors},
+        "clutch_temp_max_c": temps,
+        "clutch_temp_estimate_error_max_c": temp_err,
+        "creep_speed_kmh": creep_speed_kmh(result.trace),
+        "refused_requests": refused_requests(result.trace),
+        "faults": fault_reactions(result.trace, result.fault_events, result.plant.events),
         "invariants": {
             "both_clutches_locked_ticks": int(((result.trace["locked_c1"] == 1) & (result.trace["locked_c2"] == 1)).sum()),
         },

@@ -128,3 +128,87 @@ def format_shift_table(shifts: list[dict[str, Any]]) -> str:
                      f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
                      f"{'yes' if s.get('negative_offgoing_torque') else 'no':>5}")
     return "\n".join(lines)
+
+
+# ---- production behaviour: heat, creep, refusals, faults ------------------------------------
+
+REFUSE_NAMES = {1: "SpeedTooHighForReverse", 2: "SpeedTooHighForPark", 3: "OverRev", 4: "Lug", 5: "ClutchOverTemp"}
+LEVER_NAMES = {0: "P", 1: "R", 2: "N", 3: "D", 4: "S", 5: "M"}
+#: which TCM_Status flag shows that the TCM lost a message, and the reaction it must show
+TCM_FAULT_FLAG = {"ECM_EngineData": ("fault_engine", "limp_home"), "HIL_ShaftSpeeds": ("fault_shafts", "limp_home"),
+                  "ABS_VehicleData": ("fault_vehicle", "vehicle_speed_from_output_shaft"),
+                  "HIL_ActuatorFeedback": ("fault_feedback", "hold_gear")}
+
+
+def clutch_temperature_summary(tr: dict[str, np.ndarray]) -> tuple[dict[str, float], float]:
+    """Plant clutch temperature maxima and the worst |TCM estimate - plant| over the run."""
+    tmax = {"c1": round(float(np.max(tr["clutch_temp_c1_c"])), 1), "c2": round(float(np.max(tr["clutch_temp_c2_c"])), 1)}
+    err = max(float(np.max(np.abs(tr["clutch_temp_est_c1_c"] - tr["clutch_temp_c1_c"]))),
+              float(np.max(np.abs(tr["clutch_temp_est_c2_c"] - tr["clutch_temp_c2_c"]))))
+    return tmax, round(err, 1)
+
+
+def creep_speed_kmh(tr: dict[str, np.ndarray], min_len_s: float = 5.0) -> float | None:
+    """Steady speed in the longest stretch with the lever in D or R, pedal and brake released."""
+    t = tr["t_s"]
+    mask = (tr["app_pct"] == 0) & (tr["brake_pct"] == 0) & np.isin(tr["lever"], (1, 3))
+    best = None
+    i, n = 0, len(t)
+    while i < n:
+        if not mask[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and mask[j]:
+            j += 1
+        if t[j - 1] - t[i] >= min_len_s and (best is None or j - i > best[1] - best[0]):
+            best = (i, j)
+        i = j
+    if best is None:
+        return None
+    i, j = best
+    tail = t[i:j] >= t[j - 1] - 2.0
+    return round(float(np.mean(tr["v_kmh"][i:j][tail])), 2)
+
+
+def refused_requests(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    r = tr["refuse_reason"]
+    out = []
+    for i in np.flatnonzero((r != 0) & (np.concatenate(([0], r[:-1])) != r)):
+        out.append({"t_s": round(float(tr["t_s"][i]), 3), "reason": REFUSE_NAMES.get(int(r[i]), str(int(r[i]))),
+                    "lever": LEVER_NAMES.get(int(tr["lever"][i]), "?")})
+    return out
+
+
+def fault_reactions(tr: dict[str, np.ndarray], fault_events, plant_events) -> list[dict[str, Any]]:
+    """For each injected fault: when it began, how long until the receiver flagged it, what the
+    receiver did and how long that took (from the bus-decoded TCM status and the plant state)."""
+    t = tr["t_s"]
+    out = []
+    for ev in fault_events:
+        if ev.what != "begin":
+            continue
+        i0 = int(np.searchsorted(t, ev.t_s - 1e-9))
+        entry = {"message": ev.message, "kind": ev.kind, "injected_at_s": round(ev.t_s, 3),
+                 "detected_after_s": None, "reaction": None, "reaction_after_s": None}
+        if ev.message in TCM_FAULT_FLAG:
+            flag, reaction = TCM_FAULT_FLAG[ev.message]
+            d = _first(tr[flag] == 1, i0)
+            entry["reaction"] = reaction
+            if d is not None:
+                entry["detected_after_s"] = round(float(t[d] - ev.t_s), 3)
+                col = "limp_home" if reaction == "limp_home" else flag
+                r = _first(tr[col] == 1, d)
+                if r is not None:
+                    entry["reaction_after_s"] = round(float(t[r] - ev.t_s), 3)
+        elif ev.message == "TCM_ClutchCmd":
+            entry["reaction"] = "clutches_open"
+            lost = [e for e in plant_events if e.kind == "tcm_commands_lost" and e.t_s >= ev.t_s - 1e-9]
+            if lost:
+                entry["detected_after_s"] = round(lost[0].t_s - ev.t_s, 3)
+                d = int(np.searchsorted(t, lost[0].t_s - 1e-9))
+                r = _first((tr["force_c1_n"] <= 0.0) & (tr["force_c2_n"] <= 0.0), d)
+                if r is not None:
+                    entry["reaction_after_s"] = round(float(t[r] - ev.t_s), 3)
+        out.append(entry)
+    return out

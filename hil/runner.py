@@ -25,6 +25,7 @@ from plant.physics import RPM_PER_RAD_S
 from tcm.calibration import Calibration, load_calibration
 from tcm.node import TcmNode
 
+from .faults import FaultEvent, FaultInjector
 from .scenario import Scenario
 
 TICK_S = 0.01
@@ -36,8 +37,15 @@ TRACE_COLUMNS = (
     "force_c1_n", "force_c2_n", "force_c1_set_n", "force_c2_set_n", "torque_c1_nm", "torque_c2_nm",
     "torque_c1_min_nm", "torque_c2_min_nm", "engine_torque_nm", "locked_c1", "locked_c2",
     "sync_p1", "sync_p2", "clutch_temp_c1_c", "clutch_temp_c2_c", "friction_energy_c1_j",
-    "friction_energy_c2_j", "distance_m",
+    "friction_energy_c2_j", "distance_m", "drive_mode", "limp_home", "fault_engine", "fault_vehicle",
+    "fault_shafts", "fault_feedback", "refuse_reason", "clutch_temp_est_c1_c", "clutch_temp_est_c2_c",
+    "commands_lost", "clutch_temp_warning", "clutch_temp_critical",
 )
+STATUS_COLUMNS = (("drive_mode", "DriveMode"), ("limp_home", "LimpHome"), ("fault_engine", "FaultEngineData"),
+                  ("fault_vehicle", "FaultVehicleSpeed"), ("fault_shafts", "FaultShaftSpeeds"),
+                  ("fault_feedback", "FaultActuatorFeedback"), ("refuse_reason", "RefuseReason"),
+                  ("clutch_temp_est_c1_c", "ClutchTempEstC1"), ("clutch_temp_est_c2_c", "ClutchTempEstC2"))
+STATUS_TAIL = (("clutch_temp_warning", "FaultClutchTempWarning"), ("clutch_temp_critical", "FaultClutchTempCritical"))
 
 
 @dataclass
@@ -51,6 +59,7 @@ class RunResult:
     frame_errors: int
     wall_s: float
     log: list[can.Message] = field(default_factory=list)
+    fault_events: list[FaultEvent] = field(default_factory=list)
 
 
 def _drain(bus: can.BusABC) -> list[can.Message]:
@@ -75,7 +84,11 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
     log: list[can.Message] = []
     sent = 0
-    status = {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0}
+    status = {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0, "DriveMode": 0, "LimpHome": 0,
+              "FaultEngineData": 0, "FaultVehicleSpeed": 0, "FaultShaftSpeeds": 0, "FaultActuatorFeedback": 0,
+              "RefuseReason": 0, "FaultClutchTempWarning": 0, "FaultClutchTempCritical": 0,
+              "ClutchTempEstC1": scenario.ambient_c, "ClutchTempEstC2": scenario.ambient_c}
+    injector = FaultInjector(scenario.faults)
     n_ticks = int(round(scenario.duration_s / TICK_S))
     t_wall = time.perf_counter()
     pt = plant.powertrain
@@ -83,10 +96,10 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     try:
         for k in range(n_ticks + 1):
             now = k * TICK_S
-            for m in plant.step(now, _drain(plant_bus)):
+            for m in injector.apply(plant.step(now, _drain(plant_bus)), now):
                 plant_bus.send(m)
                 sent += 1
-            for m in tcm.step(now, _drain(tcm_bus)):
+            for m in injector.apply(tcm.step(now, _drain(tcm_bus)), now):
                 tcm_bus.send(m)
                 sent += 1
             for m in _drain(tap):
@@ -106,7 +119,9 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
                    plant.inputs.force_c2_set_n, out[K.O_TC1_MEAN], out[K.O_TC2_MEAN],
                    out[K.O_TC1_MIN] if k else 0.0, out[K.O_TC2_MIN] if k else 0.0, out[K.O_TE_MEAN],
                    int(x[K.X_LOCK1] > 0), int(x[K.X_LOCK2] > 0), pt.sync_engaged(1), pt.sync_engaged(2),
-                   x[K.X_TEMP1], x[K.X_TEMP2], x[K.X_E_FRIC1], x[K.X_E_FRIC2], x[K.X_POS])
+                   x[K.X_TEMP1], x[K.X_TEMP2], x[K.X_E_FRIC1], x[K.X_E_FRIC2], x[K.X_POS],
+                   *(status[sig] for _, sig in STATUS_COLUMNS), int(plant.commands_lost),
+                   *(status[sig] for _, sig in STATUS_TAIL))
             for c, v in zip(TRACE_COLUMNS, row):
                 rows[c].append(v)
             if stopped_after is not None and now > stopped_after and abs(pt.v_vehicle_m_s) < 0.05:
@@ -118,11 +133,13 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     trace = {c: np.asarray(v) for c, v in rows.items()}
     errors = plant.receiver.errors_total + tcm.receiver.errors_total
     return RunResult(scenario, trace, plant, tcm, sent, plant.frames_received + tcm.frames_received,
-                     errors, wall, log)
+                     errors, wall, log, injector.events)
 
 
 def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:
-    ints = {"lever", "gear", "target_gear", "shift_phase", "locked_c1", "locked_c2", "sync_p1", "sync_p2"}
+    ints = {"lever", "gear", "target_gear", "shift_phase", "locked_c1", "locked_c2", "sync_p1", "sync_p2",
+            "drive_mode", "limp_home", "fault_engine", "fault_vehicle", "fault_shafts", "fault_feedback",
+            "refuse_reason", "commands_lost", "clutch_temp_warning", "clutch_temp_critical"}
     cols = list(trace)
     n = len(trace[cols[0]])
     with open(path, "w", encoding="utf-8", newline="") as f:

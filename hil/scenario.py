@@ -5,7 +5,8 @@ A scenario file (TOML) gives piecewise-linear profiles ``[[t_s, value], ...]`` f
 a step profile for the lever (``lever = [[0.0, "D"], [12.0, "N"]]``), momentary tips
 (``tips = [[t_s, "up"], ...]``, held 0.1 s), ``duration_s``, and optionally
 ``end_when_stopped_after_s`` (end the run once the car stands still after that time) and
-``ambient_c``. Built-in names: case1, case2, case3; any path to a .toml file works too.
+``ambient_c``, and ``[[faults]]`` tables injected at the bus boundary (see ``hil.faults``).
+Built-in names: ``dct-hil scenarios``; any path to a .toml file works too.
 """
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ import numpy as np
 
 from dbc.enums import Lever
 from plant.node import DriverInputs
+
+from .faults import Fault, FaultError, parse_faults
 
 TIP_HOLD_S = 0.1
 
@@ -39,6 +42,7 @@ class Scenario:
     tips: list[tuple[float, str]] = field(default_factory=list)
     ambient_c: float = 20.0
     end_when_stopped_after_s: float | None = None
+    faults: list[Fault] = field(default_factory=list)
 
     def __post_init__(self):
         self._prof = {k: (np.array([p[0] for p in v], float), np.array([p[1] for p in v], float))
@@ -110,6 +114,10 @@ def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
         except (TypeError, ValueError):
             raise ScenarioError(f"{src}: tips entries are [t_s, 'up' or 'down'], got {item!r}") from None
     end = data.get("end_when_stopped_after_s")
+    try:
+        faults = parse_faults(data.get("faults", []), src)
+    except FaultError as e:
+        raise ScenarioError(str(e)) from None
     return Scenario(
         name=str(data.get("name", Path(src).stem)), duration_s=duration,
         description=str(data.get("description", "")).strip(),
@@ -118,7 +126,7 @@ def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
         grade_rad=_profile(src, data, "grade_rad", [[0, 0]], -0.5, 0.5),
         steering_deg=_profile(src, data, "steering_deg", [[0, 0]], -780.0, 780.0),
         lever=levers, tips=tips, ambient_c=float(data.get("ambient_c", 20.0)),
-        end_when_stopped_after_s=None if end is None else float(end))
+        end_when_stopped_after_s=None if end is None else float(end), faults=faults)
 
 
 def builtin_names() -> list[str]:

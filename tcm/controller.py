@@ -22,10 +22,13 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum, auto
 
-from dbc.enums import Gear, Lever, DriveMode, ShiftPhase, ShiftType, TorqueRequestMode
+import dataclasses
 
-from . import laws
+from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
+
+from . import laws, thermal
 from .calibration import Calibration, load_calibration
+from .driver import FORWARD, DriverState, forced_manual_gear, lever_mode, tip_edges, tip_target
 from .inputs import TcmInputs
 from .schedule import desired_gear, preselect_while_driving, shaft_of, start_gear
 
@@ -67,6 +70,8 @@ class TcmOutputs:
     shift_type: ShiftType = ShiftType.NONE
     drive_mode: DriveMode = DriveMode.P
     faults: dict[str, bool] = field(default_factory=dict)
+    refused: RefuseReason = RefuseReason.NONE
+    clutch_temp_est_c: tuple[float, float] = (20.0, 20.0)
 
 
 @dataclass
@@ -93,6 +98,16 @@ class TcmState:
     engine_accel: float = 0.0
     controlling: int = 0               # gear whose clutch controls the inertia phase
     aborted_shifts: int = 0
+    driver: DriverState = field(default_factory=DriverState)
+    reverse: bool = False
+    manual_target: int = 0             # gear a tip asked for (0: none pending)
+    limp: bool = False
+    engine_valid_s: float = 0.0
+    temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
+    overheated: bool = False
+    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
+    cut: float = 0.0                   # torque cut fraction in force (ramped in and out)
+    creeping: bool = False
 
 
 class TcmController:
@@ -109,25 +124,117 @@ class TcmController:
         s.t_phase_s += dt
         s.t_shift_s += dt
         s.t_since_shift_s += dt
+        inp = self._substitute(inp)
         self._estimate_shaft_accel(inp, dt)
+        self._thermal(inp, dt)
+        self._limp(inp, dt)
+        s.request = (TorqueRequestMode.NONE, 0.0)
 
         lever = inp.lever if inp.lever_valid else Lever.N
-        drive_lever = lever in (Lever.D, Lever.S, Lever.M)
-        if not drive_lever:
+        v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
+            else inp.v_vehicle_m_s
+        mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)
+        self._refuse(refused, inp.t_s)
+        step = tip_edges(s.driver, inp.tip_up, inp.tip_down)
+        if mode not in (*FORWARD, DriveMode.R):
             if s.phase is not Phase.NEUTRAL:
                 self._enter(Phase.NEUTRAL)
                 s.gear = 0
             self._neutral(inp, dt)
         else:
-            if s.phase is Phase.NEUTRAL:
-                g = start_gear(cal, inp.app, inp.v_vehicle_m_s)
-                s.gear = g
+            reverse = mode == DriveMode.R
+            if s.phase is Phase.NEUTRAL or reverse != s.reverse:
+                s.reverse = reverse
+                s.gear = Gear.REVERSE if reverse else start_gear(cal, inp.app, inp.v_vehicle_m_s)
+                s.target = s.gear
+                s.force_n = [min(s.force_n[0], 0.0), min(s.force_n[1], 0.0)]
                 self._enter(Phase.STANDSTILL)
-            if self._stall_guard(inp):
-                return self._outputs(inp, lever)
-            handler = getattr(self, "_" + s.phase.name.lower())
-            handler(inp, dt)
-        return self._outputs(inp, lever)
+            if step and not reverse and 1 <= s.gear <= 6:
+                self._tip(inp, mode, step)
+            if not self._stall_guard(inp):
+                handler = getattr(self, "_" + s.phase.name.lower())
+                handler(inp, dt)
+        s.driver.mode = mode
+        self._torque_cut(inp, dt)
+        return self._outputs(inp, mode)
+
+    def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
+        """Apply the power-on upshift torque cut [N m]; outside the inertia phase ramp it out."""
+        s, cal = self.s, self.cal
+        if s.cut <= 0.0:
+            return
+        demand = max(inp.torque_demand_nm, 0.0)
+        if s.phase is not Phase.INERTIA:
+            s.cut = max(0.0, s.cut - cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_release_s)
+        if s.request[0] is TorqueRequestMode.NONE and s.cut > 0.0:
+            s.request = (TorqueRequestMode.LIMIT, demand - s.cut)
+
+    # ---- driver, signals, heat ---------------------------------------------------------------
+    def _substitute(self, inp: TcmInputs) -> TcmInputs:
+        """Lost ABS vehicle speed: use the output shaft speed instead (same physical quantity)."""
+        if not inp.vehicle_valid and inp.shafts_valid:
+            v = abs(inp.omega_out_rad_s) * self.cal.vehicle.output_radius_m_per_rad
+            return dataclasses.replace(inp, v_vehicle_m_s=v)
+        return inp
+
+    def _refuse(self, reason: RefuseReason, t_s: float) -> None:
+        d = self.s.driver
+        if reason is not RefuseReason.NONE:
+            d.refused = reason
+            d.refused_shown_until_s = t_s + 0.5
+        elif t_s > d.refused_shown_until_s:
+            d.refused = RefuseReason.NONE
+
+    def _tip(self, inp: TcmInputs, mode: DriveMode, step: int) -> None:
+        s, cal = self.s, self.cal
+        if mode != DriveMode.M:
+            s.driver.manual_until_s = inp.t_s + cal.driver.manual_timeout_s
+        base = s.manual_target or s.gear
+        # engine speed in the base gear from the shaft the current gear turns (not the engine, which
+        # may be slipping): what the engine will run at after the shift
+        w_base = inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1]
+        target, reason = tip_target(base, step, w_base, cal)
+        self._refuse(reason, inp.t_s)
+        if reason is RefuseReason.NONE and target != s.gear:
+            s.manual_target = target
+
+    def _manual(self, inp: TcmInputs) -> bool:
+        return self.s.driver.mode == DriveMode.M or inp.t_s < self.s.driver.manual_until_s
+
+    def _thermal(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        for h in (0, 1):
+            if math.isnan(s.temp_c[h]):
+                s.temp_c[h] = inp.ambient_c + cal.thermal.housing_offset_k
+            force = inp.force_c1_n if h == 0 else inp.force_c2_n
+            if not inp.feedback_valid:
+                force = s.force_n[h]
+            # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
+            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if inp.engine_valid and inp.shafts_valid else 0.0
+            s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal)
+        hottest = max(s.temp_c)
+        if hottest > cal.thermal.critical_c:
+            s.overheated = True
+        elif hottest < cal.thermal.recover_c:
+            s.overheated = False
+
+    def _warm(self) -> bool:
+        return max(self.s.temp_c) > self.cal.thermal.warning_c
+
+    def _limp(self, inp: TcmInputs, dt: float) -> None:
+        """Engine speed/torque or shaft speeds lost: hold a safe gear, no slip control."""
+        s, cal = self.s, self.cal
+        ok = inp.engine_valid and inp.shafts_valid
+        s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
+        if not ok:
+            if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
+                if s.phase is Phase.LAUNCH:
+                    self._enter(Phase.STANDSTILL)
+                else:
+                    self._abort()
+            s.limp = True
+        elif s.limp and s.engine_valid_s >= cal.limp.recover_s:
+            s.limp = False
 
     def _stall_guard(self, inp: TcmInputs) -> bool:
         """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
@@ -151,6 +258,7 @@ class TcmController:
         self.s.t_phase_s = 0.0
         self.s.integ = 0.0
         self.s.lock_timer_s = 0.0
+        self.s.creeping = False
 
     def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
         s = self.s
@@ -205,19 +313,33 @@ class TcmController:
             s.sync[shaft_of(other) - 1] = other
 
     def _standstill(self, inp: TcmInputs, dt: float) -> None:
+        """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
         s, cal = self.s, self.cal
         g = s.gear
         other = preselect_while_driving(g)
-        self._ramp_force(g, 0.0, dt, cal.shift.release_rate_n_s)
         self._set_force(other, 0.0)
         self._select(g)
         self._select(other)
         if inp.sync(shaft_of(g)) != g:
+            self._ramp_force(g, 0.0, dt, cal.shift.release_rate_n_s)
             return                                   # wait for the synchronizer
-        if inp.app * 100.0 > cal.launch.app_min_pct and inp.engine_valid and inp.engine_running:
+        pedal = inp.app * 100.0 > cal.launch.app_min_pct
+        if pedal and s.overheated:
+            self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
+        if pedal and inp.engine_valid and inp.engine_running and not s.limp and not s.overheated:
             s.w_ref = inp.omega_engine_rad_s
             s.slip_ref = 0.0
             self._enter(Phase.LAUNCH)
+            return
+        # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
+        allowed = (not pedal and not inp.brake_pressed and inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh
+                   and not s.limp and not s.overheated and inp.engine_running)
+        # start only while the shaft is well below the engine (never drag a locked engine below
+        # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
+        s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
+        target = cal.creep.torque_nm / cal.clutch.torque_per_force_slip_nm_n if s.creeping else 0.0
+        self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
+                                           cal.shift.release_rate_n_s, dt))
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -227,7 +349,12 @@ class TcmController:
             return
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
-        s.w_ref, s.slip_ref, closing = laws.launch_speed_reference(s.w_ref, slip, inp.app, s.slip_ref, dt, cal)
+        warm = self._warm()
+        app_eff = inp.app
+        s.w_ref, s.slip_ref, closing = laws.launch_speed_reference(
+            s.w_ref, slip, app_eff, s.slip_ref, dt, cal,
+            cal.thermal.warning_launch_speed_factor if warm else 1.0)
+
         if closing:
             s.w_ref = inp.omega_in(shaft_of(g)) + s.slip_ref
         accel_ref = (s.w_ref - w_ref_prev) / dt if not closing else s.shaft_accel[shaft_of(g) - 1]
@@ -244,23 +371,46 @@ class TcmController:
             s.target = g
             s.kind = ShiftType.NONE
 
+    def _wanted_gear(self, inp: TcmInputs) -> int:
+        s, cal = self.s, self.cal
+        g = s.gear
+        if s.reverse or not 1 <= g <= 6:
+            return g
+        if self._manual(inp):
+            return s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
+        table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
+        return desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
+
     def _drive(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
         g = s.gear
-        self._ramp_force(g, self._clamp_target(inp), dt)
+        # a clutch that should be locked but slips (actuator lost its power and came back, the
+        # torque outgrew the clamp): re-engage it under engine-speed control, as at launch
+        slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid
+        s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
+        if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not s.limp and inp.engine_valid:
+            if inp.app * 100.0 > cal.launch.app_min_pct:
+                s.w_ref = inp.omega_engine_rad_s
+                s.slip_ref = 0.0
+                self._enter(Phase.LAUNCH)
+            else:
+                self._enter(Phase.STANDSTILL)
+            return
+        self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
         other = preselect_while_driving(g, cal, inp.omega_in(shaft_of(g)))
-        if g < 6 and desired_gear(cal, g, inp.app, inp.v_vehicle_m_s) > g:
+        want = self._wanted_gear(inp)
+        if 1 <= g < 6 and want > g:
             other = g + 1             # the schedule already wants the next gear: preselect it now
         if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
             self._set_force(other, 0.0)
             self._select(other)
-        if not (inp.engine_valid and inp.vehicle_valid and inp.shafts_valid):
+        if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid):
             return                                        # no shift decisions on missing data
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
             return
-        want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s)
         if want != g:
-            self._start_shift(inp, want)
+            s.manual_target = 0
+            self._start_shift(inp, g + (1 if want > g else -1))
 
     def _start_shift(self, inp: TcmInputs, target: int) -> None:
         s, cal = self.s, self.cal
@@ -367,6 +517,10 @@ class TcmController:
             t_ip = laws.inertia_time_s(inp.app, cal)
             if s.kind in (ShiftType.POWER_OFF_UPSHIFT, ShiftType.POWER_OFF_DOWNSHIFT):
                 t_ip = cal.shift.inertia_time_poweroff_s
+            elif cal.intervention.enabled:
+                t_ip *= cal.intervention.inertia_time_factor
+            if self._warm():
+                t_ip *= cal.thermal.warning_inertia_time_factor      # hot clutch: shorter slip phases
             s.slip_rate = abs(slip_on) / t_ip
         self._enter(Phase.INERTIA)
         s.controlling = controlling
@@ -384,6 +538,8 @@ class TcmController:
             accel_ref = (s.slip_ref - prev) / dt + s.shaft_accel[h_on]
             err = slip_on - s.slip_ref
             _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+            if cal.intervention.enabled:      # blip: the engine flares faster, the off-going slips less
+                s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
             t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
             slip_off = self._slip(inp, s.gear)
             self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal))
@@ -398,6 +554,16 @@ class TcmController:
         # the on-coming clutch brings the engine to its shaft speed
         s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
         accel_ref = dslip + s.shaft_accel[h_on]
+        if (cal.intervention.enabled or self._warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
+            # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own
+            # inertia, so the on-coming clutch keeps carrying the driver's torque: no hump in the
+            # inertia phase, no dip at lock; ramped in here, ramped out after lock in _torque_cut()
+            demand = max(inp.torque_demand_nm, 0.0)
+            want = min(cal.model.engine_inertia_kgm2 * max(-accel_ref, 0.0), cal.intervention.upshift_cut_fraction * demand)
+            step = cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_ramp_s
+            s.cut = min(want, s.cut + step) if want > s.cut else want
+        elif cal.intervention.enabled and s.kind is ShiftType.POWER_OFF_DOWNSHIFT and slip_on < 0.0:
+            s.request = (TorqueRequestMode.RAISE, cal.intervention.poweroff_blip_nm)
         err = slip_on - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
@@ -412,11 +578,15 @@ class TcmController:
             self._abort()
 
     def _finish(self, inp: TcmInputs, dt: float) -> None:
-        s = self.s
+        """On-coming locked: raise it to the clamp force at the actuator's pace, then drive on.
+        A torque cut stays until the clamp is there (released in _torque_cut afterwards)."""
+        s, cal = self.s, self.cal
         if s.gear != s.target:
             self._set_force(s.gear, 0.0)
-        self._ramp_force(s.target, self._clamp_target(inp), dt)
-        if s.t_phase_s >= 0.05 or self._force(s.target) >= self._clamp_target(inp):
+        target = self._clamp_target(inp)
+        rate = cal.clutch.finish_ramp_n_s
+        self._set_force(s.target, laws.rate_limit(self._force(s.target), target, rate, rate, dt))
+        if self._force(s.target) >= target or s.t_phase_s >= 0.3:
             s.gear = s.target
             s.kind = ShiftType.NONE
             s.t_since_shift_s = 0.0
@@ -431,23 +601,27 @@ class TcmController:
         self._enter(Phase.DRIVE)
 
     # ---- outputs -----------------------------------------------------------------------------
-    def _outputs(self, inp: TcmInputs, lever: Lever) -> TcmOutputs:
-        s = self.s
+    def _outputs(self, inp: TcmInputs, mode: DriveMode) -> TcmOutputs:
+        s, cal = self.s, self.cal
         shifting = s.phase in SHIFTING and s.target != s.gear
         if s.phase is Phase.NEUTRAL:
-            cur = Gear.PARK if lever == Lever.P else Gear.NEUTRAL
+            cur = Gear.PARK if mode == DriveMode.P else Gear.NEUTRAL
             tgt = cur
         else:
             cur = Gear(s.gear)
             tgt = Gear(s.target) if shifting else cur
-        mode = {Lever.P: DriveMode.P, Lever.R: DriveMode.R, Lever.N: DriveMode.N, Lever.D: DriveMode.D,
-                Lever.S: DriveMode.S, Lever.M: DriveMode.M}.get(lever, DriveMode.N)
+        hot = max(s.temp_c)
         return TcmOutputs(
             force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
+            torque_request_mode=s.request[0], torque_request_nm=s.request[1],
             current_gear=cur, target_gear=tgt, shift_active=shifting,
             shift_phase=BUS_PHASE[s.phase], shift_type=s.kind if shifting else ShiftType.NONE,
-            drive_mode=mode,
+            drive_mode=DriveMode.LIMP_HOME if s.limp else mode,
             faults={"FaultEngineData": not inp.engine_valid, "FaultVehicleSpeed": not inp.vehicle_valid,
                     "FaultShaftSpeeds": not inp.shafts_valid, "FaultActuatorFeedback": not inp.feedback_valid,
-                    "FaultLever": not inp.lever_valid},
+                    "FaultLever": not inp.lever_valid, "LimpHome": s.limp,
+                    "FaultClutchTempWarning": hot > cal.thermal.warning_c,
+                    "FaultClutchTempCritical": s.overheated},
+            refused=s.driver.refused,
+            clutch_temp_est_c=(s.temp_c[0], s.temp_c[1]),
         )

@@ -52,7 +52,7 @@ def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
 
 
 def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: float, dt_s: float,
-                           cal: Calibration) -> tuple[float, float, bool]:
+                           cal: Calibration, speed_factor: float = 1.0) -> tuple[float, float, bool]:
     """Engine speed reference during launch (eq. 4.1, 4.2), one step.
 
     Far from lock the engine rises at `a` to the APP-dependent constant speed and holds it; once
@@ -61,9 +61,9 @@ def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: floa
     """
     eps = cal.launch.close_slip_rpm * RAD_S_PER_RPM
     if slip > eps and slip_ref <= 0.0:
-        target = launch_target_speed_rad_s(app, cal)
-        if w_ref < target:
-            w_ref = min(target, w_ref + cal.launch.engine_accel_rad_s2 * dt_s)   # eq. 4.1
+        target = launch_target_speed_rad_s(app, cal) * speed_factor
+        a = cal.launch.engine_accel_rad_s2 * dt_s
+        w_ref = min(target, w_ref + a) if w_ref < target else max(target, w_ref - a)   # eq. 4.1
         return w_ref, 0.0, False                                                 # eq. 4.2: hold
     if slip_ref <= 0.0:
         slip_ref = slip

@@ -34,6 +34,8 @@ def status_signals(o: TcmOutputs) -> dict[str, float]:
            "PreselectedGearP1": o.sync_p1, "PreselectedGearP2": o.sync_p2,
            "DriveMode": int(o.drive_mode), "ShiftType": int(o.shift_type)}
     sig.update({k: int(v) for k, v in o.faults.items()})
+    sig.update(RequestRefused=int(o.refused != 0), RefuseReason=int(o.refused),
+               ClutchTempEstC1=o.clutch_temp_est_c[0], ClutchTempEstC2=o.clutch_temp_est_c[1])
     return sig
 
 

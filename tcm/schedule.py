@@ -8,23 +8,24 @@ from .calibration import Calibration
 TOP_GEAR = 6
 
 
-def upshift_speed_m_s(cal: Calibration, gear: int, app: float) -> float:
+def upshift_speed_m_s(cal: Calibration, gear: int, app: float, table=None) -> float:
     """Vehicle speed above which gear -> gear+1 is requested at this pedal (0..1)."""
-    row = cal.schedule.up_kmh[gear - 1]
-    return float(np.interp(100.0 * app, cal.schedule.app_pct, row)) / 3.6
+    table = table or cal.schedule
+    return float(np.interp(100.0 * app, table.app_pct, table.up_kmh[gear - 1])) / 3.6
 
 
-def downshift_speed_m_s(cal: Calibration, gear: int, app: float) -> float:
+def downshift_speed_m_s(cal: Calibration, gear: int, app: float, table=None) -> float:
     """Vehicle speed below which gear -> gear-1 is requested at this pedal (0..1)."""
-    row = cal.schedule.down_kmh[gear - 2]
-    return float(np.interp(100.0 * app, cal.schedule.app_pct, row)) / 3.6
+    table = table or cal.schedule
+    return float(np.interp(100.0 * app, table.app_pct, table.down_kmh[gear - 2])) / 3.6
 
 
-def desired_gear(cal: Calibration, gear: int, app: float, v_m_s: float) -> int:
-    """Next gear to shift to from `gear` (one step at a time; multiple shifts are sequential)."""
-    if gear < TOP_GEAR and v_m_s > upshift_speed_m_s(cal, gear, app):
+def desired_gear(cal: Calibration, gear: int, app: float, v_m_s: float, table=None) -> int:
+    """Next gear to shift to from `gear` (one step at a time; multiple shifts are sequential).
+    `table` is a schedule section of the calibration (D: cal.schedule, S: cal.schedule_sport)."""
+    if gear < TOP_GEAR and v_m_s > upshift_speed_m_s(cal, gear, app, table):
         return gear + 1
-    if gear > 1 and v_m_s < downshift_speed_m_s(cal, gear, app):
+    if gear > 1 and v_m_s < downshift_speed_m_s(cal, gear, app, table):
         return gear - 1
     return gear
 
@@ -50,6 +51,8 @@ def preselect_while_driving(gear: int, cal: Calibration | None = None, omega_in_
     """
     if gear == 1:
         return 2
+    if gear == 7:
+        return 1                  # reverse on P2: 1st waits on P1
     lower = gear - 1
     if cal is not None and gear < TOP_GEAR:
         ratios = cal.gearbox.overall_ratio

@@ -1,0 +1,179 @@
+"""Production TCM behaviour through the bus: lever modes, reverse, creep, tips, clutch heat,
+torque intervention, lost and bad signals. Every figure comes from the bus-decoded TCM status or
+the plant state in the trace, so the same tests hold for a TCM someone else wrote."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.cli import run_summary
+from hil.runner import run_lockstep
+from hil.scenario import load_scenario, parse_scenario
+from tcm.calibration import load_calibration
+
+CAL = load_calibration()
+
+
+@pytest.fixture(scope="module")
+def run():
+    cache = {}
+
+    def get(name, text=None, **cal_over):
+        key = (name, text, tuple(sorted(cal_over.items())))
+        if key not in cache:
+            sc = parse_scenario(text, name) if text else load_scenario(name)
+            r = run_lockstep(sc, cal=load_calibration(cal_over) if cal_over else None)
+            cache[key] = (r, run_summary(r, None))
+        return cache[key]
+    return get
+
+
+def window(tr, name, t0, t1):
+    t = tr["t_s"]
+    return tr[name][(t >= t0) & (t < t1)]
+
+
+def test_creep_walking_pace_and_hold_with_open_clutch(run):
+    r, s = run("creep")
+    assert s["creep_speed_kmh"] is not None and 4.0 <= s["creep_speed_kmh"] <= 9.0, s["creep_speed_kmh"]
+    tr = r.trace
+    # brake pressed from 24.5 s: standing still, both clutches open, no heat build-up
+    assert np.max(window(tr, "v_kmh", 27.0, 35.0)) < 0.05
+    assert np.all(window(tr, "force_c1_n", 26.0, 35.0) == 0) and np.all(window(tr, "force_c2_n", 26.0, 35.0) == 0)
+    temp = window(tr, "clutch_temp_c1_c", 26.0, 35.0)
+    assert temp[-1] <= temp[0] + 0.01
+    assert not s["stalled"]
+
+
+def test_reverse_launch_refusal_and_forward_again(run):
+    r, s = run("reverse")
+    tr = r.trace
+    assert np.all(window(tr, "gear", 2.0, 6.9) == 7)                       # Reverse on TCM_Status
+    assert np.all(window(tr, "sync_p2", 2.5, 6.9) == 7)                     # R engaged on P2
+    assert float(window(tr, "distance_m", 8.9, 9.0)[0]) < -3.0              # it went backwards
+    assert float(np.min(window(tr, "v_kmh", 3.0, 7.0))) < -3.0
+    refused = [x for x in s["refused_requests"] if x["reason"] == "SpeedTooHighForReverse"]
+    assert refused and 6.9 <= refused[0]["t_s"] <= 7.1 and refused[0]["lever"] == "D"
+    assert np.all(window(tr, "gear", 7.1, 7.9) == 0)                        # refused: neutral, not D
+    d = tr["distance_m"]
+    assert d[-1] - float(window(tr, "distance_m", 13.9, 14.0)[0]) > 5.0     # then forwards in D
+    assert not s["stalled"]
+
+
+def test_manual_tips_and_refusals(run):
+    r, s = run("manual_tips")
+    reasons = [x["reason"] for x in s["refused_requests"]]
+    assert "Lug" in reasons and "OverRev" in reasons, s["refused_requests"]
+    tr = r.trace
+    assert float(np.max(tr["engine_rpm"])) < 6700.0
+    # tip-ups during the launch would lug (the car is still slow): refused, it stays in 1st until
+    # the TCM's own forced upshift near the fuel cut
+    lugs = [x["t_s"] for x in s["refused_requests"] if x["reason"] == "Lug"]
+    assert any(abs(t - 1.5) < 0.05 for t in lugs) and any(abs(t - 2.5) < 0.05 for t in lugs)
+    assert np.all(window(tr, "gear", 1.5, 2.9) == 1)
+    # accepted tips shift within a second
+    starts = {round(x["t_start_s"], 1) for x in s["shifts"]}
+    for t_tip in (7.0, 10.0, 16.0, 18.0):
+        assert any(abs(t - t_tip) < 1.0 for t in starts), (t_tip, starts)
+    # D after M: a tip-down gives temporary manual, then the schedule takes over again (8 s)
+    late = [x for x in s["shifts"] if x["t_start_s"] > 31.5]
+    assert late and late[0]["from_gear"] < late[0]["to_gear"] and late[0]["t_start_s"] >= 31.0 + CAL.driver.manual_timeout_s - 0.1
+
+
+def test_park_refused_while_rolling(run):
+    text = """duration_s = 12.0
+app_pct = [[0.0, 0.0], [0.5, 30.0], [5.0, 30.0], [5.2, 0.0]]
+brake_pct = [[0.0, 0.0], [7.0, 0.0], [7.2, 80.0]]
+lever = [[0.0, "D"], [6.0, "P"]]
+"""
+    r, s = run("park_refused", text)
+    park = [x for x in s["refused_requests"] if x["reason"] == "SpeedTooHighForPark"]
+    assert park and park[0]["t_s"] == pytest.approx(6.0, abs=0.02)
+    assert np.all(window(r.trace, "gear", 6.0, 6.9) == 0)
+    assert np.all(window(r.trace, "gear", 11.0, 12.0) == 8)                # P once standing
+
+
+def test_sport_shifts_later_than_drive(run):
+    def text(lever):
+        return f"""duration_s = 12.0
+app_pct = [[0.0, 0.0], [0.5, 50.0]]
+lever = [[0.0, "{lever}"]]
+"""
+    _, d = run("d50", text("D"))
+    _, sp = run("s50", text("S"))
+    d12 = next(x for x in d["shifts"] if x["from_gear"] == 1)
+    s12 = next(x for x in sp["shifts"] if x["from_gear"] == 1)
+    assert s12["t_start_s"] > d12["t_start_s"] + 0.3
+
+
+def test_hill_launches_heat_estimate_and_protection(run):
+    r, s = run("hill_launches")
+    assert s["clutch_temp_estimate_error_max_c"] <= 10.0
+    tr = r.trace
+    assert np.any(tr["clutch_temp_warning"] == 1)                           # protection engaged
+    assert s["clutch_temp_max_c"]["c1"] < CAL.thermal.critical_c             # before damage
+    t, e = tr["t_s"], tr["friction_energy_c1_j"]
+
+    def launch_energy(k):
+        i0, i1 = np.searchsorted(t, 1.0 + 12 * k), np.searchsorted(t, 12.9 + 12 * k)
+        return e[i1] - e[i0]
+    assert launch_energy(9) < 0.8 * launch_energy(0)                       # the hot launch slips less
+    assert s["clutch_temp_max_c"]["c1"] > s["clutch_temp_max_c"]["c2"] + 50  # C1 does the launching
+
+
+def test_torque_intervention_shortens_and_cools_the_1_2(run):
+    _, on = run("case1")
+    _, off = run("case1", None, **{"intervention.enabled": False})
+    a = next(x for x in on["shifts"] if (x["from_gear"], x["to_gear"]) == (1, 2))
+    b = next(x for x in off["shifts"] if (x["from_gear"], x["to_gear"]) == (1, 2))
+    assert a["friction_energy_j"] < 0.9 * b["friction_energy_j"], (a, b)
+    assert a["duration_s"] <= b["duration_s"]
+    assert not a["negative_offgoing_torque"]
+    assert on["time_0_100_kmh_s"] <= 15.5
+
+
+def _fault_run(run, kind, message="ECM_EngineData", start=12.0):
+    text = f"""duration_s = 16.0
+app_pct = [[0.0, 0.0], [0.5, 60.0]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "{message}"
+kind = "{kind}"
+start_s = {start}
+"""
+    return run(f"{message}-{kind}", text)
+
+
+@pytest.mark.parametrize("kind", ["drop", "freeze_counter", "bad_checksum"])
+def test_lost_engine_data_limp_home_in_time(run, kind):
+    r, s = _fault_run(run, kind)
+    f = s["faults"][0]
+    assert f["message"] == "ECM_EngineData" and f["reaction"] == "limp_home"
+    assert f["detected_after_s"] is not None and f["detected_after_s"] <= 0.04 + 1e-9   # within 3 cycles
+    assert f["reaction_after_s"] is not None and f["reaction_after_s"] <= 0.1            # limp within 100 ms
+    tr = r.trace
+    gear_at = int(window(tr, "gear", 12.1, 12.2)[0])
+    assert np.all(window(tr, "gear", 12.2, 16.0) == gear_at)               # holds its gear
+    assert np.all(window(tr, "drive_mode", 12.2, 16.0) == 6)               # LimpHome on the bus
+    assert not s["stalled"]
+
+
+def test_lost_vehicle_speed_uses_output_shaft(run):
+    r, s = _fault_run(run, "drop", "ABS_VehicleData", start=2.0)
+    f = s["faults"][0]
+    assert f["reaction"] == "vehicle_speed_from_output_shaft" and f["detected_after_s"] <= 0.04 + 1e-9
+    assert any(x["t_start_s"] > 2.1 and x["to_gear"] > x["from_gear"] for x in s["shifts"]), s["shifts"]
+    assert not np.any(r.trace["limp_home"] == 1)
+
+
+def test_lost_tcm_commands_open_both_clutches_and_recover(run):
+    r, s = run("lost_tcm_commands")
+    f = s["faults"][0]
+    assert f["reaction"] == "clutches_open"
+    assert f["detected_after_s"] <= 0.04 + 1e-9 and f["reaction_after_s"] <= 0.15
+    tr = r.trace
+    held = window(tr, "sync_p1", 10.0, 13.0), window(tr, "sync_p2", 10.0, 13.0)
+    assert all(np.all(h == h[0]) for h in held)                            # synchronizers stay put
+    assert np.all(window(tr, "force_c1_n", 10.2, 13.0) == 0) and np.all(window(tr, "force_c2_n", 10.2, 13.0) == 0)
+    assert np.any(window(tr, "locked_c1", 14.0, 20.0) + window(tr, "locked_c2", 14.0, 20.0) > 0)   # drives on
+    assert not s["stalled"]
