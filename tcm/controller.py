@@ -511,7 +511,10 @@ class TcmController:
             # flare: slip of the on-coming goes from negative up to +overshoot
             s.slip_ref = slip_on
             goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
-            s.slip_rate = max(goal - slip_on, 0.0) / laws.inertia_time_s(inp.app, cal)
+            t_ip = laws.inertia_time_s(inp.app, cal)
+            if cal.intervention.enabled:      # the blip lets the engine flare faster
+                t_ip *= cal.intervention.downshift_inertia_time_factor
+            s.slip_rate = max(goal - slip_on, 0.0) / t_ip
         else:
             s.slip_ref = slip_on
             t_ip = laws.inertia_time_s(inp.app, cal)
