@@ -469,9 +469,10 @@ class TcmController:
             self._set_force(s.target, laws.force_for_torque_n(t_on, 1.0, cal))
             slip_off = self._slip(inp, s.gear)
             err = slip_off - cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM
-            corr, s.integ = laws.pi_step(-err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
+            corr, s.integ = laws.pi_step(err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
                                          dt, 60.0)
-            # feed-forward: the rest of the engine torque; correction: less force when slip is high
+            # feed-forward: the rest of the engine torque; correction: more force when the slip runs
+            # above its target, less when below (it must stay positive: no negative torque)
             t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
             self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal) if s.ramp < 1.0 else 0.0)
             if s.ramp >= 1.0:
