@@ -62,6 +62,32 @@ class RunResult:
     fault_events: list[FaultEvent] = field(default_factory=list)
 
 
+def initial_status(scenario: Scenario) -> dict[str, Any]:
+    """TCM_Status signals the trace shows before the first status frame is heard."""
+    return {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0, "DriveMode": 0, "LimpHome": 0,
+            "FaultEngineData": 0, "FaultVehicleSpeed": 0, "FaultShaftSpeeds": 0, "FaultActuatorFeedback": 0,
+            "RefuseReason": 0, "FaultClutchTempWarning": 0, "FaultClutchTempCritical": 0,
+            "ClutchTempEstC1": scenario.ambient_c, "ClutchTempEstC2": scenario.ambient_c}
+
+
+def trace_row(now: float, plant: PlantNode, status: dict[str, Any], first: bool = False) -> tuple:
+    """One row of TRACE_COLUMNS: time ``now``, the plant's state, the last TCM_Status heard."""
+    pt = plant.powertrain
+    d = plant.driver_now
+    x, out = pt.x, pt.out
+    return (now, 100 * d.app, 100 * d.brake, d.grade_rad, int(d.lever), int(status["CurrentGear"]),
+            int(status["TargetGear"]), int(status["ShiftPhase"]),
+            x[K.X_WE] * RPM_PER_RAD_S, abs(x[K.X_WP1]) * RPM_PER_RAD_S, abs(x[K.X_WP2]) * RPM_PER_RAD_S,
+            x[K.X_WCO1] * RPM_PER_RAD_S, x[K.X_WCO2] * RPM_PER_RAD_S, pt.v_vehicle_m_s * 3.6,
+            plant._accel_m_s2, x[K.X_F1], x[K.X_F2], plant.inputs.force_c1_set_n,
+            plant.inputs.force_c2_set_n, out[K.O_TC1_MEAN], out[K.O_TC2_MEAN],
+            0.0 if first else out[K.O_TC1_MIN], 0.0 if first else out[K.O_TC2_MIN], out[K.O_TE_MEAN],
+            int(x[K.X_LOCK1] > 0), int(x[K.X_LOCK2] > 0), pt.sync_engaged(1), pt.sync_engaged(2),
+            x[K.X_TEMP1], x[K.X_TEMP2], x[K.X_E_FRIC1], x[K.X_E_FRIC2], x[K.X_POS],
+            *(status[sig] for _, sig in STATUS_COLUMNS), int(plant.commands_lost),
+            *(status[sig] for _, sig in STATUS_TAIL))
+
+
 def _drain(bus: can.BusABC) -> list[can.Message]:
     out = []
     while True:
@@ -84,10 +110,7 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
     log: list[can.Message] = []
     sent = 0
-    status = {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0, "DriveMode": 0, "LimpHome": 0,
-              "FaultEngineData": 0, "FaultVehicleSpeed": 0, "FaultShaftSpeeds": 0, "FaultActuatorFeedback": 0,
-              "RefuseReason": 0, "FaultClutchTempWarning": 0, "FaultClutchTempCritical": 0,
-              "ClutchTempEstC1": scenario.ambient_c, "ClutchTempEstC2": scenario.ambient_c}
+    status = initial_status(scenario)
     injector = FaultInjector(scenario.faults)
     n_ticks = int(round(scenario.duration_s / TICK_S))
     t_wall = time.perf_counter()
@@ -103,25 +126,14 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
                 tcm_bus.send(m)
                 sent += 1
             for m in _drain(tap):
+                m.channel = None      # the virtual bus's channel name is ours, not the log's
                 log.append(m)
                 if m.arbitration_id == status_msg.frame_id:
                     try:
                         status = status_msg.decode(m.data, decode_choices=False)
                     except Exception:       # a broken status frame leaves the last good one
                         pass
-            d = plant.driver_now
-            x, out = pt.x, pt.out
-            row = (now, 100 * d.app, 100 * d.brake, d.grade_rad, int(d.lever), int(status["CurrentGear"]),
-                   int(status["TargetGear"]), int(status["ShiftPhase"]),
-                   x[K.X_WE] * RPM_PER_RAD_S, abs(x[K.X_WP1]) * RPM_PER_RAD_S, abs(x[K.X_WP2]) * RPM_PER_RAD_S,
-                   x[K.X_WCO1] * RPM_PER_RAD_S, x[K.X_WCO2] * RPM_PER_RAD_S, pt.v_vehicle_m_s * 3.6,
-                   plant._accel_m_s2, x[K.X_F1], x[K.X_F2], plant.inputs.force_c1_set_n,
-                   plant.inputs.force_c2_set_n, out[K.O_TC1_MEAN], out[K.O_TC2_MEAN],
-                   out[K.O_TC1_MIN] if k else 0.0, out[K.O_TC2_MIN] if k else 0.0, out[K.O_TE_MEAN],
-                   int(x[K.X_LOCK1] > 0), int(x[K.X_LOCK2] > 0), pt.sync_engaged(1), pt.sync_engaged(2),
-                   x[K.X_TEMP1], x[K.X_TEMP2], x[K.X_E_FRIC1], x[K.X_E_FRIC2], x[K.X_POS],
-                   *(status[sig] for _, sig in STATUS_COLUMNS), int(plant.commands_lost),
-                   *(status[sig] for _, sig in STATUS_TAIL))
+            row = trace_row(now, plant, status, first=not k)
             for c, v in zip(TRACE_COLUMNS, row):
                 rows[c].append(v)
             if stopped_after is not None and now > stopped_after and abs(pt.v_vehicle_m_s) < 0.05:
@@ -152,5 +164,4 @@ def write_can_log(messages: list[can.Message], path: Path, channel: str = "vcan0
     """candump -L format, written by python-can's own writer."""
     with can.CanutilsLogWriter(str(path), channel=channel) as w:
         for m in messages:
-            m.channel = None          # the virtual bus's channel name is ours, not the log's
             w.on_message_received(m)

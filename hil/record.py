@@ -1,0 +1,274 @@
+"""``dct-hil record``: write what a python-can bus carries into a log file.
+
+    dct-hil record --interface socketcan --channel can0 -o drive.blf --duration 60
+    dct-hil record -o drive.log          # interface/channel from python-can's config
+
+The writer comes from the suffix (``.log`` candump -L, ``.asc``, ``.blf``, ...: python-can's
+``can.Logger``), fed by a ``can.Notifier``.  While recording, one stderr line, rewritten
+about twice a second, shows the frame count, the frame rate and the bus load (bits per
+frame of classic CAN with worst-case bit stuffing, at ``--bitrate``, default 500 kbit/s).
+Recording stops after ``--duration`` seconds, on Ctrl-C (SIGINT) or SIGTERM; the file is
+always closed so that it is complete and readable.
+
+``--interface``, ``--channel`` and ``--bitrate`` not given are taken from python-can's
+configuration (``can.util.load_config``: ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``,
+``~/.canrc``, ``/etc/can.conf``), as python-can's own tools do.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from typing import IO, Any
+
+import can
+
+from .logs import DEFAULT_BITRATE, LogError, log_suffix, message_bits, open_writer
+
+__all__ = ["BusLoadMeter", "Recorder", "open_bus", "add_subparser", "StopSignals"]
+
+
+class BusLoadMeter(can.Listener):
+    """Counts frames and wire bits as they arrive (thread-safe enough: ints, one writer)."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.bits = 0
+        self.error_frames = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames += 1
+        if msg.is_error_frame:
+            self.error_frames += 1
+        self.bits += message_bits(msg)
+
+
+class Recorder:
+    """A bus, a writer and a notifier; :meth:`start`, :meth:`stop` (idempotent, closes the file).
+
+    ``bus`` is owned by the caller (not shut down here).
+    """
+
+    def __init__(self, bus: can.BusABC, path: str, bitrate: int = DEFAULT_BITRATE) -> None:
+        self.bus = bus
+        self.path = str(path)
+        self.bitrate = bitrate
+        self.meter = BusLoadMeter()
+        self.writer = open_writer(self.path)
+        self.notifier: can.Notifier | None = None
+        self.t_start = 0.0
+        self.t_stop: float | None = None
+        self._listener_error: Exception | None = None
+
+    def start(self) -> Recorder:
+        self.t_start = time.monotonic()
+        self.notifier = can.Notifier(self.bus, [self.writer, self.meter], timeout=0.05)
+        self.notifier.add_listener(_ErrorCatcher(self))
+        return self
+
+    def stop(self) -> None:
+        """Stop receiving and close the file (``Notifier.stop`` stops its listeners)."""
+        if self.t_stop is not None:
+            return
+        self.t_stop = time.monotonic()
+        try:
+            if self.notifier is not None:
+                self.notifier.stop(timeout=5.0)      # joins the thread, then writer.stop()
+        finally:
+            if not _closed(self.writer):
+                self.writer.stop()                   # never started, or the notifier failed
+
+    @property
+    def elapsed(self) -> float:
+        end = self.t_stop if self.t_stop is not None else time.monotonic()
+        return end - self.t_start
+
+    def load(self, bits: int, seconds: float) -> float:
+        return bits / (self.bitrate * seconds) if seconds > 0 else 0.0
+
+
+def _closed(writer) -> bool:
+    f = getattr(writer, "file", None)
+    return f is None or bool(getattr(f, "closed", False))
+
+
+class _ErrorCatcher(can.Listener):
+    def __init__(self, rec: Recorder) -> None:
+        self.rec = rec
+
+    def on_message_received(self, msg: can.Message) -> None:
+        pass
+
+    def on_error(self, exc: Exception) -> None:
+        self.rec._listener_error = exc
+
+
+class StopSignals:
+    """Turns SIGINT and SIGTERM into an event while active (main thread only; else no-op)."""
+
+    def __init__(self, event: threading.Event) -> None:
+        self.event = event
+        self.received: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.received = signal.Signals(signum).name
+        self.event.set()
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def bus_config(interface: str | None, channel: str | None, bitrate: int | None) -> dict[str, Any]:
+    """The bus configuration: the options given, then python-can's config for what is missing."""
+    given: dict[str, Any] = {}
+    if interface:
+        given["interface"] = interface
+    if channel is not None:
+        given["channel"] = channel
+    if bitrate:
+        given["bitrate"] = bitrate
+    try:
+        cfg = dict(can.util.load_config(config=given))
+    except (can.CanInterfaceNotImplementedError, ValueError, KeyError) as e:
+        if not interface:
+            cfg = {}
+        else:
+            raise LogError(f"--interface {interface}: {e} (python-can knows "
+                           f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})") from None
+    if not cfg.get("interface"):
+        raise LogError("no --interface given and none in python-can's configuration "
+                       "(CAN_INTERFACE, ~/.canrc, /etc/can.conf)")
+    if cfg.get("channel") is None:
+        raise LogError(f"no --channel given for interface {cfg['interface']!r} and none in "
+                       "python-can's configuration (CAN_CHANNEL, ~/.canrc)")
+    return cfg
+
+
+def open_bus(cfg: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**cfg)``; :class:`LogError` naming the interface and channel on failure."""
+    try:
+        return can.Bus(**cfg)
+    except Exception as e:  # noqa: BLE001 - python-can backends raise anything (ImportError, OSError, ...)
+        raise LogError(f"cannot open CAN interface {cfg.get('interface')!r} channel "
+                       f"{cfg.get('channel')!r}: {type(e).__name__}: {e}") from None
+
+
+def _status(rec: Recorder, last: tuple[float, int, int], out: IO[str], final: bool = False) -> tuple[float, int, int]:
+    now = time.monotonic()
+    frames, bits = rec.meter.frames, rec.meter.bits
+    t0, f0, b0 = last
+    dt = now - t0
+    rate = (frames - f0) / dt if dt > 0 else 0.0
+    load = rec.load(bits - b0, dt)
+    line = (f"record: {rec.path}: {frames} frames, {rate:7.0f} frames/s, bus load {100 * load:5.1f} % "
+            f"at {rec.bitrate // 1000} kbit/s, {rec.elapsed:6.1f} s")
+    out.write("\r" + line + "\x1b[K" if out.isatty() else "\r" + line)
+    out.flush()
+    return now, frames, bits
+
+
+def record(rec: Recorder, duration: float | None, stop: threading.Event,
+           status: IO[str] | None = sys.stderr, interval: float = 0.5) -> str:
+    """Record until ``duration`` passes or ``stop`` is set; why it stopped. Always stops ``rec``."""
+    reason = "duration"
+    try:
+        rec.start()
+        last = (time.monotonic(), 0, 0)
+        deadline = None if duration is None else rec.t_start + duration
+        while True:
+            timeout = interval
+            if deadline is not None:
+                timeout = min(timeout, max(0.0, deadline - time.monotonic()))
+            if stop.wait(timeout):
+                reason = "stop"
+                break
+            if rec._listener_error is not None:
+                reason = "error"
+                break
+            if status is not None:
+                last = _status(rec, last, status)
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+    except KeyboardInterrupt:
+        reason = "SIGINT"
+    finally:
+        rec.stop()
+    return reason
+
+
+HELP = "record a python-can bus into a log file (.log .asc .blf) with live frame count and bus load"
+
+
+def add_subparser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("record", help=HELP, description=__doc__.split("\n", 1)[1],
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--interface", "-i", help="python-can interface (virtual, socketcan, pcan, ...)")
+    p.add_argument("--channel", "-c", help="channel of the interface (can0, vcan0, PCAN_USBBUS1, ...)")
+    p.add_argument("--bitrate", "-b", type=int, help="bit rate in bit/s (passed to the bus; bus load)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="log to write (.log, .asc, .blf, ...)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C / SIGTERM)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
+    p.set_defaults(func=cmd_record)
+    return p
+
+
+def cmd_record(args) -> int:
+    try:
+        return _cmd_record(args)
+    except KeyboardInterrupt:          # Ctrl-C before the recording started
+        print("\nrecord: interrupted", file=sys.stderr)
+        return 130
+
+
+def _cmd_record(args) -> int:
+    from .cli import UsageError
+    if args.duration is not None and not (args.duration >= 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration {args.duration}: must be a non-negative number of seconds")
+    if args.bitrate is not None and args.bitrate <= 0:
+        raise UsageError(f"--bitrate {args.bitrate}: must be positive")
+    suffix, _ = log_suffix(args.output)
+    try:
+        from can.io.logger import MESSAGE_WRITERS
+        if suffix not in MESSAGE_WRITERS or suffix == ".txt":
+            open_writer(args.output)        # raises the LogError with the known formats
+        cfg = bus_config(args.interface, args.channel, args.bitrate)
+        bus = open_bus(cfg)
+    except LogError as e:
+        raise UsageError(str(e)) from None
+    bitrate = int(cfg.get("bitrate") or DEFAULT_BITRATE)
+    stop = threading.Event()
+    try:
+        try:
+            rec = Recorder(bus, args.output, bitrate)
+        except LogError as e:
+            raise UsageError(str(e)) from None
+        with StopSignals(stop) as sigs:
+            print(f"record: recording {cfg['interface']} {cfg['channel']} into {args.output} "
+                  f"({'for %g s' % args.duration if args.duration is not None else 'Ctrl-C or SIGTERM stops'})",
+                  file=sys.stderr, flush=True)
+            reason = record(rec, args.duration, stop, None if args.quiet else sys.stderr)
+            if reason == "stop":
+                reason = sigs.received or "stop"
+    finally:
+        bus.shutdown()
+    secs = rec.elapsed
+    load = rec.load(rec.meter.bits, secs)
+    print(("\n" if not args.quiet else "") +
+          f"record: {rec.meter.frames} frames in {secs:.1f} s ({rec.meter.frames / secs if secs > 0 else 0:.0f} frames/s, "
+          f"mean bus load {100 * load:.1f} %) -> {args.output} (stopped by {reason})", file=sys.stderr)
+    if rec._listener_error is not None:
+        print(f"dct-hil: error: recording stopped: {type(rec._listener_error).__name__}: "
+              f"{rec._listener_error}", file=sys.stderr)
+        return 1
+    return 0
