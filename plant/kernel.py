@@ -334,8 +334,8 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         s2 = w_e - w_co2
         lock1 = x[X_LOCK1] > 0.0
         lock2 = x[X_LOCK2] > 0.0
-        tc1 = 0.0 if lock1 else f1 * mu_dyn(p, s1) * p[P_RM] * p[P_Z] * _sign(s1)
-        tc2 = 0.0 if lock2 else f2 * mu_dyn(p, s2) * p[P_RM] * p[P_Z] * _sign(s2)
+        tc1 = 0.0 if (lock1 or f1 == 0.0) else f1 * mu_dyn(p, s1) * p[P_RM] * p[P_Z] * _sign(s1)
+        tc2 = 0.0 if (lock2 or f2 == 0.0) else f2 * mu_dyn(p, s2) * p[P_RM] * p[P_Z] * _sign(s2)
         a_e, a_co1, a_co2, tc1, tc2 = _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2)
         for _it in range(2):           # break-away of a locked clutch (eq. 3.23)
             broke = False
