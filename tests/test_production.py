@@ -177,3 +177,20 @@ def test_lost_tcm_commands_open_both_clutches_and_recover(run):
     assert np.all(window(tr, "force_c1_n", 10.2, 13.0) == 0) and np.all(window(tr, "force_c2_n", 10.2, 13.0) == 0)
     assert np.any(window(tr, "locked_c1", 14.0, 20.0) + window(tr, "locked_c2", 14.0, 20.0) > 0)   # drives on
     assert not s["stalled"]
+
+
+def test_critical_clutch_temperature_refuses_launch(run):
+    """With the critical threshold lowered, the repeated hill launches reach it: the TCM refuses
+    the next launch slip (reported on the bus) and flags the critical fault instead of cooking the
+    clutch (it cools at ~0.2 K/s, so no second launch comes within this run)."""
+    r, s = run("hill_launches", None, **{"thermal.critical_c": 110.0, "thermal.recover_c": 100.0,
+                                          "thermal.warning_c": 90.0})
+    tr = r.trace
+    over = [x for x in s["refused_requests"] if x["reason"] == "ClutchOverTemp"]
+    assert over, s["refused_requests"]
+    assert np.any(tr["clutch_temp_critical"] == 1)
+    i = int(np.searchsorted(tr["t_s"], over[0]["t_s"]))
+    # while refused the clutch stays open although the pedal is down
+    j = i + 50
+    assert tr["app_pct"][j] > 0 and tr["force_c1_n"][j] == 0.0
+    assert s["clutch_temp_max_c"]["c1"] < 110.0 + 25.0
