@@ -7,6 +7,12 @@ checks every frame (data frame, known id, DLC, CRC, alive counter, value
 ranges), keeps the last good values of each message it consumes and reports
 timeouts; it never raises on bus input.
 
+Messages made of Intel integer signals (all of the shipped contract) are
+packed and unpacked by functions generated per message from the signal table
+(:mod:`dbc.fastcodec`), bit-exact with cantools and several times faster;
+anything else (Motorola or float signals, multiplexing) goes through
+cantools' ``Message.encode`` / ``Message.decode``.
+
 >>> enc = Encoder()
 >>> rx = Receiver(messages=["GSM_Lever"])
 >>> frame = enc.encode("GSM_Lever", {"LeverPosition": 3}, timestamp_s=0.0)
@@ -37,8 +43,10 @@ from typing import Any
 import can
 from cantools.database.can import Database, Message, Signal
 
-from .crc import CRC8_TABLE, CRC8_XOR_OUT, _crc8_update, _crc_seed
+from .crc import CRC8_TABLE, CRC8_XOR_OUT, _crc_seed
 from .database import e2e_signal_names, initial_raw, load_database
+from .fastcodec import PackField, build_decoder, build_encoder, is_intel_integer
+from .fastcodec import raw_limits as _raw_limits
 
 __all__ = [
     "ERROR_KINDS",
@@ -65,7 +73,6 @@ ERROR_KINDS: tuple[str, ...] = (
 TIMEOUT_TOLERANCE_S = 1e-9
 
 _MISSING = object()
-_IGNORED = "ignored"
 _INF = math.inf
 _FLOAT_MAX = sys.float_info.max
 _ISFINITE = math.isfinite
@@ -73,35 +80,10 @@ _T = CRC8_TABLE
 _XOR = CRC8_XOR_OUT
 
 
-def _bit_range(sig: Signal) -> tuple[int, int]:
-    if sig.is_signed:
-        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
-    return 0, (1 << sig.length) - 1
-
-
-def _raw_limits(sig: Signal) -> tuple[int, int, bool]:
-    """``(raw_lo, raw_hi, wider)`` for an integer signal.
-
-    ``[raw_lo, raw_hi]`` are the raw values whose physical value lies inside
-    ``[minimum, maximum]`` (and inside the bit field); ``wider`` tells whether
-    the bit field can carry raw values outside that interval.
-    """
-    bit_lo, bit_hi = _bit_range(sig)
-    lo, hi = bit_lo, bit_hi
-    scale, offset = sig.scale, sig.offset
-    if scale:
-        bounds = []
-        for phys in (sig.minimum, sig.maximum):
-            bounds.append(None if phys is None else (phys - offset) / scale)
-        if scale < 0:
-            bounds.reverse()
-        if bounds[0] is not None:
-            lo = max(lo, math.ceil(bounds[0] - 1e-9))
-        if bounds[1] is not None:
-            hi = min(hi, math.floor(bounds[1] + 1e-9))
-    if lo > hi:  # inconsistent DBC: fall back to the bit field
-        lo, hi = bit_lo, bit_hi
-    return lo, hi, (lo > bit_lo or hi < bit_hi)
+def _crc_bytes_1_to_7(seed: int, d: bytes) -> int:
+    """Final frame CRC from the data-ID seed and bytes 1..7 of ``d`` (unrolled)."""
+    t = _T
+    return t[t[t[t[t[t[t[seed ^ d[1]] ^ d[2]] ^ d[3]] ^ d[4]] ^ d[5]] ^ d[6]] ^ d[7]] ^ _XOR
 
 
 def _phys(sig: Signal, raw: float) -> float:
@@ -145,11 +127,18 @@ class _TxField:
         self.initial_raw = min(max(raw0, self.raw_lo), self.raw_hi)
         self.initial_phys = _phys(sig, self.initial_raw)
 
+    def pack_field(self, sig: Signal) -> PackField:
+        """What the generated encoder needs of this (integer) signal."""
+        return PackField(
+            self.name, sig.start, sig.length, self.minimum, self.maximum, self.offset,
+            self.scale, self.raw_lo, self.raw_hi, self.initial_raw, self,
+        )
+
 
 class _TxMessage:
     __slots__ = (
-        "name", "message", "frame_id", "length", "fields", "accepts",
-        "fast", "crc_seed", "crc_name", "counter_name", "cycle_time_s",
+        "name", "message", "frame_id", "length", "fields", "fast_encode", "accepts",
+        "fast", "crc_seed", "crc_name", "counter_name", "cycle_time_s", "counter",
     )
 
     def __init__(self, msg: Message, db: Database) -> None:
@@ -159,18 +148,25 @@ class _TxMessage:
         self.length = msg.length
         self.crc_name, self.counter_name = e2e_signal_names(msg)
         e2e = {self.crc_name, self.counter_name}
-        self.fields = tuple(_TxField(s, db) for s in msg.signals if s.name not in e2e)
+        signals = [s for s in msg.signals if s.name not in e2e]
+        self.fields = tuple(_TxField(s, db) for s in signals)
         self.accepts = frozenset(s.name for s in msg.signals)
-        # Own bit packer for Intel integer signals; cantools for anything else.
-        self.fast = not msg.is_multiplexed() and all(
-            s.byte_order == "little_endian" and not s.is_float for s in msg.signals
-        )
+        # Generated encoder for Intel integer signals; cantools for anything else.
+        self.fast = is_intel_integer(msg)
+        self.fast_encode = None
         self.crc_seed = None
         if self.crc_name is not None:
             if msg.is_extended_frame or self.length < 8:
                 raise ValueError(f"{msg.name}: the CRC needs an 11-bit id and 8 bytes")
             self.crc_seed = _crc_seed(msg.frame_id)
+        if self.fast:
+            self.fast_encode = build_encoder(
+                msg, [f.pack_field(s) for f, s in zip(self.fields, signals)],
+                self.crc_seed, self.counter_name is not None, _MISSING, _as_float,
+            )
         self.cycle_time_s = msg.cycle_time / 1000.0 if msg.cycle_time else 0.0
+        #: alive counter of the next frame (the encoder's state: one _TxMessage per encoder)
+        self.counter = 0
 
 
 class Encoder:
@@ -211,7 +207,6 @@ class Encoder:
         self._tx: dict[str, _TxMessage] = {
             m.name: _TxMessage(m, self.db) for m in self.db.messages
         }
-        self._counters: dict[str, int] = dict.fromkeys(self._tx, 0)
         #: message name -> number of saturated / replaced signal values so far
         self.saturations: dict[str, int] = dict.fromkeys(self._tx, 0)
         #: (message, signal) -> number of saturated / replaced values so far
@@ -229,77 +224,29 @@ class Encoder:
 
     def next_counter(self, message: str) -> int:
         """Alive counter value the next frame of ``message`` will carry."""
-        return self._counters[self._lookup(message).name]
+        return self._lookup(message).counter
 
     def encode(
         self, message: str, signals: Mapping[str, Any], timestamp_s: float
     ) -> can.Message:
         """Frame of ``message`` carrying the physical ``signals``."""
-        tx = self._lookup(message)
+        try:
+            tx = self._tx[message]
+        except (KeyError, TypeError):
+            raise KeyError(f"unknown message {message!r}") from None
         if not tx.accepts.issuperset(signals):
             unknown = sorted(set(signals) - tx.accepts)
             raise KeyError(f"{message}: unknown signal(s) {unknown}")
 
-        replaced = 0
-        get = signals.get
-        if tx.fast:
-            payload = 0
-            for f in tx.fields:
-                value = get(f.name, _MISSING)
-                if value is _MISSING:
-                    raw = f.initial_raw
-                else:
-                    x = value if value.__class__ is float else _as_float(value, f)
-                    if not _ISFINITE(x):
-                        raw = f.initial_raw
-                        replaced += 1
-                        self._note(tx.name, f.name)
-                    else:
-                        if x < f.minimum:
-                            x = f.minimum
-                            replaced += 1
-                            self._note(tx.name, f.name)
-                        elif x > f.maximum:
-                            x = f.maximum
-                            replaced += 1
-                            self._note(tx.name, f.name)
-                        raw = round((x - f.offset) / f.scale)
-                        if raw < f.raw_lo:
-                            raw = f.raw_lo
-                        elif raw > f.raw_hi:
-                            raw = f.raw_hi
-                payload |= (raw & f.mask) << f.shift
-            data = bytearray(payload.to_bytes(tx.length, "little"))
-        else:
-            physical: dict[str, float] = {}
-            for f in tx.fields:
-                value = get(f.name, _MISSING)
-                if value is _MISSING:
-                    physical[f.name] = f.initial_phys
-                    continue
-                x = value if value.__class__ is float else _as_float(value, f)
-                if not _ISFINITE(x):
-                    x = f.initial_phys
-                    replaced += 1
-                    self._note(tx.name, f.name)
-                elif x < f.minimum or x > f.maximum:
-                    x = f.minimum if x < f.minimum else f.maximum
-                    replaced += 1
-                    self._note(tx.name, f.name)
-                physical[f.name] = x
-            for name in (tx.crc_name, tx.counter_name):
-                if name is not None:
-                    physical[name] = 0
-            data = bytearray(
-                tx.message.encode(physical, scaling=True, padding=False, strict=False)
-            )
-
+        if tx.fast:  # generated: values, counter, CRC, frame (dbc.fastcodec)
+            return tx.fast_encode(signals.get, self, tx, timestamp_s)
+        data, replaced = self._encode_with_cantools(tx, signals)
         if tx.counter_name is not None:
-            counter = self._counters[tx.name]
-            self._counters[tx.name] = (counter + 1) & 0x0F
+            counter = tx.counter
+            tx.counter = (counter + 1) & 0x0F
             data[1] = (data[1] & 0xF0) | counter
         if tx.crc_seed is not None:
-            data[0] = _crc8_update(tx.crc_seed, data[1:8]) ^ _XOR
+            data[0] = _crc_bytes_1_to_7(tx.crc_seed, data)
         if replaced:
             self.saturations[tx.name] += replaced
         return can.Message(
@@ -309,6 +256,35 @@ class Encoder:
             dlc=tx.length,
             data=data,
         )
+
+    def _encode_with_cantools(
+        self, tx: _TxMessage, signals: Mapping[str, Any]
+    ) -> tuple[bytearray, int]:
+        """Payload of a message the generated packer does not handle; CRC and
+        counter bits 0."""
+        replaced = 0
+        get = signals.get
+        physical: dict[str, float] = {}
+        for f in tx.fields:
+            value = get(f.name, _MISSING)
+            if value is _MISSING:
+                physical[f.name] = f.initial_phys
+                continue
+            x = value if value.__class__ is float else _as_float(value, f)
+            if not _ISFINITE(x):
+                x = f.initial_phys
+                replaced += 1
+                self._note(tx.name, f.name)
+            elif x < f.minimum or x > f.maximum:
+                x = f.minimum if x < f.minimum else f.maximum
+                replaced += 1
+                self._note(tx.name, f.name)
+            physical[f.name] = x
+        for name in (tx.crc_name, tx.counter_name):
+            if name is not None:
+                physical[name] = 0
+        data = bytearray(tx.message.encode(physical, scaling=True, padding=False, strict=False))
+        return data, replaced
 
     def _note(self, message: str, signal: str) -> None:
         key = (message, signal)
@@ -375,7 +351,7 @@ class MessageStatus:
 class _RxMessage:
     __slots__ = (
         "name", "message", "frame_id", "length", "crc_seed", "has_counter",
-        "range_checks", "signal_names", "cycle_time_s", "timeout_s", "limit_s",
+        "decode", "range_checks", "signal_names", "cycle_time_s", "timeout_s", "limit_s",
         "values", "last_rx_s", "last_counter", "valid", "accepted", "timeouts",
         "errors",
     )
@@ -405,6 +381,9 @@ class _RxMessage:
                 tol = 1e-6 * abs(sig.scale)
                 checks.append((sig.name, lo - tol, hi + tol))
         self.range_checks = tuple(checks)
+        # Generated decoder for Intel integer signals (it does the range checks
+        # on the raw values); cantools and range_checks for anything else.
+        self.decode = build_decoder(msg) if is_intel_integer(msg) else None
         self.signal_names = frozenset(s.name for s in msg.signals)
         self.cycle_time_s = msg.cycle_time / 1000.0 if msg.cycle_time else 0.0
         self.timeout_s = timeout_cycles * self.cycle_time_s if self.cycle_time_s else _INF
@@ -503,86 +482,83 @@ class Receiver:
     def feed(self, msg: can.Message, now_s: float) -> str | None:
         """Check one received frame; the accepted message's name, else None.
 
-        Never raises, whatever ``msg`` is.
+        Never raises, whatever ``msg`` is.  The checks run in the order the
+        class documents; the first that fails names the error kind.
         """
         self.frames_fed += 1
         try:
-            kind, rx = self._classify(msg, now_s)
+            if not _ISFINITE(now_s):
+                return self._reject("malformed", None)
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+                return self._reject("not_data_frame", None)
+            rx = self._by_id.get(msg.arbitration_id)
+            if rx is None:
+                if msg.arbitration_id in self._ignored_ids:
+                    self.ignored += 1
+                    return None
+                return self._reject("unknown_id", None)
+            if rx.valid and now_s - rx.last_rx_s > rx.limit_s:
+                rx.valid = False
+                rx.timeouts += 1
+
+            data = msg.data
+            if data is None:
+                return self._reject("wrong_dlc", rx)
+            if data.__class__ is not bytearray and data.__class__ is not bytes:
+                try:
+                    data = bytes(data)
+                except Exception:  # noqa: BLE001
+                    return self._reject("malformed", rx)
+            if msg.dlc != rx.length or len(data) != rx.length:
+                return self._reject("wrong_dlc", rx)
+
+            seed = rx.crc_seed
+            if seed is not None:
+                t = _T  # _crc_bytes_1_to_7, inlined
+                crc = t[t[t[t[t[t[t[seed ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]]
+                                ^ data[5]] ^ data[6]] ^ data[7]] ^ _XOR
+                if crc != data[0]:
+                    return self._reject("checksum", rx)
+
+            if rx.has_counter:
+                counter = data[1] & 0x0F
+                last = rx.last_counter
+                rx.last_counter = counter
+                if last is not None:
+                    delta = (counter - last) & 0x0F
+                    if delta == 0:
+                        return self._reject("counter_repeat", rx)
+                    if delta != 1 and rx.valid:
+                        return self._reject("counter_jump", rx)
+
+            decode = rx.decode
+            if decode is not None:  # generated: decodes and checks the raw ranges
+                values = decode(data)
+                if values is None:
+                    return self._reject("out_of_range", rx)
+            else:
+                try:
+                    values = rx.message.decode(data, decode_choices=False, scaling=True)
+                except Exception:  # noqa: BLE001
+                    return self._reject("malformed", rx)
+                for name, lo, hi in rx.range_checks:
+                    if not lo <= values[name] <= hi:
+                        return self._reject("out_of_range", rx)
         except Exception:  # noqa: BLE001 - feed must never raise on bus input
-            kind, rx = "malformed", None
-        if kind is None:
-            self.accepted += 1
-            rx.accepted += 1
-            return rx.name
-        if kind is _IGNORED:
-            self.ignored += 1
-            return None
-        self.errors[kind] += 1
-        if rx is not None:
-            rx.errors[kind] += 1
-        return None
-
-    def _classify(self, msg: can.Message, now_s: float) -> tuple[str | None, _RxMessage | None]:
-        if not _ISFINITE(now_s):
-            return "malformed", None
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-            return "not_data_frame", None
-        rx = self._by_id.get(msg.arbitration_id)
-        if rx is None:
-            if msg.arbitration_id in self._ignored_ids:
-                return _IGNORED, None
-            return "unknown_id", None
-        if rx.valid and now_s - rx.last_rx_s > rx.limit_s:
-            rx.valid = False
-            rx.timeouts += 1
-
-        data = msg.data
-        if data is None:
-            return "wrong_dlc", rx
-        if data.__class__ is not bytearray and data.__class__ is not bytes:
-            try:
-                data = bytes(data)
-            except Exception:  # noqa: BLE001
-                return "malformed", rx
-        if msg.dlc != rx.length or len(data) != rx.length:
-            return "wrong_dlc", rx
-
-        seed = rx.crc_seed
-        if seed is not None:
-            t = _T
-            c = t[seed ^ data[1]]
-            c = t[c ^ data[2]]
-            c = t[c ^ data[3]]
-            c = t[c ^ data[4]]
-            c = t[c ^ data[5]]
-            c = t[c ^ data[6]]
-            c = t[c ^ data[7]]
-            if c ^ _XOR != data[0]:
-                return "checksum", rx
-
-        if rx.has_counter:
-            counter = data[1] & 0x0F
-            last = rx.last_counter
-            rx.last_counter = counter
-            if last is not None:
-                delta = (counter - last) & 0x0F
-                if delta == 0:
-                    return "counter_repeat", rx
-                if delta != 1 and rx.valid:
-                    return "counter_jump", rx
-
-        try:
-            values = rx.message.decode(data, decode_choices=False, scaling=True)
-        except Exception:  # noqa: BLE001
-            return "malformed", rx
-        for name, lo, hi in rx.range_checks:
-            if not lo <= values[name] <= hi:
-                return "out_of_range", rx
+            return self._reject("malformed", None)
 
         rx.values = values
         rx.last_rx_s = now_s
         rx.valid = True
-        return None, rx
+        rx.accepted += 1
+        self.accepted += 1
+        return rx.name
+
+    def _reject(self, kind: str, rx: _RxMessage | None) -> None:
+        self.errors[kind] += 1
+        if rx is not None:
+            rx.errors[kind] += 1
+        return None
 
     # -- application side ---------------------------------------------------
 
