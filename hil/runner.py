@@ -17,7 +17,7 @@ from typing import Any
 import can
 import numpy as np
 
-from dbc import load_database
+from dbc import Receiver, load_database
 from plant import kernel as K
 from plant.node import PlantNode
 from plant.params import ParamSet, load_params
@@ -101,7 +101,7 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     params = params or load_params()
     cal = cal or load_calibration()
     db = load_database()
-    status_msg = db.get_message_by_name("TCM_Status")
+    monitor = Receiver(db, messages=("TCM_Status",))   # the rig reads the TCM as any receiver would
     plant = PlantNode(params, scenario, ambient_c=scenario.ambient_c)
     tcm = TcmNode(cal)
     channel = f"dct-hil-lockstep-{next(_channel_ids)}"
@@ -128,11 +128,9 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
             for m in _drain(tap):
                 m.channel = None      # the virtual bus's channel name is ours, not the log's
                 log.append(m)
-                if m.arbitration_id == status_msg.frame_id:
-                    try:
-                        status = status_msg.decode(m.data, decode_choices=False)
-                    except Exception:       # a broken status frame leaves the last good one
-                        pass
+                if monitor.feed(m, now) == "TCM_Status":
+                    # only a frame with a good CRC and counter counts; a rejected one leaves the last
+                    status = monitor.value("TCM_Status", now)
             row = trace_row(now, plant, status, first=not k)
             for c, v in zip(TRACE_COLUMNS, row):
                 rows[c].append(v)
