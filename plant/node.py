@@ -66,13 +66,24 @@ class PlantNode:
 
     def __init__(self, params: ParamSet | None = None,
                  driver: Callable[[float], DriverInputs] | None = None, *,
-                 v0_m_s: float = 0.0, ambient_c: float = 20.0):
+                 v0_m_s: float = 0.0, ambient_c: float = 20.0, profile: str = "dct"):
+        """``profile``: ``"dct"`` (our contract, the default) or ``"ford"`` (the Ford CGEA 1.2 PT-CAN
+        frames of the optional opendbc package plus our HIL I/O frames; see :mod:`plant.ford`)."""
         self.powertrain = Powertrain(params, ambient_c=ambient_c, v0_m_s=v0_m_s)
         self.driver = driver or _stand_still
         db = load_database()
         self.encoder = Encoder(db)
         self.receiver = Receiver(db, messages=RX_MESSAGES)
-        self.schedule = {m: _Schedule(int(round(self.encoder.cycle_time_s(m) * 1000))) for m in TX_MESSAGES}
+        self.profile = profile
+        self.ford = None                 # plant.ford.FordProfile in the "ford" profile
+        tx = TX_MESSAGES
+        if profile == "ford":
+            from .ford import DCT_MESSAGES_KEPT, FordProfile    # needs the optional opendbc package
+            self.ford = FordProfile()
+            tx = DCT_MESSAGES_KEPT
+        elif profile != "dct":
+            raise ValueError(f"unknown bus profile {profile!r} (dct or ford)")
+        self.schedule = {m: _Schedule(int(round(self.encoder.cycle_time_s(m) * 1000))) for m in tx}
         self.inputs = Inputs(sync_p1=self.powertrain.sync_engaged(1), sync_p2=self.powertrain.sync_engaged(2),
                              ambient_c=ambient_c)
         self.t_last_s: float | None = None
@@ -88,7 +99,8 @@ class PlantNode:
     def step(self, now_s: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
         for f in frames:
             self.frames_received += 1
-            self.receiver.feed(f, now_s)
+            if self.ford is None or not self.ford.feed(f, now_s):
+                self.receiver.feed(f, now_s)
         t_last = self.t_last_s
         if t_last is None or now_s > t_last:
             self._apply_commands(now_s)
@@ -127,6 +139,11 @@ class PlantNode:
                 i.sync_p2 = g2
             else:
                 self.invalid_commands += 1
+        if self.ford is not None:        # Ford profile: the torque limits of TransData_1_CG1
+            i.torque_request_mode, trq = self.ford.torque_request(now_s)
+            if i.torque_request_mode != TorqueRequestMode.NONE:
+                i.torque_request_nm = trq
+            return
         req = self.receiver.value("TCM_TorqueRequest", now_s)
         if req is None:
             i.torque_request_mode = TorqueRequestMode.NONE
@@ -151,6 +168,8 @@ class PlantNode:
             if now_ms >= sch.next_ms:
                 out.append(self.encoder.encode(name, self._signals(name), now_s))
                 sch.next_ms += sch.cycle_ms * max(1, (now_ms - sch.next_ms) // sch.cycle_ms + 1)
+        if self.ford is not None:
+            out.extend(self.ford.due_frames(now_s, self))
         self.frames_sent += len(out)
         return out
 
