@@ -155,7 +155,8 @@ def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:
     with open(path, "w", encoding="utf-8", newline="") as f:
         f.write(",".join(cols) + "\n")
         for i in range(n):
-            f.write(",".join(str(int(trace[c][i])) if c in ints else f"{trace[c][i]:.6g}" for c in cols) + "\n")
+            f.write(",".join(str(int(trace[c][i])) if c in ints else
+                             f"{trace[c][i]:.3f}" if c == "t_s" else f"{trace[c][i]:.6g}" for c in cols) + "\n")
 
 
 def write_can_log(messages: list[can.Message], path: Path, channel: str = "vcan0") -> None:
