@@ -211,7 +211,7 @@ def validate_keys(spec: SweepSpec) -> None:
         values = spec.grid.get(key) or [repr(v) for v in spec.random[key]]
         for v in values:        # the same coercion the run will do: a bad value fails here
             if room == "plant":
-                params.with_overrides({name: v})
+                params.with_overrides({name: v}, check=False)   # meaningless values fail their own row
             else:
                 load_calibration({name: v})
 

@@ -47,14 +47,16 @@ class ParamSet:
     def names(self) -> list[str]:
         return sorted(self.entries)
 
-    def with_overrides(self, overrides: Mapping[str, Any]) -> "ParamSet":
+    def with_overrides(self, overrides: Mapping[str, Any], *, check: bool = True) -> "ParamSet":
+        """A copy with values replaced by dotted name; ``check`` also refuses physically
+        meaningless sets (see ``validate``), ``check=False`` only names and numbers."""
         new = dict(self.entries)
         for name, value in overrides.items():
             if name not in new:
                 raise ParamError(f"unknown plant parameter {name!r}; see `dct-hil params`")
             old = new[name]
             new[name] = Param(_coerce(name, old.value, value), old.unit, old.source + " (overridden)")
-        return ParamSet(new)
+        return validate(ParamSet(new)) if check else ParamSet(new)
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {k: {"value": p.value, "unit": p.unit, "source": p.source} for k, p in sorted(self.entries.items())}
@@ -83,6 +85,45 @@ def _coerce(name: str, old: Any, value: Any) -> Any:
     return type(old)(v) if isinstance(old, int) and v.is_integer() else v
 
 
+#: parameters that must be strictly positive for the equations to mean anything (inertias, masses,
+#: radii, stiffnesses, time constants, the step); the rest may be zero (drags, offsets, slopes)
+POSITIVE = (
+    "engine.inertia_kgm2", "engine.idle_speed_rpm", "engine.torque_lag_s", "engine.intervention_lag_s",
+    "engine.rev_limit_rpm", "engine.rev_limit_band_rpm",
+    "clutch.outer_radius_m", "clutch.inner_radius_m", "clutch.friction_surfaces", "clutch.mu_static",
+    "clutch.mu_coulomb", "clutch.output_inertia_kgm2", "clutch.spring_stiffness_nm_rad",
+    "clutch.actuator_rise_rate_n_s", "clutch.actuator_fall_rate_n_s", "clutch.actuator_force_max_n",
+    "clutch.heat_capacity_j_k", "gearbox.final_drive_s1", "gearbox.final_drive_s2", "gearbox.ratio_reverse",
+    "gearbox.p1_inertia_kgm2", "gearbox.p2_inertia_kgm2", "gearbox.sync_torque_nm", "gearbox.sync_time_min_s",
+    "driveline.halfshaft_stiffness_nm_rad", "driveline.wheel_inertia_kgm2", "vehicle.mass_kg",
+    "vehicle.tyre_radius_m", "vehicle.gravity_m_s2", "vehicle.rolling_fade_speed_m_s", "sim.step_s",
+)
+
+
+def validate(p: ParamSet) -> ParamSet:
+    """Raise ParamError for a set the plant cannot run: before a run, not a ZeroDivisionError in it."""
+    have = p.entries
+    for name in POSITIVE:
+        if name in have and not p[name] > 0:
+            raise ParamError(f"{name} = {p[name]} must be > 0 [{p.entries[name].unit}]")
+    if "gearbox.ratio_gear" in have and not all(r > 0 for r in p["gearbox.ratio_gear"]):
+        raise ParamError("gearbox.ratio_gear: every ratio must be > 0")
+    if {"clutch.inner_radius_m", "clutch.outer_radius_m"} <= have.keys() and \
+            p["clutch.inner_radius_m"] >= p["clutch.outer_radius_m"]:
+        raise ParamError("clutch.inner_radius_m must be smaller than clutch.outer_radius_m")
+    if {"clutch.mu_coulomb", "clutch.mu_static"} <= have.keys() and p["clutch.mu_coulomb"] > p["clutch.mu_static"]:
+        raise ParamError("clutch.mu_coulomb must not exceed clutch.mu_static")
+    if "engine.full_load_speed_rpm" in have:
+        speeds = p["engine.full_load_speed_rpm"]
+        if any(b <= a for a, b in zip(speeds, speeds[1:])):
+            raise ParamError("engine.full_load_speed_rpm must be strictly increasing")
+        if len(p["engine.full_load_brake_torque_nm"]) != len(speeds):
+            raise ParamError("engine.full_load_brake_torque_nm needs one value per speed breakpoint")
+    if "sim.step_s" in have and p["sim.step_s"] > 1e-3:
+        raise ParamError("sim.step_s above 1 ms cannot resolve the driven-plate mode (~55 Hz) stably")
+    return p
+
+
 def load_params(text: str | None = None) -> ParamSet:
     """Load the shipped parameter set (or one given as TOML text)."""
     if text is None:
@@ -94,7 +135,7 @@ def load_params(text: str | None = None) -> ParamSet:
             if not isinstance(spec, dict) or {"value", "unit", "source"} - spec.keys():
                 raise ParamError(f"{section}.{key}: needs value, unit and source")
             entries[f"{section}.{key}"] = Param(spec["value"], spec["unit"], spec["source"])
-    return ParamSet(entries)
+    return validate(ParamSet(entries))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -288,3 +288,12 @@ def test_engine_map_in_kernel_is_brake_torque_plus_losses():
     assert np.allclose(w_tab, w, rtol=1e-12)
     assert np.allclose(t_tab - PS["engine.loss_coeff_nm_s_rad"] * w, PS["engine.full_load_brake_torque_nm"],
                        rtol=1e-12)
+
+
+@pytest.mark.parametrize("name, value", [
+    ("vehicle.mass_kg", 0.0), ("engine.inertia_kgm2", -0.1), ("vehicle.tyre_radius_m", 0.0),
+    ("clutch.inner_radius_m", 0.2), ("sim.step_s", 0.01), ("clutch.mu_coulomb", 0.9),
+])
+def test_physically_meaningless_overrides_are_refused_up_front(name, value):
+    with pytest.raises(ParamError):
+        PS.with_overrides({name: value})
