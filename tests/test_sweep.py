@@ -228,7 +228,7 @@ def test_timeout_bounds_a_sweep_without_workers(cluster, scenario, tmp_path):
 
 
 def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys, monkeypatch):
-    """Default local cluster (1 worker here); a run the plant rejects is an error row, the others run."""
+    """Default local cluster (1 worker here); a run whose parameters the plant refuses is an error row, the others run."""
     import psutil
     started, listening = [], set()
     original = S.local_client
@@ -257,7 +257,7 @@ def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys,
     for r in rows:
         if r["status"] == "error":
             assert r["plant.engine.inertia_kgm2"] == 0
-            assert "ZeroDivisionError" in r["error"]
+            assert "ParamError" in r["error"] and "must be > 0" in r["error"]
             assert r["pass"] is False and r["failed_limits"] == "error" and r["n_shifts"] is None
         else:
             assert r["error"] is None and r["n_shifts"] >= 2
@@ -265,7 +265,7 @@ def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys,
             assert r["pass"] is ok
             assert (r["failed_limits"] is None) is ok
     assert "sweep: 4/4 done, 2 failed" in err
-    assert "ZeroDivisionError" in err
+    assert "must be > 0" in err
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (tmp_path / "sweep.csv.partial.csv").exists()
     # the same parameters directly: identical metrics
