@@ -23,7 +23,7 @@ from .scenario import ScenarioError, builtin_names, load_scenario
 
 
 #: modules of hil that each add one subcommand with ``add_subparser(subparsers)``
-EXTRA_COMMANDS: tuple[str, ...] = ("decode", "plot", "record", "replay")
+EXTRA_COMMANDS: tuple[str, ...] = ("decode", "plot", "record", "replay", "nodes_cli", "sweep", "mdf", "monitor")
 
 
 class UsageError(Exception):
@@ -92,8 +92,14 @@ def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
-    result = run_lockstep(scenario, params, cal)
+    if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network:
+        from .realtime import run_from_args          # wall-clock paced, on a python-can bus
+        result = run_from_args(args, scenario, params, cal)
+    else:
+        result = run_lockstep(scenario, params, cal)
     summary = run_summary(result, params)
+    if getattr(result, "realtime", None):
+        summary["realtime"] = result.realtime
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     write_trace_csv(result.trace, out / "trace.csv")
     write_can_log(result.log, out / "can.log")
@@ -106,6 +112,9 @@ def cmd_run(args) -> int:
           f"v_max {summary['v_max_kmh']} km/h; stalled: {summary['stalled']}; "
           f"energy balance error {summary['energy_balance_error']:.2e}")
     print(format_shift_table(summary["shifts"]))
+    if "realtime" in summary:
+        from .realtime import format_realtime
+        print(format_realtime(summary["realtime"]))
     print(f"results in {out}/ (summary.json, trace.csv, can.log)")
     return 0
 
@@ -147,6 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output directory (default runs/SCENARIO)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a plant parameter or TCM calibration by dotted name (repeatable)")
+    r.add_argument("--realtime", action="store_true", help="pace by the wall clock on a python-can bus (hil.realtime)")
+    r.add_argument("--interface", "-i", help="with --realtime: python-can interface (virtual, udp_multicast, socketcan)")
+    r.add_argument("--channel", "-c", help="with --realtime: channel (vcan0, can0, a multicast group)")
+    r.add_argument("--bitrate", "-b", type=int, help="with --realtime: bit rate in bit/s")
+    r.add_argument("--tcm-command", metavar="CMD", help="with --realtime: start this TCM instead of ours")
+    r.add_argument("--allow-network", action="store_true",
+                   help="with --realtime: allow udp_multicast on a group not routed via loopback")
     r.set_defaults(func=cmd_run)
     pa = sub.add_parser("params", help="print the plant parameters, TCM calibration and derived figures")
     pa.add_argument("--json", action="store_true")

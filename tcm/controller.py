@@ -106,7 +106,8 @@ class TcmState:
     temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
     overheated: bool = False
     request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
-    cut: float = 0.0                   # torque cut fraction in force (ramped in and out)
+    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
+    lever_valid_t_s: float = -1e9
     creeping: bool = False
 
 
@@ -130,7 +131,12 @@ class TcmController:
         self._limp(inp, dt)
         s.request = (TorqueRequestMode.NONE, 0.0)
 
-        lever = inp.lever if inp.lever_valid else Lever.N
+        # a lost lever frame keeps the last valid position for a while (a short gap must not throw
+        # the car into neutral), then the TCM assumes N
+        if inp.lever_valid:
+            s.lever_valid_t_s = inp.t_s
+        held = inp.t_s - s.lever_valid_t_s <= cal.driver.lever_hold_s
+        lever = inp.lever if (inp.lever_valid or held) else Lever.N
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
         mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)

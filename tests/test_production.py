@@ -194,3 +194,25 @@ def test_critical_clutch_temperature_refuses_launch(run):
     j = i + 50
     assert tr["app_pct"][j] > 0 and tr["force_c1_n"][j] == 0.0
     assert s["clutch_temp_max_c"]["c1"] < 110.0 + 25.0
+
+
+def test_short_lever_gap_keeps_the_gear_long_loss_means_neutral(run):
+    text = """duration_s = 14.0
+app_pct = [[0.0, 0.0], [0.5, 40.0]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "GSM_Lever"
+kind = "drop"
+start_s = 6.0
+end_s = 6.3
+[[faults]]
+message = "GSM_Lever"
+kind = "drop"
+start_s = 9.0
+end_s = 11.0
+"""
+    r, s = run("lever_gap", text)
+    tr = r.trace
+    assert np.all(window(tr, "gear", 5.9, 8.9) > 0)          # 0.3 s gap: still driving
+    assert np.all(window(tr, "gear", 9.6, 11.0) == 0)         # 2 s loss: neutral after the hold time
+    assert np.any(window(tr, "gear", 12.0, 14.0) > 0)         # lever back: drives again

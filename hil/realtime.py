@@ -1,0 +1,1089 @@
+"""Real-time runner: the plant and a TCM paced by the wall clock on a python-can bus.
+
+The same ``PlantNode`` and ``TcmNode`` as the lockstep runner; only the clock and the bus differ.
+
+Pacing. Every node runs 10 ms ticks on absolute deadlines: tick ``k`` releases its frames at
+``t0 + k * 10 ms`` (no drift: a late tick never moves the next one). A tick starts ``lead`` before
+its release (1 ms by default): it drains its bus, steps its node for time ``k * 10 ms`` (the plant
+integrates its physics with its fixed internal step up to that instant), then waits for the release
+time (sleep, then spin the last 0.3 ms) and sends. So frames leave at their DBC cycle times with
+the phase of the schedule, whatever the step costs, as long as it fits in the lead. A tick that
+starts late sends as soon as it is ready; a tick more than one period late is skipped: the next
+step integrates the whole gap and sends each message once, never a burst of the missed cycles
+(the receivers' 3-cycle timeouts see one longer gap, not a flood).
+
+Health counters, like a commercial HIL's:
+
+- ``period_error_ms``: send time of every periodic frame minus its ideal time on the absolute
+  schedule (p50, p99, p99.9, max), over all messages and ``per_message``; measured by the sender
+  (our plant, our TCM) or, for an external TCM, from the bus monitor's receive times against a
+  fitted schedule;
+- ``overruns``: ticks whose step was not done by the release time (frames went out late),
+  ``overrun_max_ms``, and ``skipped_ticks``;
+- ``late_frames``: frames sent more than ``LATE_FRAME_S`` (1 ms) after their ideal time;
+- ``lost_frames``: schedule slots with no frame on the bus (bus monitor; a sender that is gone
+  for more than 0.5 s is counted as ``absent`` instead), plus send errors;
+- ``cpu_pct``: user + system CPU time of each process over the run, per wall time.
+
+They are printed live at a low rate (``status_interval_s``) and returned in ``realtime``.
+
+Processes. ``virtual`` runs the plant and our TCM in one process (python-can's virtual bus does not
+cross processes); any other interface runs our TCM as a second process (``dct-hil tcm``) or an
+external TCM from a command line. The plant then waits for a TCM on the bus: it plays the rest of
+the bus with the driver inputs held (pedal released) until TCM_ClutchCmd is heard and TCM_Status
+reports no limp-home, and only then starts the scenario clock (t = 0 of the trace and the log).
+
+Only ``virtual`` needs no care: for ``udp_multicast`` see :mod:`hil.buses`.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import dataclasses
+import gc
+import json
+import math
+import os
+import resource
+import shlex
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Callable, Sequence
+
+import numpy as np
+
+from dbc import load_database
+from dbc.enums import Lever
+from plant.node import DriverInputs, PlantNode
+from plant.params import ParamSet, load_params
+from tcm.calibration import Calibration, load_calibration
+from tcm.node import TcmNode
+
+from .buses import BusError, NodeBus, bus_settings, describe
+from .faults import FaultInjector
+from .runner import TICK_S, TRACE_COLUMNS, RunResult, initial_status, trace_row
+from .scenario import Scenario
+
+__all__ = ["RtOptions", "Ticker", "RealtimeResult", "RealtimeError", "run_realtime", "serve_tcm",
+           "realtime_setup", "analyse_arrivals", "error_stats", "format_realtime", "run_from_args",
+           "shift_agreement", "GcPacer"]
+
+LATE_FRAME_S = 0.001
+#: a sender silent for longer than this (or 20 cycles) is "absent", not losing frames
+ABSENT_GAP_S = 0.5
+HIST_EDGES_MS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, math.inf)
+SPIN_S = 0.0003
+#: how long `run` waits for a TCM to appear on the bus (a UML kernel imports slowly)
+WAIT_TCM_S = 120.0
+#: how long after it is first heard a TCM may stay in limp-home before the scenario starts anyway
+TCM_SETTLE_S = 20.0
+
+
+class RealtimeError(Exception):
+    """The real-time run cannot go on (no TCM, TCM process died before it was heard...)."""
+
+
+@dataclass
+class RtOptions:
+    lead_s: float = 0.001
+    spin_s: float = SPIN_S
+    #: live status line every this many seconds (0: only events)
+    status_interval_s: float = 2.0
+    quiet: bool = False
+    #: SCHED_FIFO priority (0: leave the scheduler alone)
+    rt_priority: int = 0
+    #: pin the plant's process (and, for run, the TCM child) to this CPU
+    cpu: int | None = None
+    #: hold cpu_dma_latency at 0 (see realtime_setup): CPUs poll instead of idling
+    idle_poll: bool = False
+    tcm_cpu: int | None = None
+    wait_tcm_s: float | None = WAIT_TCM_S
+    out: IO[str] | None = None
+
+    @classmethod
+    def from_env(cls, **kw) -> RtOptions:
+        """Defaults, then DCT_HIL_RT_PRIORITY / DCT_HIL_PLANT_CPU / DCT_HIL_TCM_CPU, then ``kw``."""
+        env = {}
+        if os.environ.get("DCT_HIL_RT_PRIORITY"):
+            env["rt_priority"] = int(os.environ["DCT_HIL_RT_PRIORITY"])
+        if os.environ.get("DCT_HIL_PLANT_CPU"):
+            env["cpu"] = int(os.environ["DCT_HIL_PLANT_CPU"])
+        if os.environ.get("DCT_HIL_TCM_CPU"):
+            env["tcm_cpu"] = int(os.environ["DCT_HIL_TCM_CPU"])
+        if os.environ.get("DCT_HIL_IDLE_POLL", "0") not in ("", "0"):
+            env["idle_poll"] = True
+        env.update({k: v for k, v in kw.items() if v is not None})
+        return cls(**env)
+
+    def stream(self) -> IO[str]:
+        return self.out if self.out is not None else sys.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# clock, pacing, scheduling
+# ---------------------------------------------------------------------------------------------
+_clock = time.perf_counter           # CLOCK_MONOTONIC on Linux
+
+
+def clock_pair() -> tuple[float, float]:
+    """(monotonic, realtime) read as close together as possible: converts kernel frame times."""
+    best = (math.inf, 0.0, 0.0)
+    for _ in range(5):
+        a = _clock()
+        r = time.time()
+        b = _clock()
+        if b - a < best[0]:
+            best = (b - a, (a + b) / 2, r)
+    return best[1], best[2]
+
+
+class Ticker:
+    """Absolute deadlines ``t0 + k * period``; a tick starts ``lead`` before its release time."""
+
+    def __init__(self, period_s: float = TICK_S, lead_s: float = 0.001, spin_s: float = SPIN_S,
+                 clock: Callable[[], float] = _clock, sleep: Callable[[float], None] = time.sleep):
+        if not 0.0 <= lead_s < period_s:
+            raise ValueError(f"lead {lead_s} s must be in [0, period {period_s} s)")
+        self.period_s = period_s
+        self.lead_s = lead_s
+        self.spin_s = spin_s
+        self.clock = clock
+        self.sleep = sleep
+        self.t0 = 0.0
+        self.k = 0
+        self.skipped = 0
+        #: the longest a tick was overdue when ticks were skipped (s)
+        self.max_behind_s = 0.0
+
+    def start(self, t0: float | None = None) -> None:
+        """Tick 0 releases at ``t0`` (default: now plus the lead)."""
+        self.t0 = self.clock() + self.lead_s if t0 is None else t0
+        self.k = 0
+
+    def release_time(self, k: int) -> float:
+        return self.t0 + k * self.period_s
+
+    def wait_tick(self) -> tuple[int, int]:
+        """Wait for the start of the next tick; (its index, ticks skipped to get there)."""
+        k = self.k
+        now = self.clock()
+        latest = math.floor((now - self.t0) / self.period_s)    # the last tick whose release passed
+        skipped = 0
+        if latest > k:                      # more than a whole period late: skip, do not burst
+            skipped = latest - k
+            self.max_behind_s = max(self.max_behind_s, now - self.release_time(k))
+            k = latest
+        else:
+            self.sleep_until(self.release_time(k) - self.lead_s)
+        self.skipped += skipped
+        self.k = k + 1
+        return k, skipped
+
+    def sleep_until(self, t: float) -> None:
+        r = t - self.clock()
+        if r > 0:
+            self.sleep(r)
+
+    def wait_until(self, t: float) -> float:
+        """Sleep, then spin the last ``spin_s``, until ``t``; the time it returned."""
+        clock = self.clock
+        r = t - clock()
+        if r > self.spin_s:
+            self.sleep(r - self.spin_s)
+        now = clock()
+        while now < t:
+            now = clock()
+        return now
+
+
+_QOS_FD: int | None = None
+
+
+def realtime_setup(priority: int = 0, cpu: int | None = None, idle_poll: bool = False) -> list[str]:
+    """Timer slack 1 ns; optionally CPU pinning, SCHED_FIFO (with mlockall) and idle polling.
+
+    ``idle_poll`` holds a PM QoS request of 0 us on ``/dev/cpu_dma_latency`` for the life of the
+    process (what cyclictest does): the CPUs poll instead of entering idle states. In a VM a halted
+    vCPU wakes milliseconds late (measured here: p99.9 1.8 ms, max 3.4 ms of a 10 ms sleep with
+    SCHED_FIFO; with the request 0.13 / 0.45 ms), but an idle CPU then burns its host core: opt-in.
+    Notes on what held."""
+    global _QOS_FD
+    notes = []
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(29, 1, 0, 0, 0) == 0:          # PR_SET_TIMERSLACK
+            notes.append("timer slack 1 ns")
+    except (OSError, AttributeError):
+        libc = None
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+            notes.append(f"pinned to CPU {cpu}")
+        except (OSError, ValueError) as e:
+            notes.append(f"CPU pinning to {cpu} not possible ({e}); running unpinned")
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+            notes.append(f"SCHED_FIFO priority {priority}")
+            if libc is not None and libc.mlockall(3) == 0:      # MCL_CURRENT | MCL_FUTURE
+                notes.append("memory locked")
+        except (OSError, ValueError, AttributeError) as e:
+            notes.append(f"SCHED_FIFO {priority} not permitted ({e}); running SCHED_OTHER")
+    if idle_poll and _QOS_FD is None:
+        try:
+            fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+            os.write(fd, (0).to_bytes(4, sys.byteorder))
+            _QOS_FD = fd
+            notes.append("idle polling (cpu_dma_latency 0 us)")
+        except OSError as e:
+            notes.append(f"idle polling not possible ({e}); CPUs may sleep deeply")
+    return notes
+
+
+class GcPacer:
+    """The cyclic garbage collector on the loop's terms, in a tick's slack after its frames went out.
+
+    Automatic collection is off during the loop: a full collection scans every object alive, and
+    the log of a long run holds hundreds of thousands (tens of ms, seen as overruns). Instead the
+    young generation is collected every 10 ticks, the middle one every second, and what survived
+    is moved to the permanent generation every 5 s (``gc.freeze``) so that it is never scanned.
+    """
+
+    def __init__(self) -> None:
+        self.was_enabled = gc.isenabled()
+
+    def __enter__(self) -> GcPacer:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def tick(self, k: int) -> None:
+        if k % 10 == 0:
+            gc.collect(0)
+        if k % 100 == 50:
+            gc.collect(1)
+        if k % 500 == 250:
+            gc.freeze()
+
+    def __exit__(self, *exc) -> None:
+        gc.unfreeze()
+        if self.was_enabled:
+            gc.enable()
+
+
+class _Cpu:
+    def __init__(self) -> None:
+        self.t_wall = _clock()
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        self.t_cpu = r.ru_utime + r.ru_stime
+
+    def pct(self) -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        wall = _clock() - self.t_wall
+        return round(100.0 * (r.ru_utime + r.ru_stime - self.t_cpu) / wall, 1) if wall > 0 else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# statistics
+# ---------------------------------------------------------------------------------------------
+def error_stats(errors_s) -> dict[str, Any]:
+    """{n, p50, p99, p999, max} in ms of an array of seconds."""
+    a = np.asarray(errors_s, dtype=float) * 1e3
+    if a.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "p999": None, "max": None}
+    p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
+    return {"n": int(a.size), "p50": round(float(p50), 4), "p99": round(float(p99), 4),
+            "p999": round(float(p999), 4), "max": round(float(a.max()), 4)}
+
+
+def histogram(errors_s) -> dict[str, Any]:
+    a = np.asarray(errors_s, dtype=float) * 1e3
+    counts, _ = np.histogram(a, bins=np.array(HIST_EDGES_MS))
+    below = int((a < 0).sum())
+    return {"edges_ms": [e if math.isfinite(e) else "inf" for e in HIST_EDGES_MS], "counts": counts.tolist(),
+            "below_0": below}
+
+
+def slots_missing(ideal_s, cycle_s: float) -> int:
+    """Schedule slots skipped between consecutive ideal send times."""
+    t = np.asarray(ideal_s, dtype=float)
+    if t.size < 2:
+        return 0
+    gaps = np.rint(np.diff(t) / cycle_s).astype(int) - 1
+    return int(gaps[gaps > 0].sum())
+
+
+def analyse_arrivals(t_s, cycle_s: float) -> dict[str, Any]:
+    """A periodic message as the bus monitor saw it: jitter against a fitted schedule, lost slots.
+
+    The arrivals are split where the sender was silent for more than ``max(ABSENT_GAP_S, 20
+    cycles)`` (absent: stopped, restarting); in each segment the schedule ``a + n * cycle * (1 +
+    drift)`` is fitted (least squares over the slot numbers ``n``, then shifted to the earliest
+    frame): ``jitter`` is each frame's lateness against it, ``lost`` the slots without a frame.
+    """
+    t = np.sort(np.asarray(t_s, dtype=float))
+    out: dict[str, Any] = {"frames": int(t.size), "lost": 0, "absent": 0, "absent_s": 0.0,
+                           "max_gap_ms": None, "jitter_ms": error_stats([])}
+    if t.size < 2:
+        return out
+    gaps = np.diff(t)
+    out["max_gap_ms"] = round(float(gaps.max()) * 1e3, 3)
+    split = np.nonzero(gaps > max(ABSENT_GAP_S, 20 * cycle_s))[0]
+    out["absent"] = int(split.size)
+    out["absent_s"] = round(float(gaps[split].sum()), 3)
+    jit = []
+    lost = 0
+    for seg in np.split(t, split + 1):
+        if seg.size < 2:
+            continue
+        # slots: first to the nearest cycle, then again against the fitted schedule's early edge,
+        # so that a frame up to 0.9 cycle late keeps its own slot (frames are late, never early)
+        n = np.rint((seg - seg[0]) / cycle_s)
+        for _ in range(2):
+            if n[-1] > 0:
+                slope, icpt = np.polyfit(n, seg, 1)
+            else:
+                slope, icpt = cycle_s, seg[0]
+            r = seg - (icpt + slope * n)
+            base = float(np.percentile(r, 1))
+            n = np.floor((seg - icpt - base) / slope + 0.1)
+            n -= n[0]
+        r = seg - (icpt + slope * n)
+        r = r - r.min()
+        jit.append(r)
+        lost += int(n[-1] + 1 - np.unique(n).size)
+    out["lost"] = lost
+    if jit:
+        out["jitter_ms"] = error_stats(np.concatenate(jit))
+    return out
+
+
+class TxLog:
+    """Send times of one node's periodic frames against their ideal absolute schedule."""
+
+    def __init__(self, db=None) -> None:
+        db = db or load_database()
+        self.by_id = {m.frame_id: (m.name, (m.cycle_time or 0) / 1000.0) for m in db.messages}
+        self.ideal: dict[str, list[float]] = {}
+        self.err: dict[str, list[float]] = {}
+
+    def add(self, arbitration_id: int, ideal: float, actual: float) -> None:
+        name, cycle = self.by_id.get(arbitration_id, (hex(arbitration_id), 0.0))
+        if not cycle:
+            return
+        self.ideal.setdefault(name, []).append(ideal)
+        self.err.setdefault(name, []).append(actual - ideal)
+
+    def window(self, lo: float, hi: float) -> TxLog:
+        """The frames whose ideal time lies in [lo, hi]."""
+        w = TxLog.__new__(TxLog)
+        w.by_id, w.ideal, w.err = self.by_id, {}, {}
+        for name, ts in self.ideal.items():
+            t = np.asarray(ts)
+            sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
+            w.ideal[name] = t[sel].tolist()
+            w.err[name] = np.asarray(self.err[name])[sel].tolist()
+        return w
+
+    def cycle(self, name: str) -> float:
+        return next((c for n, c in self.by_id.values() if n == name), 0.0)
+
+    def per_message(self) -> dict[str, dict[str, Any]]:
+        res = {}
+        for name in sorted(self.err):
+            e = self.err[name]
+            d = error_stats(e)
+            d["late"] = int((np.asarray(e) > LATE_FRAME_S).sum())
+            d["skipped_slots"] = slots_missing(self.ideal[name], self.cycle(name))
+            res[name] = d
+        return res
+
+    def to_json(self, t_offset: float = 0.0) -> dict[str, Any]:
+        return {name: {"ideal": [round(t + t_offset, 6) for t in self.ideal[name]],
+                       "err_us": [round(e * 1e6, 2) for e in self.err[name]]} for name in self.err}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any], t_offset: float = 0.0) -> TxLog:
+        w = cls()
+        for name, d in doc.items():
+            w.ideal[name] = [t + t_offset for t in d["ideal"]]
+            w.err[name] = [e * 1e-6 for e in d["err_us"]]
+        return w
+
+
+class TickLog:
+    """Per tick: release time, wake latency, step time, overrun (ready after the release time),
+    ticks skipped before it and how far behind its schedule the loop was then."""
+
+    FIELDS = ("t", "wake_late", "step", "over", "skipped", "behind")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.wake_late: list[float] = []
+        self.step: list[float] = []
+        self.over: list[float] = []
+        self.skipped_: list[int] = []
+        self.behind: list[float] = []
+
+    @property
+    def skipped(self) -> int:
+        return sum(self.skipped_)
+
+    def add(self, release: float, wake_late: float, step: float, over: float, skipped: int, behind: float) -> None:
+        self.t.append(release)
+        self.wake_late.append(wake_late)
+        self.step.append(step)
+        self.over.append(over)
+        self.skipped_.append(skipped)
+        self.behind.append(behind)
+
+    def summary(self, physics_step_s: float, lo: float = -math.inf, hi: float = math.inf) -> dict[str, Any]:
+        t = np.asarray(self.t)
+        sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
+        over = np.asarray(self.over)[sel]
+        pos = over[over > 0]
+        behind = np.asarray(self.behind)[sel]
+        return {"ticks": int(sel.sum()), "overruns": int(pos.size),
+                "overruns_over_physics_step": int((over > physics_step_s).sum()),
+                "overrun_max_ms": round(float(pos.max()) * 1e3, 4) if pos.size else 0.0,
+                "skipped_ticks": int(np.asarray(self.skipped_, dtype=int)[sel].sum()) if sel.any() else 0,
+                "max_behind_ms": round(float(behind.max()) * 1e3, 3) if behind.size else 0.0,
+                "wake_latency_ms": error_stats(np.asarray(self.wake_late)[sel]),
+                "step_ms": error_stats(np.asarray(self.step)[sel])}
+
+    def to_json(self, t_offset: float = 0.0) -> dict[str, list]:
+        return {"t": [round(x + t_offset, 6) for x in self.t],
+                **{f: [round(x, 7) for x in getattr(self, f)] for f in ("wake_late", "step", "over", "behind")},
+                "skipped": self.skipped_}
+
+    @classmethod
+    def from_json(cls, doc: dict[str, list], t_offset: float = 0.0) -> TickLog:
+        tl = cls()
+        tl.t = [x + t_offset for x in doc["t"]]
+        for f in ("wake_late", "step", "over", "behind"):
+            setattr(tl, f, list(doc[f]))
+        tl.skipped_ = list(doc["skipped"])
+        return tl
+
+
+class _Live:
+    """A status line every ``interval`` seconds, and event lines; never in the way of a tick."""
+
+    def __init__(self, who: str, opts: RtOptions) -> None:
+        self.who = who
+        self.out = opts.stream()
+        self.interval = 0.0 if opts.quiet else opts.status_interval_s
+        self.next = _clock() + self.interval if self.interval > 0 else math.inf
+        self.marks: dict[str, int] = {}
+
+    def event(self, text: str) -> None:
+        try:
+            print(f"{self.who}: {text}", file=self.out, flush=True)
+        except (OSError, ValueError):
+            pass
+
+    def due(self) -> bool:
+        now = _clock()
+        if now < self.next:
+            return False
+        self.next = max(self.next + self.interval, now)
+        return True
+
+    def status(self, t_s: float, tx: TxLog, ticks: TickLog, cpu: _Cpu, extra: str = "") -> None:
+        errs = []
+        for name, e in tx.err.items():
+            i = self.marks.get(name, 0)
+            errs.extend(e[i:])
+            self.marks[name] = len(e)
+        i = self.marks.get("#over", 0)
+        over = np.asarray(ticks.over[i:])
+        self.marks["#over"] = len(ticks.over)
+        s = error_stats(errs)
+        late = int((np.asarray(errs) > LATE_FRAME_S).sum()) if errs else 0
+        self.event(f"t={t_s:7.2f} s  period error p50 {s['p50']} p99 {s['p99']} max {s['max']} ms, "
+                   f"late {late}, overruns {int((over > 0).sum())} (max {1e3 * over.max() if over.size else 0:.3f} ms), "
+                   f"skipped {ticks.skipped}, cpu {cpu.pct()} %{extra}")
+
+
+def _physics_step_s(params: ParamSet | None) -> float:
+    try:
+        return float((params or load_params())["sim.step_s"])
+    except Exception:  # noqa: BLE001
+        return 1e-4
+
+
+def _load() -> list[float]:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+# ---------------------------------------------------------------------------------------------
+# the TCM as a real-time node (its own process: `dct-hil tcm`)
+# ---------------------------------------------------------------------------------------------
+def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptions | None = None,
+              duration_s: float | None = None, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Run our TCM on the bus until ``duration_s`` or ``stop``; its counters (JSON-able)."""
+    opts = opts or RtOptions()
+    stop = stop or threading.Event()
+    live = _Live("tcm", opts)
+    notes = realtime_setup(opts.rt_priority, opts.cpu, opts.idle_poll)
+    bus = NodeBus(cfg, "tcm")
+    tcm = TcmNode(cal)
+    tx, ticks = TxLog(), TickLog()
+    events: list[dict[str, Any]] = []
+    ticker = Ticker(TICK_S, opts.lead_s, opts.spin_s)
+    live.event(f"on {describe(cfg)}; {', '.join(notes) or 'default scheduling'}; waiting for plant data")
+    gcp = GcPacer().__enter__()
+    cpu = _Cpu()
+    mono0, real0 = clock_pair()
+    ticker.start()
+    real_t0 = real0 + (ticker.t0 - mono0)
+    plant_ok = None
+    ever_ok = False
+    limp = None
+    try:
+        while not stop.is_set():
+            k, skipped = ticker.wait_tick()
+            wake = _clock()
+            release = ticker.release_time(k)
+            now = k * TICK_S
+            if duration_s is not None and now > duration_s:
+                break
+            frames = tcm.step(now, bus.drain())
+            ready = _clock()
+            if ready < release:
+                ticker.wait_until(release)
+            for m in frames:
+                if bus.send(m):
+                    tx.add(m.arbitration_id, release, _clock())
+            ticks.add(release, wake - (release - ticker.lead_s), ready - wake, ready - release, skipped,
+                      wake - ticker.release_time(k - skipped) if skipped else 0.0)
+            inp = tcm.inputs
+            if inp is not None:
+                ok = bool(inp.engine_valid and inp.shafts_valid)
+                if ok != plant_ok:
+                    kind = ("plant_back" if ever_ok else "plant_heard") if ok else "plant_lost"
+                    ever_ok = ever_ok or ok
+                    if ok or plant_ok is not None:
+                        detail = (("engine and shaft speeds valid" if kind == "plant_heard" else
+                                   "engine and shaft speeds valid again") if ok else
+                                  "ECM_EngineData / HIL_ShaftSpeeds timed out: limp-home, clutches held safe")
+                        events.append({"t_local_s": round(now, 3), "node": "tcm", "kind": kind, "detail": detail})
+                        live.event(f"t={now:.2f} s {kind}: {detail}")
+                    plant_ok = ok
+                lh = bool(tcm.outputs.faults.get("LimpHome")) if tcm.outputs is not None else None
+                if lh != limp and limp is not None:
+                    events.append({"t_local_s": round(now, 3), "node": "tcm",
+                                   "kind": "limp_home_on" if lh else "limp_home_off", "detail": ""})
+                    live.event(f"t={now:.2f} s {'limp-home' if lh else 'limp-home ended'}")
+                limp = lh
+            gcp.tick(k)
+            if live.due():
+                live.status(now, tx, ticks, cpu, f", plant {'ok' if plant_ok else 'not heard'}")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        gcp.__exit__()
+        bus.shutdown()
+    rx = tcm.receiver
+    return {"node": "tcm", "pid": os.getpid(), "t0_real": real_t0, "sched": notes, "cpu_pct": cpu.pct(),
+            "ticks": ticks.summary(1e-4), "tick_log": ticks.to_json(t_offset=real0 - mono0), "tx": tx.to_json(t_offset=real0 - mono0), "bus": bus.counters(),
+            "frames_sent": bus.sent, "frames_received": tcm.frames_received, "errors_total": rx.errors_total,
+            "receiver_errors": dict(rx.errors), "events": events,
+            "plant_ok_at_end": bool(plant_ok), "limp_at_end": bool(limp),
+            "wall_s": round(_clock() - ticker.t0, 3)}
+
+
+# ---------------------------------------------------------------------------------------------
+# the plant side (plus the bus monitor, the trace and the log)
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RealtimeResult(RunResult):
+    realtime: dict[str, Any] = field(default_factory=dict)
+
+
+class _TcmChild:
+    """Our TCM (`python -m hil tcm`) or an external command, as a child process."""
+
+    def __init__(self, argv: Sequence[str], cfg: dict[str, Any], stats_path: str | None, cpu: int | None,
+                 label: str) -> None:
+        env = dict(os.environ)
+        env["CAN_INTERFACE"] = str(cfg["interface"])
+        env["CAN_CHANNEL"] = str(cfg["channel"])
+        if cfg.get("bitrate"):
+            env["CAN_BITRATE"] = str(cfg["bitrate"])
+        if cpu is not None:
+            env["DCT_HIL_TCM_CPU"] = str(cpu)
+        env.pop("DCT_HIL_PLANT_CPU", None)
+        self.label = label
+        self.stats_path = stats_path
+        self.argv = list(argv)
+        try:
+            self.proc = subprocess.Popen(self.argv, env=env, stdin=subprocess.DEVNULL, start_new_session=True)
+        except OSError as e:
+            raise RealtimeError(f"cannot start the TCM {shlex.join(self.argv)}: {e}") from None
+        self.rc: int | None = None
+
+    def poll(self) -> int | None:
+        if self.rc is None:
+            self.rc = self.proc.poll()
+        return self.rc
+
+    def stop(self, timeout_s: float = 20.0) -> int | None:
+        if self.poll() is None:
+            for sig, wait in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 5.0)):
+                try:
+                    os.killpg(self.proc.pid, sig)
+                except (ProcessLookupError, PermissionError):
+                    pass
+                try:
+                    self.rc = self.proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        return self.rc
+
+    def stats(self) -> dict[str, Any] | None:
+        if not self.stats_path:
+            return None
+        try:
+            return json.loads(Path(self.stats_path).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+
+def tcm_command(cfg: dict[str, Any], stats_path: str, tcm_sets: Sequence[str] = (), lead_s: float | None = None) -> list[str]:
+    argv = [sys.executable, "-m", "hil", "tcm", "--interface", str(cfg["interface"]),
+            "--channel", str(cfg["channel"]), "--stats-out", stats_path, "--status-interval", "0"]
+    if cfg.get("bitrate"):
+        argv += ["--bitrate", str(cfg["bitrate"])]
+    if cfg.get("allow_network"):
+        argv.append("--allow-network")
+    if lead_s is not None:
+        argv += ["--lead-ms", str(lead_s * 1e3)]
+    for s in tcm_sets:
+        argv += ["--set", s]
+    return argv
+
+
+def _tcm_status(plant: PlantNode, now: float) -> tuple[bool, bool]:
+    """(a TCM is commanding the actuators, its TCM_Status says it is not in limp-home)."""
+    heard = not plant.commands_lost
+    st = plant.receiver.value("TCM_Status", now)
+    return heard, heard and st is not None and int(st.get("LimpHome", 0)) == 0
+
+
+def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal: Calibration | None = None,
+                 cfg: dict[str, Any] | None = None, *, tcm: str | Sequence[str] | None = "auto",
+                 tcm_sets: Sequence[str] = (), opts: RtOptions | None = None,
+                 stop: threading.Event | None = None, duration_s: float | None = None,
+                 wait_for_tcm: bool | None = None) -> RealtimeResult:
+    """Run the plant in real time on ``cfg``'s bus against a TCM.
+
+    ``tcm``: ``"auto"`` (ours: in this process on ``virtual``, else a second process),
+    ``"inprocess"``, ``"process"``, an external command (argv list or a shell-like string), or
+    None (none started: wait for any TCM on the bus, like ``dct-hil plant``). ``scenario`` None:
+    hold the driver inputs at their defaults (lever D, stand still) for ``duration_s`` (or until
+    ``stop``), without trace.
+    """
+    params = params or load_params()
+    cal = cal or load_calibration()
+    opts = opts or RtOptions()
+    stop = stop or threading.Event()
+    if cfg is None:
+        cfg = bus_settings("virtual", f"dct-hil-rt-{os.getpid()}-{id(stop)}")
+    iface = cfg["interface"]
+    if tcm == "auto":
+        tcm = "inprocess" if iface == "virtual" else "process"
+    if isinstance(tcm, str) and tcm not in ("inprocess", "process"):
+        tcm = shlex.split(tcm)
+    if iface == "virtual" and tcm not in ("inprocess", None):
+        raise BusError("the virtual interface does not cross processes: the TCM runs in this process "
+                       "(use udp_multicast or socketcan for a TCM process or an external TCM)")
+    if wait_for_tcm is None:
+        wait_for_tcm = scenario is not None and tcm != "inprocess"
+    live = _Live("plant", opts)
+    db = load_database()
+    status_msg = db.get_message_by_name("TCM_Status")
+    cycle_by_id = {m.frame_id: ((m.cycle_time or 0) / 1000.0, m.name, m.senders[0] if m.senders else "")
+                   for m in db.messages}
+    physics_step = _physics_step_s(params)
+
+    if scenario is not None:
+        held = dataclasses.replace(scenario(0.0), app=0.0, tip_up=False, tip_down=False)
+    else:
+        held = DriverInputs(lever=Lever.D)
+    t_start: list[float | None] = [None if wait_for_tcm or scenario is None else 0.0]
+
+    def driver(t: float) -> DriverInputs:
+        t0 = t_start[0]
+        if scenario is None or t0 is None or t < t0 - 1e-9:
+            return held
+        return scenario(t - t0)
+
+    plant = PlantNode(params, driver, ambient_c=scenario.ambient_c if scenario else 20.0)
+    injector = FaultInjector(scenario.faults if scenario else [])
+
+    notes = realtime_setup(opts.rt_priority, opts.cpu, opts.idle_poll)
+    child: _TcmChild | None = None
+    stats_file = None
+    inproc: TcmNode | None = None
+    tcm_bus: NodeBus | None = None
+    bus = NodeBus(cfg, "plant")
+    tap = NodeBus(cfg, "tap")
+    buses = [bus, tap]
+    try:
+        if tcm == "inprocess":
+            tcm_bus = NodeBus(cfg, "tcm")
+            buses.append(tcm_bus)
+            inproc = TcmNode(cal)
+        elif tcm == "process":
+            fd, stats_file = tempfile.mkstemp(prefix="dct-hil-tcm-", suffix=".json")
+            os.close(fd)
+            child = _TcmChild(tcm_command(cfg, stats_file, tcm_sets, opts.lead_s), cfg, stats_file, opts.tcm_cpu,
+                              "ours (process)")
+        elif tcm is not None:
+            child = _TcmChild(list(tcm), cfg, None, opts.tcm_cpu, "external: " + shlex.join(list(tcm)))
+    except BaseException:
+        for b in buses:
+            b.shutdown()
+        raise
+
+    tx = TxLog(db)
+    tcm_tx = TxLog(db)
+    ticks = TickLog()
+    ticker = Ticker(TICK_S, opts.lead_s, opts.spin_s)
+    rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
+    log: list = []
+    arrivals: dict[int, list[float]] = {}
+    status = initial_status(scenario) if scenario else {}
+    events: list[dict[str, Any]] = []
+    n_events = 0
+    stopped_after = scenario.end_when_stopped_after_s if scenario else None
+    live.event(f"on {describe(cfg)}; {', '.join(notes) or 'default scheduling'}"
+               + (f"; TCM {child.label}: pid {child.proc.pid}" if child else "")
+               + ("; waiting for a TCM on the bus" if t_start[0] is None and scenario else ""))
+    load_start = _load()
+    gcp = GcPacer().__enter__()
+    cpu = _Cpu()
+    mono0, real0 = clock_pair()
+    ticker.start()
+    real_of = real0 - mono0                 # realtime = monotonic + real_of
+    first_heard: float | None = None
+    wait_note_at = 5.0
+    tcm_present = False
+    reason = "duration"
+    k_start = None
+    scn_real0 = None
+    wall_start = None
+    try:
+        while True:
+            if stop.is_set():
+                reason = "stopped"
+                break
+            k, skipped = ticker.wait_tick()
+            wake = _clock()
+            release = ticker.release_time(k)
+            now = k * TICK_S
+            t0 = t_start[0]
+            running = scenario is not None and t0 is not None and now >= t0 - 1e-9
+            scn_t = now - t0 if running else None
+            if running and k_start is None:
+                k_start = k
+                scn_real0 = release + real_of
+                wall_start = release
+            frames_in = bus.drain()
+            if running and injector.faults and inproc is None:
+                # a TCM in another process: its messages' faults hit them on arrival at the plant
+                frames_in = injector.apply(frames_in, scn_t)
+            out = plant.step(now, frames_in)
+            if running and injector.faults:
+                out = injector.apply(out, scn_t)
+            ready = _clock()
+            over = ready - release
+            if ready < release:
+                ticker.wait_until(release)
+            for m in out:
+                if bus.send(m):
+                    tx.add(m.arbitration_id, release, _clock())
+            if inproc is not None:
+                tout = inproc.step(now, tcm_bus.drain())
+                if running and injector.faults:
+                    tout = injector.apply(tout, scn_t)
+                for m in tout:
+                    if tcm_bus.send(m):
+                        tcm_tx.add(m.arbitration_id, release, _clock())
+            ticks.add(release, wake - (release - ticker.lead_s), ready - wake, over, skipped,
+                      wake - ticker.release_time(k - skipped) if skipped else 0.0)
+            # ---- the bus monitor: log, status, arrivals
+            for m in tap.drain():
+                if m.arbitration_id == status_msg.frame_id:
+                    try:
+                        status.update(status_msg.decode(m.data, decode_choices=False))
+                    except Exception:       # a broken status frame leaves the last good one
+                        pass
+                if running and m.timestamp >= scn_real0:
+                    m.timestamp = m.timestamp - scn_real0
+                    if iface != "socketcan":
+                        m.channel = None        # the log's channel is the writer's, not our tag
+                    log.append(m)
+                    if cycle_by_id.get(m.arbitration_id, (0,))[0]:
+                        arrivals.setdefault(m.arbitration_id, []).append(m.timestamp)
+            # ---- TCM presence
+            heard, healthy = _tcm_status(plant, now)
+            if heard and first_heard is None:
+                first_heard = now
+                live.event(f"TCM heard on the bus after {now:.2f} s")
+                events.append({"t_plant_s": round(now, 3), "node": "plant", "kind": "tcm_heard", "detail": ""})
+            tcm_present = heard
+            if scenario is not None and t_start[0] is None:
+                settle = first_heard is not None and now - first_heard >= TCM_SETTLE_S
+                if healthy or settle:
+                    t_start[0] = now + TICK_S
+                    detail = "" if healthy else f"TCM still in limp-home {TCM_SETTLE_S} s after it was heard"
+                    events.append({"t_plant_s": round(now, 3), "node": "plant", "kind": "scenario_start",
+                                   "detail": detail})
+                    live.event(f"scenario {scenario.name} starts ({scenario.duration_s} s)"
+                               + (f": {detail}" if detail else ""))
+                elif opts.wait_tcm_s is not None and now > opts.wait_tcm_s:
+                    raise RealtimeError(f"no TCM heard on {describe(cfg)} within {opts.wait_tcm_s:.0f} s"
+                                        if first_heard is None else
+                                        f"the TCM on {describe(cfg)} never left limp-home")
+                elif first_heard is None and now >= wait_note_at:
+                    live.event(f"still waiting for a TCM on {describe(cfg)} ({now:.0f} s)")
+                    wait_note_at += 10.0
+            if child is not None and child.poll() is not None and child.rc is not None and "exited" not in child.label:
+                child.label += f" (exited with {child.rc})"
+                ev = {"t_plant_s": round(now, 3), "node": "rig", "kind": "tcm_process_exited", "detail": f"rc {child.rc}"}
+                events.append(ev)
+                live.event(f"the TCM process exited with code {child.rc}")
+                if t_start[0] is None and first_heard is None:
+                    raise RealtimeError(f"the TCM process exited with code {child.rc} before it was heard on the bus")
+            while n_events < len(plant.events):
+                e = plant.events[n_events]
+                n_events += 1
+                when = f"t={e.t_s - t_start[0]:.2f} s" if t_start[0] is not None else f"startup +{e.t_s:.2f} s"
+                live.event(f"{when} {e.kind}" + (f": {e.detail}" if e.detail else ""))
+            # ---- trace
+            if running:
+                row = trace_row(scn_t, plant, status, first=k == k_start)
+                for c, v in zip(TRACE_COLUMNS, row):
+                    rows[c].append(v)
+                if scn_t >= scenario.duration_s - 1e-9:
+                    break
+                if stopped_after is not None and scn_t > stopped_after and abs(plant.powertrain.v_vehicle_m_s) < 0.05:
+                    break
+            elif scenario is None and duration_s is not None and now >= duration_s:
+                break
+            gcp.tick(k)
+            if live.due():
+                where = f"{scn_t:.2f} s of {scenario.name}" if running else f"{now:.2f} s"
+                live.status(scn_t if running else now, tx, ticks, cpu, f", TCM {'ok' if tcm_present else 'not heard'} ({where})")
+    except KeyboardInterrupt:
+        reason = "interrupted"
+    finally:
+        gcp.__exit__()
+        end_mono = _clock()
+        for b in buses:
+            b.shutdown()
+        rc = child.stop() if child is not None else None
+    load_end = _load()
+    cpu_plant = cpu.pct()
+    child_stats = child.stats() if child is not None else None
+    if stats_file:
+        try:
+            os.unlink(stats_file)
+        except OSError:
+            pass
+
+    # ---- results ----------------------------------------------------------------------------
+    if wall_start is None:
+        wall_start = ticker.t0
+        scn_real0 = ticker.t0 + real_of
+        k_start = 0
+        t_start[0] = 0.0 if t_start[0] is None else t_start[0]
+    t0_plant = t_start[0] or 0.0
+    wall = end_mono - wall_start
+    # plant events before the scenario start belong to the startup; the rest in scenario time
+    startup_events = [e for e in plant.events if e.t_s < t0_plant - 1e-9]
+    plant.events[:] = [dataclasses.replace(e, t_s=round(e.t_s - t0_plant, 6)) for e in plant.events
+                       if e.t_s >= t0_plant - 1e-9]
+    for e in events:
+        e["t_s"] = round(e.pop("t_plant_s") - t0_plant, 3)
+    for e in startup_events:
+        events.append({"t_s": round(e.t_s - t0_plant, 3), "node": "plant", "kind": e.kind, "detail": e.detail})
+    scn_hi = (len(rows["t_s"]) - 1) * TICK_S if rows["t_s"] else math.inf
+    tx_scn = tx.window(wall_start, wall_start + scn_hi) if scenario else tx
+    # the TCM's own measurements, in the plant's scenario window (both on CLOCK_REALTIME)
+    tcm_tick_summary = None
+    tcm_cpu = None
+    tcm_frames = (0, 0, 0)
+    tcm_rx_errors = None
+    if inproc is not None:
+        tcm_tx_scn = tcm_tx.window(wall_start, wall_start + scn_hi) if scenario else tcm_tx
+        tcm_frames = (tcm_bus.sent, inproc.frames_received, inproc.receiver.errors_total)
+        tcm_rx_errors = dict(inproc.receiver.errors)
+    elif child_stats is not None:
+        tcm_tx_scn = TxLog.from_json(child_stats["tx"], t_offset=-scn_real0).window(0.0, scn_hi)
+        tcm_tick_summary = TickLog.from_json(child_stats["tick_log"], t_offset=-scn_real0).summary(1e-4, 0.0, scn_hi)
+        tcm_cpu = child_stats["cpu_pct"]
+        tcm_frames = (child_stats["frames_sent"], child_stats["frames_received"], child_stats["errors_total"])
+        tcm_rx_errors = child_stats["receiver_errors"]
+        for e in child_stats["events"]:
+            t = child_stats["t0_real"] + e["t_local_s"] - scn_real0
+            events.append({"t_s": round(t, 3), "node": "tcm", "kind": e["kind"], "detail": e["detail"]})
+    else:
+        tcm_tx_scn = None
+        if child is not None:
+            ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+            tcm_cpu = round(100.0 * (ru.ru_utime + ru.ru_stime) / max(end_mono - ticker.t0, 1e-9), 1)
+    events.sort(key=lambda e: e["t_s"])
+
+    bus_view = {}
+    for fid, ts in sorted(arrivals.items()):
+        cyc, name, sender = cycle_by_id[fid]
+        d = analyse_arrivals(ts, cyc)
+        d["sender"] = sender
+        bus_view[name] = d
+    per_message: dict[str, dict[str, Any]] = {}
+    all_err: list[float] = []
+    for src, txl in (("plant", tx_scn), ("tcm", tcm_tx_scn)):
+        if txl is None:
+            continue
+        for name, d in txl.per_message().items():
+            d["measured_by"] = f"sender ({src})"
+            per_message[name] = d
+            all_err.extend(txl.err[name])
+    for name, d in bus_view.items():       # an external TCM: only the bus monitor measured it
+        if name not in per_message and d["sender"] == "TCM":
+            j = d["jitter_ms"]
+            per_message[name] = {**j, "late": None, "skipped_slots": None, "measured_by": "bus monitor (fitted schedule)"}
+    lost_bus = sum(d["lost"] for d in bus_view.values())
+    send_errors = bus.send_errors + (tcm_bus.send_errors if tcm_bus else 0) + \
+        (child_stats["bus"]["send_errors"] if child_stats else 0)
+    plant_ticks = ticks.summary(physics_step, wall_start, wall_start + scn_hi) if scenario else \
+        ticks.summary(physics_step)
+    late = sum(d["late"] or 0 for d in per_message.values())
+    rt = {
+        "interface": cfg["interface"], "channel": str(cfg["channel"]),
+        "processes": 1 if inproc is not None or tcm is None else 2,
+        "tcm": "ours (in-process)" if inproc is not None else (child.label if child else "any on the bus"),
+        "tick_ms": TICK_S * 1e3, "lead_ms": opts.lead_s * 1e3, "physics_step_ms": physics_step * 1e3,
+        "end": reason,
+        "period_error_ms": error_stats(all_err),
+        "period_error_histogram": histogram(all_err),
+        "per_message": per_message,
+        "overruns": plant_ticks["overruns"] + (tcm_tick_summary["overruns"] if tcm_tick_summary else 0),
+        "overruns_over_physics_step": plant_ticks["overruns_over_physics_step"]
+        + (tcm_tick_summary["overruns_over_physics_step"] if tcm_tick_summary else 0),
+        "skipped_ticks": plant_ticks["skipped_ticks"] + (tcm_tick_summary["skipped_ticks"] if tcm_tick_summary else 0),
+        "late_frames": late,
+        "lost_frames": lost_bus + send_errors,
+        "send_errors": send_errors,
+        "cpu_pct": {"plant": cpu_plant, **({"tcm": tcm_cpu} if tcm_cpu is not None else {})},
+        "ticks": {"plant": plant_ticks, **({"tcm": tcm_tick_summary} if tcm_tick_summary else {})},
+        "bus": bus_view,
+        "receiver_errors": {"plant": dict(plant.receiver.errors), **({"tcm": tcm_rx_errors} if tcm_rx_errors else {})},
+        "bus_io": {"plant": bus.counters(), "tap": tap.counters(),
+                   **({"tcm": child_stats["bus"]} if child_stats else {})},
+        "sched": {"plant": notes, **({"tcm": child_stats["sched"]} if child_stats else {})},
+        "events": events,
+        "startup_s": round(t0_plant, 3),
+        "tcm_commanding_at_end": not plant.commands_lost,
+        "tcm_exit_code": rc,
+        "load_avg": {"start": load_start, "end": load_end},
+        "cpus": os.cpu_count(),
+    }
+    if scenario is None:
+        return RealtimeResult(None, {}, plant, inproc, bus.sent, plant.frames_received, plant.receiver.errors_total,
+                              wall, log, injector.events, realtime=rt)
+    if not rows["t_s"]:
+        raise RealtimeError(f"the scenario never started ({reason})")
+    trace = {c: np.asarray(v) for c, v in rows.items()}
+    sent = bus.sent + tcm_frames[0]
+    received = plant.frames_received + tcm_frames[1]
+    errors = plant.receiver.errors_total + tcm_frames[2]
+    return RealtimeResult(scenario, trace, plant, inproc, sent, received, errors, wall, log, injector.events,
+                          realtime=rt)
+
+
+def shift_agreement(shifts, reference, tolerance: float = 0.10) -> list[str]:
+    """What differs between two runs' shift tables (``summary["shifts"]``): the sequence of
+    (from, to, kind), and each shift's start time and duration beyond ``tolerance`` (relative)
+    of the reference's. Empty when they agree."""
+    seq = [(s["from_gear"], s["to_gear"], s["kind"]) for s in shifts]
+    ref = [(s["from_gear"], s["to_gear"], s["kind"]) for s in reference]
+    if seq != ref:
+        return [f"shift sequence {seq} differs from the reference {ref}"]
+    out = []
+    for s, r in zip(shifts, reference):
+        for key in ("t_start_s", "duration_s"):
+            a, b = s.get(key), r.get(key)
+            if a is None or b is None:
+                if a != b:
+                    out.append(f"{r['from_gear']}-{r['to_gear']} {key}: {a} vs reference {b}")
+            elif abs(a - b) > tolerance * abs(b):
+                out.append(f"{r['from_gear']}-{r['to_gear']} {key}: {a} vs reference {b} "
+                           f"({100 * (a - b) / b:+.1f} %, tolerance {100 * tolerance:.0f} %)")
+    return out
+
+
+def format_realtime(rt: dict[str, Any]) -> str:
+    pe = rt["period_error_ms"]
+    lines = [f"real time on {rt['interface']} {rt['channel']} ({rt['processes']} process"
+             f"{'es' if rt['processes'] > 1 else ''}, TCM {rt['tcm']}): period error p50 {pe['p50']} "
+             f"p99 {pe['p99']} p99.9 {pe['p999']} max {pe['max']} ms; overruns {rt['overruns']} "
+             f"({rt['overruns_over_physics_step']} over one physics step), skipped ticks {rt['skipped_ticks']}, "
+             f"late frames {rt['late_frames']}, lost frames {rt['lost_frames']}; cpu "
+             + ", ".join(f"{k} {v} %" for k, v in rt["cpu_pct"].items())
+             + f"; load average {rt['load_avg']['start']} -> {rt['load_avg']['end']}"]
+    lines.append(" message               p50 ms   p99 ms p99.9 ms   max ms  late  lost  by")
+    for name, d in rt["per_message"].items():
+        lost = rt["bus"].get(name, {}).get("lost")
+        f = lambda v: "       -" if v is None else f"{v:8.3f}"   # noqa: E731
+        lines.append(f" {name:20s} {f(d['p50'])} {f(d['p99'])} {f(d['p999'])} {f(d['max'])} "
+                     f"{'-' if d['late'] is None else d['late']:>5} {'-' if lost is None else lost:>5}  {d['measured_by']}")
+    for e in rt["events"]:
+        lines.append(f" event t={e['t_s']:.2f} s {e['node']}: {e['kind']}" + (f" ({e['detail']})" if e["detail"] else ""))
+    for who, n in rt["sched"].items():
+        for note in n:
+            if "not" in note:
+                lines.append(f" note: {who}: {note}")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# the command line: `dct-hil run SCENARIO --realtime ...`
+# ---------------------------------------------------------------------------------------------
+def run_from_args(args, scenario: Scenario, params: ParamSet, cal: Calibration) -> RealtimeResult:
+    """cmd_run's real-time branch: checks the options, runs, returns the result (with .realtime)."""
+    from .cli import UsageError
+    if not getattr(args, "realtime", False):
+        raise UsageError("--interface, --channel, --bitrate, --tcm-command and --allow-network need --realtime "
+                         "(the lockstep run uses its own virtual bus)")
+    try:
+        cfg = bus_settings(args.interface or ("virtual" if not os.environ.get("CAN_INTERFACE") else None),
+                           args.channel, args.bitrate, allow_network=bool(args.allow_network))
+    except BusError as e:
+        raise UsageError(str(e)) from None
+    if cfg["interface"] == "virtual" and args.tcm_command:
+        raise UsageError("--tcm-command needs an interface that crosses processes (udp_multicast, socketcan)")
+    tcm = args.tcm_command if args.tcm_command else "auto"
+    tcm_sets = [s for s in (args.set or []) if s.strip().startswith("tcm.")]
+    stop = threading.Event()
+    from .record import StopSignals
+    try:
+        with StopSignals(stop):
+            return run_realtime(scenario, params, cal, cfg, tcm=tcm, tcm_sets=tcm_sets,
+                                opts=RtOptions.from_env(), stop=stop)
+    except (BusError, RealtimeError) as e:
+        raise UsageError(str(e)) from None

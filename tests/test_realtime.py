@@ -1,0 +1,314 @@
+"""Real-time runner: pacing and counters (unit), and closed loop in real time on the virtual bus
+(one process) and on udp_multicast between processes (inside a private network namespace).
+
+These tests assert behaviour (shift sequence, frames present, counters sane), never tight timing:
+the machine is shared. Timing figures: bench/realtime.py.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.buses import BusError, check_multicast_local, netns_argv, netns_available
+from hil.cli import main, run_summary
+from hil.logs import read_frames
+from hil.realtime import Ticker, TxLog, analyse_arrivals, error_stats, shift_agreement
+from hil.runner import run_lockstep
+from hil.scenario import parse_scenario
+from plant.params import load_params
+
+GROUP = "239.74.163.2"          # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
+PY = sys.executable
+
+# the first 9 s of case 1: launch, 1-2 and 2-3 power-on upshifts
+SHORT = textwrap.dedent("""
+    name = "case1_9s"
+    duration_s = 9.0
+    app_pct = [[0.0, 0.0], [0.5, 80.0]]
+    lever = [[0.0, "D"]]
+""")
+
+
+def _netns_reason() -> str | None:
+    why = netns_available()
+    if why:
+        return f"udp_multicast tests run only in a private network namespace: {why}"
+    try:
+        import msgpack  # noqa: F401
+    except ImportError:
+        return 'udp_multicast needs msgpack: pip install "python-can[multicast]"'
+    return None
+
+
+NETNS_SKIP = _netns_reason()
+needs_netns = pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
+
+
+@pytest.fixture(scope="module")
+def short(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scn")
+    path = d / "case1_9s.toml"
+    path.write_text(SHORT, encoding="utf-8")
+    r = run_lockstep(parse_scenario(SHORT, str(path)))
+    return path, run_summary(r, load_params())
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rt_env():
+    """The environment of the real-time runs: SCHED_FIFO where permitted (the nodes fall back with a
+    note where not). On this shared 2-core machine a SCHED_OTHER process was seen to wake up to
+    150 ms late under load, which is a TCM timeout (30 ms), not a test of our code. Only the node
+    processes get it, never pytest itself. DCT_HIL_TEST_RT_PRIORITY=0 turns it off."""
+    env = dict(os.environ)
+    env["DCT_HIL_RT_PRIORITY"] = env.get("DCT_HIL_TEST_RT_PRIORITY", "10")
+    return env
+
+
+def _run(argv, timeout, netns=False, **kw):
+    argv = [str(a) for a in argv]
+    if netns:           # a fresh network namespace (loopback only): udp_multicast cannot leave it
+        argv = netns_argv(argv, **kw)
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=ROOT, env=rt_env())
+
+
+def _in_netns(argv, timeout):
+    return _run(argv, timeout, netns=True)
+
+
+# ---- pacing and statistics (no bus) ---------------------------------------------------------
+class FakeClock:
+    def __init__(self, overshoot):
+        self.t = 100.0
+        self.overshoot = overshoot
+
+    def __call__(self):
+        self.t += 1e-6              # every reading costs a microsecond (the spin terminates)
+        return self.t
+
+    def sleep(self, dt):
+        self.t += dt + self.overshoot()
+
+
+def test_ticker_keeps_absolute_deadlines_and_skips_without_burst():
+    rng = np.random.default_rng(3)
+    clk = FakeClock(lambda: float(rng.uniform(0, 2.5e-4)))     # sleep overshoot below the spin window
+    t = Ticker(0.01, lead_s=0.001, spin_s=3e-4, clock=clk, sleep=clk.sleep)
+    t.start(200.0)
+    released = []
+    for _ in range(500):
+        k, skipped = t.wait_tick()
+        assert skipped == 0
+        assert clk.t >= t.release_time(k) - t.lead_s
+        released.append(t.wait_until(t.release_time(k)))
+    err = np.asarray(released) - (200.0 + 0.01 * np.arange(500))
+    assert err.min() >= 0 and err.max() < 1e-5            # spun to the deadline: no drift at all
+    clk.t += 0.047                                          # a 47 ms stall after tick 499's release
+    k, skipped = t.wait_tick()
+    assert (k, skipped) == (503, 3)                         # the missed cycles are not caught up in a burst
+    assert clk.t > t.release_time(503)                      # tick 503 runs at once, late
+    assert t.max_behind_s == pytest.approx(0.047 - 0.01, abs=1e-4)
+    k2, skipped = t.wait_tick()
+    assert (k2, skipped) == (504, 0)                        # and 504 is on its deadline again
+    assert t.wait_until(t.release_time(504)) - t.release_time(504) < 1e-5
+
+
+def test_analyse_arrivals_lost_frames_absence_and_jitter():
+    rng = np.random.default_rng(1)
+    t = np.arange(2000) * 0.01 + rng.exponential(1e-4, 2000)
+    t[700] += 0.007                                         # very late, but still its own slot
+    d = analyse_arrivals(t, 0.01)
+    assert d["lost"] == 0 and d["absent"] == 0
+    assert d["jitter_ms"]["max"] == pytest.approx(7.0, abs=0.5)
+    assert d["jitter_ms"]["p50"] < 0.2
+    gone = np.delete(t, [10, 11, 500])
+    assert analyse_arrivals(gone, 0.01)["lost"] == 3
+    restart = np.concatenate([t[:800], t[800:] + 2.0043])  # sender away 2 s, back with a new phase
+    d = analyse_arrivals(restart, 0.01)
+    assert d["lost"] == 0 and d["absent"] == 1 and d["absent_s"] == pytest.approx(2.014, abs=0.01)
+    drift = np.arange(3000) * 0.01 * (1 + 80e-6)            # another crystal: 80 ppm
+    assert analyse_arrivals(drift, 0.01)["jitter_ms"]["max"] < 1e-6
+
+
+def test_txlog_counts_late_frames_and_skipped_slots():
+    tx = TxLog()
+    ecm = 0x100
+    for k in range(100):
+        if k in (40, 41):
+            continue                                        # two skipped slots
+        late = 0.002 if k == 60 else 5e-5
+        tx.add(ecm, k * 0.01, k * 0.01 + late)
+    d = tx.per_message()["ECM_EngineData"]
+    assert d["n"] == 98 and d["skipped_slots"] == 2 and d["late"] == 1
+    assert d["max"] == pytest.approx(2.0) and d["p50"] == pytest.approx(0.05)
+    assert error_stats([])["p99"] is None
+    w = tx.window(0.2, 0.5)
+    assert len(w.err["ECM_EngineData"]) == 31 - 2          # slots 20..50, less the two skipped
+
+
+def test_udp_multicast_refused_unless_routed_via_loopback(monkeypatch):
+    import hil.buses as buses
+    monkeypatch.setattr(buses, "route_to", lambda g: f"multicast {g} dev eth0 src 192.0.2.2\n")
+    with pytest.raises(BusError, match="refusing group"):
+        check_multicast_local(GROUP)
+    check_multicast_local(GROUP, allow_network=True)
+    monkeypatch.setattr(buses, "route_to", lambda g: f"multicast {g} dev lo \n")
+    check_multicast_local(GROUP)
+    monkeypatch.setattr(buses, "route_to", lambda g: "")
+    with pytest.raises(BusError, match="no route"):
+        check_multicast_local(GROUP)
+
+
+def test_run_options_need_realtime(short, tmp_path, capsys):
+    path, _ = short
+    assert main(["run", str(path), "--interface", "socketcan", "--out", str(tmp_path)]) == 2
+    assert "need --realtime" in capsys.readouterr().err
+    assert main(["run", str(path), "--realtime", "-i", "virtual", "-c", "x", "--tcm-command", "true",
+                 "--out", str(tmp_path)]) == 2
+
+
+# ---- closed loop in real time -------------------------------------------------------------------
+def _check_realtime_summary(s, reference, processes):
+    assert shift_agreement(s["shifts"], reference["shifts"]) == []
+    assert s["frames"]["errors"] == 0
+    assert not s["stalled"]
+    rt = s["realtime"]
+    assert rt["processes"] == processes
+    for key in ("p50", "p99", "p999", "max"):
+        assert rt["period_error_ms"][key] is not None and rt["period_error_ms"][key] >= 0
+    assert set(rt["per_message"]) == {"ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever",
+                                      "HIL_ShaftSpeeds", "HIL_ActuatorFeedback", "TCM_ClutchCmd",
+                                      "TCM_TorqueRequest", "TCM_Status"}
+    ecm = rt["per_message"]["ECM_EngineData"]
+    assert 850 <= ecm["n"] <= 905                                    # 9 s of a 10 ms message
+    assert rt["per_message"]["ECM_EngineTemp"]["n"] in range(85, 92)
+    for node, t in rt["ticks"].items():            # every tick of the 9 s either ran or was counted as skipped
+        assert 898 <= t["ticks"] + t["skipped_ticks"] <= 903, (node, t)
+    # sane counters, not timing: frames may be late on a loaded machine, but not missing en masse
+    assert 0 <= rt["overruns"] <= rt["ticks"]["plant"]["ticks"]
+    assert rt["lost_frames"] < 50 and rt["send_errors"] == 0
+    for name, d in rt["bus"].items():
+        assert d["absent"] == 0, (name, d)
+    assert 0 < rt["cpu_pct"]["plant"] < 100
+    assert s["duration_s"] == pytest.approx(9.0)
+    assert s["realtime_factor"] == pytest.approx(1.0, abs=0.1)
+
+
+def _check_outputs(out: Path, lockstep_rows: int):
+    trace = out / "trace.csv"
+    assert len(trace.read_text().splitlines()) == lockstep_rows + 1
+    frames = read_frames(out / "can.log")
+    ids = set(np.unique(frames.can_id).tolist())
+    assert {0x080, 0x090, 0x0A0, 0x0B0, 0x100, 0x120, 0x140, 0x1A0, 0x300} <= ids
+    t = frames.t
+    assert t.min() > -0.05 and t.max() < 9.1 and len(t) > 7000
+
+
+def test_realtime_virtual_one_process_matches_lockstep(short, tmp_path):
+    path, ref = short
+    r = _run([PY, "-m", "hil", "run", path, "--realtime", "--interface", "virtual", "--channel", "rt-test",
+              "--out", tmp_path], timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "real time on virtual rt-test (1 process" in r.stdout
+    s = json.loads((tmp_path / "summary.json").read_text())
+    _check_realtime_summary(s, ref, processes=1)
+    assert s["realtime"]["tcm"] == "ours (in-process)"
+    assert s["realtime"]["per_message"]["TCM_ClutchCmd"]["measured_by"] == "sender (tcm)"
+    _check_outputs(tmp_path, 901)
+
+
+@needs_netns
+def test_udp_multicast_refused_in_namespace_without_multicast_route(short, tmp_path):
+    path, _ = short
+    r = _run([PY, "-m", "hil", "run", path, "--realtime", "-i", "udp_multicast", "-c", GROUP, "--out", tmp_path],
+             timeout=60, netns=True, multicast_route=False)
+    assert r.returncode == 2, r.stderr
+    assert "refusing group 239.74.163.2" in r.stderr
+
+
+@needs_netns
+def test_realtime_two_processes_on_udp_multicast_match_lockstep(short, tmp_path):
+    path, ref = short
+    r = _in_netns([PY, "-m", "hil", "run", path, "--realtime", "--interface", "udp_multicast",
+                   "--channel", GROUP, "--out", tmp_path], timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    _check_realtime_summary(s, ref, processes=2)
+    rt = s["realtime"]
+    assert rt["tcm"] == "ours (process)" and rt["tcm_exit_code"] == 0
+    assert rt["per_message"]["TCM_Status"]["measured_by"] == "sender (tcm)"
+    assert rt["cpu_pct"]["tcm"] > 0
+    assert rt["bus_io"]["plant"]["own_dropped"] > 0          # its own datagrams came back and were dropped
+    assert rt["receiver_errors"]["tcm"]["counter_jump"] == 0
+    kinds = [e["kind"] for e in rt["events"]]
+    assert "tcm_heard" in kinds and "scenario_start" in kinds
+    _check_outputs(tmp_path, 901)
+
+
+@needs_netns
+def test_tcm_stops_and_restarts_mid_drive(tmp_path):
+    """The TCM process dies during the drive and a new one starts 2 s later: the plant opens the
+    clutches and reports it, the new TCM starts in neutral, picks the gear for the speed and
+    drives on; nobody is reset by hand."""
+    scn = tmp_path / "drive.toml"
+    scn.write_text('name = "drive"\nduration_s = 13.0\napp_pct = [[0.0, 0.0], [0.5, 60.0]]\nlever = [[0.0, "D"]]\n')
+    tcm = f"{PY} -m hil tcm --status-interval 0"
+    cmd = f"sh -c 'timeout -s TERM 5 {tcm}; sleep 2; exec {tcm}'"
+    r = _in_netns([PY, "-m", "hil", "run", scn, "--realtime", "-i", "udp_multicast", "-c", GROUP,
+                   "--tcm-command", cmd, "--out", tmp_path], timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    ev = [(e["kind"], e["t_s"]) for e in s["plant_events"]]
+    # outages: each tcm_commands_lost to the next tcm_commands_resumed (a loaded machine may add
+    # blips of a tick or two; the TCM's death is the one that lasts)
+    outages = [(t, next((t2 for k2, t2 in ev if k2 == "tcm_commands_resumed" and t2 > t), None))
+               for k, t in ev if k == "tcm_commands_lost"]
+    long = [(a, b) for a, b in outages if b is None or b - a > 1.0]
+    assert len(long) == 1 and long[0][1] is not None, ev
+    lost, back = long[0]
+    assert 1.5 < back - lost < 6.0, ev
+    tr = np.genfromtxt(tmp_path / "trace.csv", delimiter=",", names=True)
+    t, v = tr["t_s"], tr["v_kmh"]
+    i_lost, i_back = np.searchsorted(t, lost), np.searchsorted(t, back)
+    away = slice(i_lost + 5, i_back)
+    assert np.all(tr["force_c1_n"][away] < 50) and np.all(tr["force_c2_n"][away] < 50)   # both clutches open
+    assert np.all(tr["commands_lost"][away] == 1)
+    assert v[-1] > v[i_back] + 10, (v[i_back], v[-1])      # the new TCM drives on
+    assert tr["gear"][-1] >= 2 and not s["stalled"]
+    assert "tcm_commands_lost" in r.stderr and "tcm_commands_resumed" in r.stderr   # reported live
+
+
+@needs_netns
+def test_plant_restarts_under_a_running_tcm(tmp_path):
+    """`dct-hil tcm` runs on; a plant drives a scenario, stops, and a new plant drives it again:
+    the TCM reports the plant lost and back, leaves limp-home by itself, and the second drive
+    shifts like the first."""
+    scn = tmp_path / "launch.toml"
+    scn.write_text('name = "launch"\nduration_s = 5.0\napp_pct = [[0.0, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n')
+    bus = f"-i udp_multicast -c {GROUP} --status-interval 0"
+    script = (f"{PY} -m hil tcm {bus} --stats-out {tmp_path}/tcm.json --duration 60 & T=$!; "
+              f"{PY} -m hil plant {bus} --scenario {scn} --out {tmp_path}/a --wait-timeout 30 || exit 1; "
+              f"sleep 0.5; "
+              f"{PY} -m hil plant {bus} --scenario {scn} --out {tmp_path}/b --wait-timeout 30 || exit 1; "
+              f"kill -TERM $T; wait $T")
+    r = _in_netns(["sh", "-c", script], timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    tcm = json.loads((tmp_path / "tcm.json").read_text())
+    kinds = [e["kind"] for e in tcm["events"]]
+    assert kinds.count("plant_lost") >= 1 and "plant_back" in kinds, kinds
+    assert kinds[kinds.index("plant_lost"):].count("limp_home_off") >= 1, kinds
+    a = json.loads((tmp_path / "a" / "summary.json").read_text())
+    b = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert [x["to_gear"] for x in a["shifts"]] == [2] and shift_agreement(b["shifts"], a["shifts"]) == []
+    assert b["realtime"]["startup_s"] >= 0.9        # waited for the TCM to leave limp-home (1 s of data)
+    assert tcm["errors_total"] < 20                 # a new plant's counters restart: a jump per message at most
+    assert math.isfinite(tcm["cpu_pct"])
