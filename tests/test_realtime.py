@@ -279,7 +279,9 @@ def test_tcm_stops_and_restarts_mid_drive(tmp_path):
     tr = np.genfromtxt(tmp_path / "trace.csv", delimiter=",", names=True)
     t, v = tr["t_s"], tr["v_kmh"]
     i_lost, i_back = np.searchsorted(t, lost), np.searchsorted(t, back)
-    away = slice(i_lost + 5, i_back)
+    # detection (<= 3 cycles) plus the actuators' fall from the clamp force at their rate
+    # (5500 N at 30000 N/s: 0.18 s) before both clutches are open
+    away = slice(i_lost + 25, i_back)
     assert np.all(tr["force_c1_n"][away] < 50) and np.all(tr["force_c2_n"][away] < 50)   # both clutches open
     assert np.all(tr["commands_lost"][away] == 1)
     assert v[-1] > v[i_back] + 10, (v[i_back], v[-1])      # the new TCM drives on
