@@ -295,7 +295,8 @@ def test_plant_restarts_under_a_running_tcm(tmp_path):
     the TCM reports the plant lost and back, leaves limp-home by itself, and the second drive
     shifts like the first."""
     scn = tmp_path / "launch.toml"
-    scn.write_text('name = "launch"\nduration_s = 5.0\napp_pct = [[0.0, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n')
+    # 7 s: the 1-2 (decided near 4 s) has time to finish even when a tick or two is late
+    scn.write_text('name = "launch"\nduration_s = 7.0\napp_pct = [[0.0, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n')
     bus = f"-i udp_multicast -c {GROUP} --status-interval 0"
     script = (f"{PY} -m hil tcm {bus} --stats-out {tmp_path}/tcm.json --duration 60 & T=$!; "
               f"{PY} -m hil plant {bus} --scenario {scn} --out {tmp_path}/a --wait-timeout 30 || exit 1; "
