@@ -129,34 +129,28 @@ class StopSignals:
             signal.signal(sig, old)
 
 
-def bus_config(interface: str | None, channel: str | None, bitrate: int | None) -> dict[str, Any]:
-    """The bus configuration: the options given, then python-can's config for what is missing."""
-    given: dict[str, Any] = {}
-    if interface:
-        given["interface"] = interface
-    if channel is not None:
-        given["channel"] = channel
-    if bitrate:
-        given["bitrate"] = bitrate
+def bus_config(interface: str | None, channel: str | None, bitrate: int | None,
+               allow_network: bool = False) -> dict[str, Any]:
+    """The bus configuration: the options given, then python-can's config for what is missing,
+    checked as every node's is (hil.buses.bus_settings: udp_multicast only via loopback)."""
+    from .buses import BusError, bus_settings
     try:
-        cfg = dict(can.util.load_config(config=given))
-    except (can.CanInterfaceNotImplementedError, ValueError, KeyError) as e:
-        if not interface:
-            cfg = {}
-        else:
-            raise LogError(f"--interface {interface}: {e} (python-can knows "
-                           f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))})") from None
-    if not cfg.get("interface"):
-        raise LogError("no --interface given and none in python-can's configuration "
-                       "(CAN_INTERFACE, ~/.canrc, /etc/can.conf)")
-    if cfg.get("channel") is None:
-        raise LogError(f"no --channel given for interface {cfg['interface']!r} and none in "
-                       "python-can's configuration (CAN_CHANNEL, ~/.canrc)")
-    return cfg
+        return bus_settings(interface, channel, bitrate, allow_network=allow_network)
+    except BusError as e:
+        raise LogError(str(e)) from None
 
 
 def open_bus(cfg: dict[str, Any]) -> can.BusABC:
-    """``can.Bus(**cfg)``; :class:`LogError` naming the interface and channel on failure."""
+    """``can.Bus(**cfg)``; :class:`LogError` naming the interface and channel on failure.
+    A udp_multicast channel (also a remapped one) is checked to route via loopback first."""
+    from .buses import BusError, check_multicast_local
+    cfg = dict(cfg)
+    allow = bool(cfg.pop("allow_network", False))
+    if cfg.get("interface") == "udp_multicast":
+        try:
+            check_multicast_local(str(cfg.get("channel")), allow)
+        except BusError as e:
+            raise LogError(str(e)) from None
     try:
         return can.Bus(**cfg)
     except Exception as e:  # noqa: BLE001 - python-can backends raise anything (ImportError, OSError, ...)
@@ -216,6 +210,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--interface", "-i", help="python-can interface (virtual, socketcan, pcan, ...)")
     p.add_argument("--channel", "-c", help="channel of the interface (can0, vcan0, PCAN_USBBUS1, ...)")
     p.add_argument("--bitrate", "-b", type=int, help="bit rate in bit/s (passed to the bus; bus load)")
+    p.add_argument("--allow-network", action="store_true",
+                   help="udp_multicast: allow a group whose route leaves this machine")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="log to write (.log, .asc, .blf, ...)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C / SIGTERM)")
     p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
@@ -242,7 +238,7 @@ def _cmd_record(args) -> int:
         from can.io.logger import MESSAGE_WRITERS
         if suffix not in MESSAGE_WRITERS or suffix == ".txt":
             open_writer(args.output)        # raises the LogError with the known formats
-        cfg = bus_config(args.interface, args.channel, args.bitrate)
+        cfg = bus_config(args.interface, args.channel, args.bitrate, args.allow_network)
         bus = open_bus(cfg)
     except LogError as e:
         raise UsageError(str(e)) from None

@@ -267,6 +267,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--interface", "-i", help="python-can interface (default: python-can's config)")
     p.add_argument("--channel", "-c", help="bus channel (default: python-can's config)")
     p.add_argument("--bitrate", "-b", type=int, help="bit rate in bit/s, passed to the bus")
+    p.add_argument("--allow-network", action="store_true",
+                   help="udp_multicast: allow a group whose route leaves this machine")
     p.add_argument("--speed", type=float, default=1.0, help="time factor: 2 plays twice as fast (default 1)")
     p.add_argument("--loop", type=int, default=1, metavar="N", help="play N times; 0 = until Ctrl-C (default 1)")
     p.add_argument("--start", type=float, metavar="S", help="first log second to play (from the first frame)")
@@ -320,7 +322,7 @@ def _cmd_replay(args) -> int:
         if not len(positions):
             span = frames.t.max() - frames.t0
             raise LogError(f"{args.file}: no frame matches the selection (the log spans 0 .. {span:.3f} s)")
-        cfg = bus_config(args.interface, args.channel, args.bitrate)
+        cfg = bus_config(args.interface, args.channel, args.bitrate, args.allow_network)
     except LogError as e:
         raise UsageError(str(e)) from None
 

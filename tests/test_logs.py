@@ -565,3 +565,21 @@ def test_plot_from_run_dir_and_from_log(ref, tmp_path, capsys):
     assert main(["plot", str(ref.dir), "-o", str(tmp_path / "y.png"), "--start", "50"]) == 2
     err = capsys.readouterr().err
     assert "nothing" in err and "--start" in err and "Traceback" not in err
+
+
+def test_record_and_replay_refuse_multicast_that_would_leave_the_machine(tmp_path):
+    """The same loopback-route check as the nodes: checked before any socket opens, so nothing is
+    sent here (where the multicast route goes out of the network interface)."""
+    import shutil
+    import subprocess
+    import sys
+    if shutil.which("ip") is None:
+        pytest.skip("no `ip` command (iproute2) to check routes")
+    route = subprocess.run(["ip", "route", "get", "239.74.163.2"], capture_output=True, text=True).stdout
+    if " dev lo" in route:
+        pytest.skip("this namespace routes multicast via loopback: nothing to refuse")
+    log = Path(__file__).parent / "data" / "short_head.log"
+    for cmd in (["replay", str(log)], ["record", "-o", str(tmp_path / "x.log"), "--duration", "1"]):
+        p = subprocess.run([sys.executable, "-m", "hil", *cmd, "-i", "udp_multicast", "-c", "239.74.163.2"],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and "refusing group" in p.stderr, (cmd, p.stderr)
