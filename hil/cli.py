@@ -184,6 +184,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as e:
         print(f"dct-hil: error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print("dct-hil: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
