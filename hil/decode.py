@@ -501,9 +501,10 @@ def report_lines(res: DecodeResult, prog: str = "decode") -> list[str]:
     return lines
 
 
-def _decimals(scale: float, offset: float) -> int | None:
-    """Decimal places that represent every value raw * scale + offset exactly (None: many)."""
-    for d in range(0, 10):
+def _decimals(scale: float, offset: float, max_places: int = 9) -> int | None:
+    """Decimal places that represent every value raw * scale + offset exactly (None: more than
+    max_places)."""
+    for d in range(0, max_places + 1):
         f = 10.0 ** d
         if abs(scale * f - round(scale * f)) < 1e-9 * max(1.0, abs(scale * f)) and \
                 abs(offset * f - round(offset * f)) < 1e-9 * max(1.0, abs(offset * f)):

@@ -106,12 +106,9 @@ def load_dbcs(names: Sequence[str] | None) -> list[Any]:
 
 
 def _decimals(scale: float, offset: float) -> int | None:
-    for d in range(0, 7):
-        f = 10.0 ** d
-        if abs(scale * f - round(scale * f)) < 1e-9 * max(1.0, abs(scale * f)) and \
-                abs(offset * f - round(offset * f)) < 1e-9 * max(1.0, abs(offset * f)):
-            return d
-    return None
+    """Decimal places for a signal's display (the decoder's rule, at most 6 places here)."""
+    from .decode import _decimals as decimals_for
+    return decimals_for(scale, offset, max_places=6)
 
 
 class _Sig:

@@ -20,6 +20,7 @@ import can
 from plant.node import PlantNode
 
 from .faults import FaultInjector
+from .runner import drain
 from .scenario import Scenario
 
 TICK_S = 0.01
@@ -101,11 +102,11 @@ class Feeder(threading.Thread):
                 wait = base + now / self.speed - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
-                for m in injector.apply(plant.step(now, _drain(plant_bus)), now):
+                for m in injector.apply(plant.step(now, drain(plant_bus)), now):
                     plant_bus.send(m)
                     self.frames_sent += 1
                 if tcm is not None:
-                    for m in injector.apply(tcm.step(now, _drain(tcm_bus)), now):
+                    for m in injector.apply(tcm.step(now, drain(tcm_bus)), now):
                         tcm_bus.send(m)
                         self.frames_sent += 1
                 self.sim_t = now
@@ -116,12 +117,3 @@ class Feeder(threading.Thread):
         finally:
             for b in buses:
                 b.shutdown()
-
-
-def _drain(bus: can.BusABC) -> list[can.Message]:
-    out = []
-    while True:
-        m = bus.recv(timeout=0.0)
-        if m is None:
-            return out
-        out.append(m)

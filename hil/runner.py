@@ -88,7 +88,8 @@ def trace_row(now: float, plant: PlantNode, status: dict[str, Any], first: bool 
             *(status[sig] for _, sig in STATUS_TAIL))
 
 
-def _drain(bus: can.BusABC) -> list[can.Message]:
+def drain(bus: can.BusABC) -> list[can.Message]:
+    """Everything waiting on a bus now, without blocking."""
     out = []
     while True:
         m = bus.recv(timeout=0.0)
@@ -119,13 +120,13 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     try:
         for k in range(n_ticks + 1):
             now = k * TICK_S
-            for m in injector.apply(plant.step(now, _drain(plant_bus)), now):
+            for m in injector.apply(plant.step(now, drain(plant_bus)), now):
                 plant_bus.send(m)
                 sent += 1
-            for m in injector.apply(tcm.step(now, _drain(tcm_bus)), now):
+            for m in injector.apply(tcm.step(now, drain(tcm_bus)), now):
                 tcm_bus.send(m)
                 sent += 1
-            for m in _drain(tap):
+            for m in drain(tap):
                 m.channel = None      # the virtual bus's channel name is ours, not the log's
                 log.append(m)
                 if monitor.feed(m, now) == "TCM_Status":
