@@ -23,7 +23,7 @@ from .scenario import ScenarioError, builtin_names, load_scenario
 
 
 #: modules of hil that each add one subcommand with ``add_subparser(subparsers)``
-EXTRA_COMMANDS: tuple[str, ...] = ("decode", "plot", "record", "replay", "nodes_cli", "sweep", "mdf", "monitor")
+EXTRA_COMMANDS: tuple[str, ...] = ("decode", "plot", "record", "replay", "replay_tcm", "nodes_cli", "sweep", "mdf", "monitor")
 
 
 class UsageError(Exception):
