@@ -5,7 +5,9 @@ A scenario file (TOML) gives piecewise-linear profiles ``[[t_s, value], ...]`` f
 a step profile for the lever (``lever = [[0.0, "D"], [12.0, "N"]]``), momentary tips
 (``tips = [[t_s, "up"], ...]``, held 0.1 s), ``duration_s``, and optionally
 ``end_when_stopped_after_s`` (end the run once the car stands still after that time) and
-``ambient_c``, and ``[[faults]]`` tables injected at the bus boundary (see ``hil.faults``).
+``ambient_c``, and ``[[faults]]`` tables (``message``, ``kind``, ``start_s``, optional ``end_s`` and
+the kind's parameters, e.g. ``signal`` and ``value`` for ``stuck_at``) injected at the bus boundary
+(``hil.faults`` lists the kinds).
 Built-in names: ``dct-hil scenarios``; any path to a .toml file works too.
 """
 from __future__ import annotations
