@@ -10,7 +10,8 @@ Definitions (also in the README):
   the vehicle acceleration averaged over each 10 ms frame.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
-  it still had force, between the start and the moment its actual force reached zero.
+  it still had force, in the overlap: from the on-coming clutch's first force to the moment the
+  off-going clutch's actual force reached zero (a tie-up; fig. 5.6 of the thesis).
 """
 from __future__ import annotations
 
@@ -69,8 +70,13 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
         free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
         free = end if free is None else min(free, end)
-        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][i:free + 1] < -NEG_TORQUE_TOL_NM)
-                          & (tr[f"force_c{off}_n"][i:free + 1] > 0.0))) if free >= i else False
+        # the overlap: from the on-coming clutch's first force to the off-going one's release
+        # (a locked clutch can carry a moment of negative torque from the synchronizer's reaction
+        # while the free shaft is preselected; that is no tie-up and is not counted)
+        grip = _first(tr[f"force_c{on}_n"] > 0.0, i)
+        grip = free if grip is None else grip
+        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][grip:free + 1] < -NEG_TORQUE_TOL_NM)
+                          & (tr[f"force_c{off}_n"][grip:free + 1] > 0.0))) if free >= grip else False
         e = tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"]
         shifts.append({
             "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),

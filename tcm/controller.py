@@ -368,6 +368,9 @@ class TcmController:
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
         torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref
                   + cal.launch.kp_nm_s_rad * err + s.integ)
+        # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
+        v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
+        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal))
         force = laws.force_for_torque_n(torque, slip, cal)
         if closing and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))           # at lock: never let go again
@@ -385,7 +388,10 @@ class TcmController:
         if self._manual(inp):
             return s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
         table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
-        return desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
+        want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
+        if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
+            return g              # braking: the car slows, an upshift now would be undone at once
+        return want
 
     def _drive(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal

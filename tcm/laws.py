@@ -72,6 +72,15 @@ def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: floa
     return w_ref, max(slip_ref, 1e-6), True
 
 
+def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration) -> float:
+    """Least launch clutch torque: the creep torque while the car is slow, plus a correction for
+    rolling against the selected direction (a hill start); nothing once it moves off."""
+    v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
+    if v_fwd * 3.6 >= cal.launch.hold_kmh:
+        return 0.0
+    return cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
+
+
 def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibration) -> tuple[float, float]:
     """Inertia-phase slip trajectory, one step: a ramp toward zero at `rate` [rad/s^2], eased below
     ease_slip_rpm into an exponential approach that crosses zero (improved strategy, fig. 5.6).
