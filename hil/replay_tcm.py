@@ -16,8 +16,8 @@ of the recording:
 * **an external TCM** (``--tcm-command``) runs as a process on a bus that crosses processes
   (``udp_multicast`` inside a private network namespace, ``socketcan``); the plant-side
   frames are played onto the bus in real time and the TCM's frames are stamped on arrival.
-  Real time cannot be byte-exact, so give it a time tolerance (``--time-tol-s``, default
-  30 ms for an external TCM, 0 for ours).
+  Real time cannot be byte-exact: an external TCM is judged with looser defaults
+  (:func:`external_tolerances`: 50 ms, 5 % of a signal's range, 5 frames).
 
 The comparison (every signal of the TCM's messages except CRC and counter):
 
@@ -82,6 +82,8 @@ class Tolerances:
     #: a signal fails only when more of its frames than this diverge (the first divergence is
     #: reported either way)
     max_frames: int = 0
+    #: default tolerance of a signal with a scale: this fraction of its DBC range
+    rel_tol: float = DEFAULT_REL_TOL
 
 
 @dataclass
@@ -343,14 +345,14 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
 # the comparison
 # --------------------------------------------------------------------------
 
-def default_tolerance(sig) -> float:
-    """Exact for enums, flags and unit-scaled counts; 1 % of the DBC range for a scaled value."""
+def default_tolerance(sig, rel_tol: float = DEFAULT_REL_TOL) -> float:
+    """Exact for enums and flags; ``rel_tol`` of the DBC range (at least one step) for a value."""
     if sig.choices or sig.length == 1:
         return 0.0
     lo, hi = sig.minimum, sig.maximum
     if lo is None or hi is None or hi <= lo:
         return float(abs(sig.scale))
-    return max(float(abs(sig.scale)), DEFAULT_REL_TOL * (hi - lo))
+    return max(float(abs(sig.scale)), rel_tol * (hi - lo))
 
 
 def status_shifts(t: np.ndarray, current: np.ndarray, target: np.ndarray) -> list[ShiftEvent]:
@@ -461,7 +463,7 @@ def compare(recorded: Frames, replayed: Frames, tol: Tolerances, db=None) -> tup
         for sig in db.get_message_by_name(name).signals:
             if _is_e2e(sig.name):
                 continue
-            tol_v = tol.signal_abs.get(sig.name, default_tolerance(sig))
+            tol_v = tol.signal_abs.get(sig.name, default_tolerance(sig, tol.rel_tol))
             d = _window_diff(r.t, r.phys[sig.name], p.t[order], p.phys[sig.name][order], tol.time_tol_s,
                              continuous=not (sig.choices or sig.length == 1))
             bad = np.flatnonzero((d > tol_v + 1e-9) & (r.t - recorded.t0 >= tol.skip_s - 1e-9))
@@ -486,6 +488,15 @@ def compare(recorded: Frames, replayed: Frames, tol: Tolerances, db=None) -> tup
                         f"t={e['t_s']:.3f} s (recorded {e['recorded']:g}, replayed {e['replayed']}; "
                         f"tolerance {e['tolerance']:g} {e['unit']})".rstrip())
     return first, divergences, failures
+
+
+def external_tolerances() -> Tolerances:
+    """Defaults for an external TCM in real time. Its control cycle is not in phase with the
+    recording's, so now and then it acts on a frame one cycle older or newer than the recorded TCM
+    did; its integrators (launch and slip control) then drift a few per cent from the recording
+    while the TCM behaves the same (measured with our own TCM as the external one: forces within
+    5 % of their range, states within 50 ms). Its 1.5 s lead-in also starts it warm."""
+    return Tolerances(time_tol_s=0.05, skip_s=0.1, max_frames=5, rel_tol=0.05)
 
 
 def _status_shifts_of(frames: Frames, t0: float, db) -> list[ShiftEvent]:
@@ -515,7 +526,7 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
         notes.append(f"... {frames.n_problems - 5} more unreadable lines/frames skipped")
     t_wall = time.perf_counter()
     if tcm_command:
-        tol = tol or Tolerances(time_tol_s=0.03, skip_s=0.1, max_frames=3)
+        tol = tol or external_tolerances()
         got, more = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
         notes += more
         label = "external: " + shlex.join(list(tcm_command))
@@ -556,7 +567,7 @@ def format_report(r: ReplayReport) -> str:
              f"tolerances: time {r.tolerances.time_tol_s * 1e3:.0f} ms, shifts {r.tolerances.shift_tol_s * 1e3:.0f} ms, "
              + (f"signals from t={r.tolerances.skip_s:g} s, " if r.tolerances.skip_s else "")
              + (f"up to {r.tolerances.max_frames} diverging frames per signal, " if r.tolerances.max_frames else "") +
-             f"signals {DEFAULT_REL_TOL:.0%} of DBC range unless set (enums exact)"]
+             f"signals {r.tolerances.rel_tol:.0%} of DBC range unless set (enums exact)"]
     if r.first_divergence:
         e = r.first_divergence
         within = " (within --max-frames)" if e["frames"] <= r.tolerances.max_frames else ""
@@ -603,12 +614,14 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                    help="calibration override for our TCM (repeatable)")
     p.add_argument("--tol", action="append", metavar="SIGNAL=VALUE", default=[],
                    help="absolute tolerance of one TCM signal in DBC units (repeatable)")
-    p.add_argument("--time-tol-s", type=float, help="time tolerance (default 0 for ours, 0.03 for an external TCM)")
+    p.add_argument("--time-tol-s", type=float, help="time tolerance (default 0 for ours, 0.05 for an external TCM)")
+    p.add_argument("--rel-tol", type=float, help="default signal tolerance as a fraction of its DBC range "
+                   "(default 0.01 for ours, 0.05 for an external TCM)")
     p.add_argument("--shift-tol-s", type=float, default=0.05, help="shift start/duration tolerance (default 0.05)")
     p.add_argument("--skip-s", type=float, help="compare signals from this time on (default 0 for ours; 0.1 for an "
                    "external TCM, which the lead-in has running already at t=0)")
     p.add_argument("--max-frames", type=int, help="frames of one signal allowed to diverge (default 0 for ours; "
-                   "3 for an external TCM: its control cycle is not in phase with the recording's)")
+                   "5 for an external TCM: its control cycle is not in phase with the recording's)")
     p.add_argument("--json", metavar="OUT", help="write the report as JSON")
     p.add_argument("-o", "--out-log", metavar="FILE", help="write the replayed TCM frames to a log")
     p.set_defaults(func=cmd_replay_tcm)
@@ -636,10 +649,13 @@ def _tolerances(args) -> Tolerances:
             raise ReplayTcmError(f"{name} must be >= 0")
     if args.max_frames is not None and args.max_frames < 0:
         raise ReplayTcmError("--max-frames must be >= 0")
-    ext = bool(args.tcm_command)
-    return Tolerances(tol, (0.03 if ext else 0.0) if args.time_tol_s is None else args.time_tol_s, args.shift_tol_s,
-                      (0.1 if ext else 0.0) if args.skip_s is None else args.skip_s,
-                      (3 if ext else 0) if args.max_frames is None else args.max_frames)
+    if args.rel_tol is not None and not (math.isfinite(args.rel_tol) and 0 <= args.rel_tol <= 1):
+        raise ReplayTcmError("--rel-tol must be between 0 and 1")
+    base = external_tolerances() if args.tcm_command else Tolerances()
+    return Tolerances(tol, base.time_tol_s if args.time_tol_s is None else args.time_tol_s, args.shift_tol_s,
+                      base.skip_s if args.skip_s is None else args.skip_s,
+                      base.max_frames if args.max_frames is None else args.max_frames,
+                      base.rel_tol if args.rel_tol is None else args.rel_tol)
 
 
 def cmd_replay_tcm(args) -> int:

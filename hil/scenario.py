@@ -93,6 +93,11 @@ def parse_scenario(text: str, src: str = "<scenario>") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{src}: not valid TOML: {e}") from None
+    return scenario_from_dict(data, src)
+
+
+def scenario_from_dict(data: dict, src: str = "<scenario>") -> Scenario:
+    """A scenario from the tables of a scenario file (as ``tomllib`` gives them), same checks."""
     try:
         duration = float(data["duration_s"])
     except (KeyError, TypeError, ValueError):

@@ -1,0 +1,130 @@
+"""pytest plugin for TCM tests (registered as ``dct_hil`` through the ``pytest11`` entry point).
+
+Fixtures:
+
+* ``rig`` -- a :class:`hil.testing.Rig`: the plant and a TCM. Ours in lockstep by default;
+  ``--tcm-command CMD`` starts yours for each drive on ``--hil-interface``/``--hil-channel`` in
+  real time (lockstep needs a TCM that can be stepped; an external process cannot);
+  ``--hil-realtime`` runs ours in real time too.
+* ``scenario`` -- a fresh :class:`hil.testing.ScenarioBuilder` named after the test.
+* ``shift_limits`` -- the :class:`hil.testing.ShiftLimits` from ``--hil-limits`` (a TOML file) or
+  the defaults of this plugin.
+
+Artifacts: when a test that drove the rig fails (or always, with ``--hil-artifacts-always``), each
+of its drives writes ``trace.csv``, ``can.log``, ``summary.json``, ``scenario.toml`` and
+``plot.png`` into ``<dir>/<test id>/<drive>/``; ``<dir>`` is ``--hil-artifacts`` or, with
+``--junitxml``, ``hil-artifacts`` next to the XML, else ``hil-artifacts`` in the rootdir. The
+directory is recorded as the ``hil_artifacts`` property of the test case in the JUnit XML and
+named in the failure report.
+"""
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ARTIFACTS_KEY = pytest.StashKey[dict]()
+
+
+def pytest_addoption(parser):
+    g = parser.getgroup("dct-hil", "DCT HIL rig (dct-hil)")
+    g.addoption("--tcm-command", default=None, metavar="CMD",
+                help="test this TCM (started per drive, on --hil-interface) instead of ours")
+    g.addoption("--hil-interface", default=None, help="python-can interface for real-time drives "
+                "(udp_multicast inside a private network namespace, socketcan)")
+    g.addoption("--hil-channel", default=None, help="channel for real-time drives (vcan0, a multicast group)")
+    g.addoption("--hil-bitrate", type=int, default=None)
+    g.addoption("--hil-realtime", action="store_true", help="run our TCM in real time as well")
+    g.addoption("--hil-allow-network", action="store_true", help="let udp_multicast route off this machine")
+    g.addoption("--hil-artifacts", default=None, metavar="DIR", help="where failing drives write their trace, log and plot")
+    g.addoption("--hil-artifacts-always", action="store_true", help="write the artifacts of passing tests too")
+    g.addoption("--hil-limits", default=None, metavar="TOML", help="shift-quality limits for the shift_limits fixture")
+    g.addoption("--hil-set", action="append", default=[], metavar="KEY=VALUE",
+                help="plant.* / tcm.* overrides for every drive (as dct-hil run --set)")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "hil: a test that drives the DCT HIL rig")
+
+
+@pytest.hookimpl(hookwrapper=True, tryfirst=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    item.stash.setdefault(ARTIFACTS_KEY, {})[rep.when] = rep
+
+
+def _artifact_root(config) -> Path:
+    opt = config.getoption("--hil-artifacts")
+    if opt:
+        return Path(opt)
+    xml = getattr(config.option, "xmlpath", None)
+    if xml:
+        return Path(xml).resolve().parent / "hil-artifacts"
+    return Path(config.rootpath) / "hil-artifacts"
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_")[:120] or "test"
+
+
+@pytest.fixture
+def rig(request, record_property):
+    """The plant and a TCM (see the module docstring); artifacts of its drives on failure."""
+    from .cli import split_overrides
+    from .testing import Rig
+    cfg = request.config
+    plant_over, tcm_over = split_overrides(cfg.getoption("--hil-set") or [])
+    cmd = cfg.getoption("--tcm-command")
+    r = Rig(tcm_command=cmd, interface=cfg.getoption("--hil-interface"), channel=cfg.getoption("--hil-channel"),
+            bitrate=cfg.getoption("--hil-bitrate"), realtime=cfg.getoption("--hil-realtime"),
+            allow_network=cfg.getoption("--hil-allow-network"), params=plant_over,
+            calibration={} if cmd else tcm_over)
+    yield r
+    reports = request.node.stash.get(ARTIFACTS_KEY, {})
+    failed = any(rep.failed for rep in reports.values())
+    if not r.drives or not (failed or cfg.getoption("--hil-artifacts-always")):
+        return
+    out = _artifact_root(cfg) / _safe(request.node.nodeid)
+    names: dict[str, int] = {}
+    for d in r.drives:
+        n = names[d.scenario.name] = names.get(d.scenario.name, 0) + 1
+        d.write_artifacts(out / (_safe(d.scenario.name) + (f"_{n}" if n > 1 else "")))
+    record_property("hil_artifacts", str(out))
+    rep = reports.get("call")
+    if rep is not None and rep.failed:
+        rep.sections.append(("dct-hil artifacts", f"trace, CAN log, plot and scenario of {len(r.drives)} drive(s): {out}"))
+
+
+@pytest.fixture
+def scenario(request):
+    """A fresh scenario builder named after the test (10 s, lever in D)."""
+    from .testing import ScenarioBuilder
+    return ScenarioBuilder(_safe(request.node.name))
+
+
+#: the shift_limits fixture's defaults: power-on upshifts of the thesis take 0.4-0.8 s (section 5.1);
+#: the jerk and energy limits are those our TCM keeps with margin on the published suite's drives
+DEFAULT_LIMITS = {"max_duration_s": 0.8, "max_jerk_m_s3": 60.0, "max_friction_energy_j": 20000.0,
+                  "no_negative_offgoing_torque": False}
+
+
+@pytest.fixture
+def shift_limits(request):
+    """ShiftLimits from --hil-limits (keys of hil.testing.ShiftLimits) or DEFAULT_LIMITS."""
+    from .testing import ShiftLimits
+    path = request.config.getoption("--hil-limits")
+    data = dict(DEFAULT_LIMITS)
+    if path:
+        try:
+            data.update(tomllib.loads(Path(path).read_text(encoding="utf-8")))
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise pytest.UsageError(f"--hil-limits {path}: {e}") from None
+    try:
+        if "kinds" in data:
+            data["kinds"] = tuple(data["kinds"])
+        return ShiftLimits(**data)
+    except TypeError as e:
+        raise pytest.UsageError(f"--hil-limits {path}: {e}") from None

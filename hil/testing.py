@@ -1,0 +1,502 @@
+"""TCM tests in code: a scenario builder, a rig, and assertions on what happened on the bus.
+
+The pytest plugin (:mod:`hil.pytest_plugin`) hands these out as fixtures; they work without
+pytest too::
+
+    from hil.testing import Rig, ScenarioBuilder, ShiftLimits
+
+    drive = Rig().run(ScenarioBuilder("launch", duration_s=12).pedal(0.5, 80, ramp_s=0.5))
+    s12 = drive.expect_shift(1, 2, within_s=6)
+    drive.check_shift_quality(ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=True))
+    drive.expect_always(lambda s: s["engine_rpm"] > 700, what="no stall")
+
+A :class:`Drive` holds the trace (plant truth and the TCM_Status the rig heard, 10 ms rows, see
+``hil.runner.TRACE_COLUMNS``), the CAN log, the shift and launch metrics of ``hil.metrics`` and
+the injected fault events. Signals are looked up by trace column (``engine_rpm``, ``v_kmh``,
+``gear``, ...) or by DBC signal name (``EngineSpeed``, ``ClutchForceC1Setpoint``, ...: decoded
+from the CAN log, sampled on the trace's time grid, last value held).
+
+Every failed expectation raises :class:`HilAssertion` (an ``AssertionError``) whose message names
+the shift or signal, the times and the figures, and what was seen instead.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import shlex
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "Drive", "Rig", "Signals"]
+
+
+class HilAssertion(AssertionError):
+    """An expectation on a drive that did not hold."""
+
+
+# --------------------------------------------------------------------------
+# scenario builder
+# --------------------------------------------------------------------------
+
+class ScenarioBuilder:
+    """A scenario in code. Profiles hold their last value until the next change; each change ramps
+    linearly over ``ramp_s`` (0: a step). Times in seconds from the start of the drive.
+
+    >>> b = ScenarioBuilder("kickdown", duration_s=20).pedal(0.5, 30, ramp_s=0.5).pedal(10, 90, ramp_s=0.2)
+    >>> b.build().app_pct
+    [(0.0, 0.0), (0.5, 0.0), (1.0, 30.0), (10.0, 30.0), (10.2, 90.0)]
+    """
+
+    def __init__(self, name: str = "test", duration_s: float = 10.0, description: str = "",
+                 lever: str = "D", ambient_c: float = 20.0) -> None:
+        self.name = name
+        self.duration_s = float(duration_s)
+        self.description = description
+        self.ambient_c = float(ambient_c)
+        self._prof: dict[str, list[list[float]]] = {"app_pct": [[0.0, 0.0]], "brake_pct": [[0.0, 0.0]],
+                                                     "grade_rad": [[0.0, 0.0]], "steering_deg": [[0.0, 0.0]]}
+        self._lever: list[list[Any]] = [[0.0, lever]]
+        self._tips: list[list[Any]] = []
+        self._faults: list[dict[str, Any]] = []
+        self._end_stopped: float | None = None
+
+    def _ramp(self, key: str, t_s: float, value: float, ramp_s: float) -> ScenarioBuilder:
+        pts = self._prof[key]
+        t_s, ramp_s = float(t_s), float(ramp_s)
+        if t_s < pts[-1][0] - 1e-12:
+            raise ValueError(f"{key}: a change at {t_s} s comes before the last one at {pts[-1][0]} s "
+                             "(give the changes in time order)")
+        if ramp_s < 0:
+            raise ValueError(f"{key}: ramp_s must be >= 0")
+        last = pts[-1][1]
+        if t_s > pts[-1][0]:
+            pts.append([t_s, last])
+        if ramp_s > 0:
+            pts.append([t_s + ramp_s, float(value)])
+        else:
+            pts.append([t_s, float(value)])
+        return self
+
+    def pedal(self, t_s: float, pct: float, ramp_s: float = 0.0) -> ScenarioBuilder:
+        """Accelerator pedal to ``pct`` % from ``t_s`` over ``ramp_s``."""
+        return self._ramp("app_pct", t_s, pct, ramp_s)
+
+    def brake(self, t_s: float, pct: float, ramp_s: float = 0.0) -> ScenarioBuilder:
+        return self._ramp("brake_pct", t_s, pct, ramp_s)
+
+    def grade(self, t_s: float, rad: float, ramp_s: float = 0.0) -> ScenarioBuilder:
+        """Road grade in rad (positive uphill)."""
+        return self._ramp("grade_rad", t_s, rad, ramp_s)
+
+    def steering(self, t_s: float, deg: float, ramp_s: float = 0.0) -> ScenarioBuilder:
+        return self._ramp("steering_deg", t_s, deg, ramp_s)
+
+    def lever(self, t_s: float, position: str) -> ScenarioBuilder:
+        """Selector lever to one of P R N D S M."""
+        self._lever.append([float(t_s), str(position)])
+        return self
+
+    def tip(self, t_s: float, direction: str) -> ScenarioBuilder:
+        """A momentary tip ``"up"`` or ``"down"`` (held 0.1 s)."""
+        self._tips.append([float(t_s), direction])
+        return self
+
+    def fault(self, message: str | None, kind: str, start_s: float, end_s: float | None = None,
+              **params: Any) -> ScenarioBuilder:
+        """A fault injected at the bus boundary (kinds and parameters: ``hil.faults``)."""
+        entry: dict[str, Any] = {"kind": kind, "start_s": float(start_s)}
+        if message is not None:
+            entry["message"] = message
+        if end_s is not None:
+            entry["end_s"] = float(end_s)
+        entry.update(params)
+        self._faults.append(entry)
+        return self
+
+    def end_when_stopped_after(self, t_s: float) -> ScenarioBuilder:
+        self._end_stopped = float(t_s)
+        return self
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name, "description": self.description, "duration_s": self.duration_s,
+                             "ambient_c": self.ambient_c}
+        d.update({k: [list(p) for p in v] for k, v in self._prof.items()})
+        d["lever"] = [list(p) for p in sorted(self._lever, key=lambda p: p[0])]
+        if self._tips:
+            d["tips"] = [list(p) for p in sorted(self._tips, key=lambda p: p[0])]
+        if self._end_stopped is not None:
+            d["end_when_stopped_after_s"] = self._end_stopped
+        if self._faults:
+            d["faults"] = [dict(f) for f in self._faults]
+        return d
+
+    def build(self):
+        """The :class:`hil.scenario.Scenario` (checked as a scenario file is)."""
+        from .scenario import scenario_from_dict
+        return scenario_from_dict(self.as_dict(), f"<ScenarioBuilder {self.name}>")
+
+    def to_toml(self) -> str:
+        """The scenario as a file ``dct-hil run`` takes (written next to a failing test's trace)."""
+        def val(v: Any) -> str:
+            if isinstance(v, str):
+                return json.dumps(v)
+            if isinstance(v, bool):
+                return "true" if v else "false"
+            if isinstance(v, float) and math.isinf(v):
+                return "inf"
+            if isinstance(v, (list, tuple)):
+                return "[" + ", ".join(val(x) for x in v) + "]"
+            return repr(v)
+        d = self.as_dict()
+        faults = d.pop("faults", [])
+        lines = [f"{k} = {val(v)}" for k, v in d.items()]
+        for f in faults:
+            lines += ["", "[[faults]]"] + [f"{k} = {val(v)}" for k, v in f.items()]
+        return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------
+# shift quality limits
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ShiftLimits:
+    """Shift-quality limits; None leaves a figure unchecked. ``kinds`` restricts the check to some
+    shift kinds (``power_on_upshift``, ``power_off_downshift``, ...; None: every shift)."""
+
+    max_duration_s: float | None = None
+    max_jerk_m_s3: float | None = None
+    max_friction_energy_j: float | None = None
+    min_accel_m_s2: float | None = None
+    no_negative_offgoing_torque: bool = False
+    kinds: tuple[str, ...] | None = None
+
+    def violations(self, shift: dict[str, Any]) -> list[str]:
+        if self.kinds is not None and shift["kind"] not in self.kinds:
+            return []
+        if shift["kind"] == "incomplete":
+            return ["did not complete"]
+        out = []
+        for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
+                                     ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
+                                     ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy")):
+            v = shift.get(key)
+            if lim is not None and v is not None and v > lim:
+                out.append(f"{word} {v:g} {unit} > max {lim:g} {unit}")
+        v = shift.get("min_accel_m_s2")
+        if self.min_accel_m_s2 is not None and v is not None and v < self.min_accel_m_s2:
+            out.append(f"minimum acceleration {v:g} m/s^2 < {self.min_accel_m_s2:g} m/s^2")
+        if self.no_negative_offgoing_torque and shift.get("negative_offgoing_torque"):
+            out.append("negative off-going clutch torque (the off-going clutch dragged against the engine)")
+        return out
+
+
+def describe_shift(s: dict[str, Any]) -> str:
+    fig = []
+    for key, fmt in (("duration_s", "{:.3f} s"), ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"),
+                     ("friction_energy_j", "{:.0f} J"), ("min_accel_m_s2", "a_min {:.2f} m/s^2")):
+        if s.get(key) is not None:
+            fig.append(fmt.format(s[key]))
+    return f"shift {s['from_gear']}-{s['to_gear']} at {s['t_start_s']:.2f} s ({s['kind']}: {', '.join(fig)})"
+
+
+# --------------------------------------------------------------------------
+# a drive's results
+# --------------------------------------------------------------------------
+
+class Signals:
+    """Trace columns and DBC signals of a drive by name, as arrays on the trace's time grid."""
+
+    def __init__(self, drive: Drive) -> None:
+        self._drive = drive
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._drive.signal(name)
+
+    def __contains__(self, name: str) -> bool:
+        try:
+            self._drive.signal(name)
+        except KeyError:
+            return False
+        return True
+
+
+class Drive:
+    """One run of a scenario on the rig: trace, CAN log, metrics, faults, and the expectations."""
+
+    def __init__(self, scenario, builder: ScenarioBuilder | None, result, summary: dict[str, Any], mode: str) -> None:
+        self.scenario = scenario
+        self.builder = builder
+        self.result = result
+        self.trace: dict[str, np.ndarray] = result.trace
+        self.log = result.log
+        self.summary = summary
+        self.shifts: list[dict[str, Any]] = summary["shifts"]
+        self.launch = summary.get("launch")
+        self.fault_events = list(result.fault_events)
+        self.mode = mode
+        self._bus: dict[str, np.ndarray] | None = None
+        self.s = Signals(self)
+
+    # ---- signals
+    @property
+    def t(self) -> np.ndarray:
+        return self.trace["t_s"]
+
+    def _bus_signals(self) -> dict[str, np.ndarray]:
+        if self._bus is None:
+            from .decode import decode_frames
+            from .replay_tcm import _frames_of
+            fr = _frames_of(self.log, f"<{self.scenario.name} CAN log>")
+            res = decode_frames(fr)
+            self._bus = {}
+            t = self.t
+            for msg in res.messages.values():
+                order = np.argsort(msg.t, kind="stable")
+                tm = msg.t[order]
+                j = np.searchsorted(tm, t + 1e-9, side="right") - 1
+                for name, v in msg.phys.items():
+                    col = np.full(len(t), np.nan)
+                    ok = j >= 0
+                    col[ok] = v[order][j[ok]]
+                    self._bus[name] = col
+        return self._bus
+
+    def signal(self, name: str) -> np.ndarray:
+        """A trace column, else a DBC signal decoded from the CAN log (NaN before it was first sent)."""
+        if name in self.trace:
+            return self.trace[name]
+        bus = self._bus_signals()
+        if name in bus:
+            return bus[name]
+        import difflib
+        close = difflib.get_close_matches(name, list(self.trace) + list(bus), n=3)
+        raise KeyError(f"no signal {name!r} in the trace or the DBC" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+
+    def at(self, name: str, t_s: float) -> float:
+        """The value of a signal at ``t_s`` (the last 10 ms row at or before it)."""
+        i = max(0, int(np.searchsorted(self.t, t_s + 1e-9, side="right")) - 1)
+        return float(self.signal(name)[i])
+
+    def _window(self, during: tuple[float, float] | None) -> np.ndarray:
+        t = self.t
+        if during is None:
+            return np.ones(len(t), dtype=bool)
+        lo, hi = during
+        return (t >= lo - 1e-9) & (t <= hi + 1e-9)
+
+    def _mask(self, pred: Callable[[Signals], Any] | str) -> np.ndarray:
+        if isinstance(pred, str):
+            raise TypeError("give the predicate as a function of the signals: lambda s: s['v_kmh'] > 50")
+        with np.errstate(invalid="ignore"):
+            m = np.asarray(pred(self.s))
+        if m.shape == ():
+            m = np.full(len(self.t), bool(m))
+        if m.shape != self.t.shape:
+            raise ValueError(f"the predicate gave shape {m.shape}, the trace has {self.t.shape}")
+        return m.astype(bool)
+
+    # ---- expectations on shifts
+    def _shift_list(self) -> str:
+        return "; ".join(describe_shift(s) for s in self.shifts) or "none"
+
+    def expect_shift(self, from_gear: int, to_gear: int, within_s: float | None = None, after_s: float = 0.0,
+                     kind: str | None = None, max_duration_s: float | None = None) -> dict[str, Any]:
+        """The first completed shift ``from_gear``-``to_gear`` starting at or after ``after_s`` (and
+        within ``within_s`` of it); optionally of ``kind`` and not longer than ``max_duration_s``."""
+        hi = math.inf if within_s is None else after_s + within_s
+        when = f"between {after_s:g} s and {hi:g} s" if within_s is not None else f"after {after_s:g} s"
+        for s in self.shifts:
+            if (s["from_gear"], s["to_gear"]) != (from_gear, to_gear) or s["t_start_s"] < after_s - 1e-9:
+                continue
+            if s["t_start_s"] > hi + 1e-9:
+                break
+            if s["kind"] == "incomplete":
+                raise HilAssertion(f"expected shift {from_gear}-{to_gear} {when}: it started at {s['t_start_s']:.2f} s "
+                                   f"but the on-coming clutch never locked")
+            if kind is not None and s["kind"] != kind:
+                raise HilAssertion(f"expected a {kind} {from_gear}-{to_gear} {when}: {describe_shift(s)}")
+            if max_duration_s is not None and s["duration_s"] > max_duration_s:
+                raise HilAssertion(f"expected shift {from_gear}-{to_gear} {when} within {max_duration_s:g} s: "
+                                   f"{describe_shift(s)}")
+            return s
+        raise HilAssertion(f"expected shift {from_gear}-{to_gear} {when}; shifts seen: {self._shift_list()}")
+
+    def expect_shifts(self, pairs: Sequence[tuple[int, int]]) -> list[dict[str, Any]]:
+        """Exactly this sequence of shifts (gear pairs) over the drive."""
+        seen = [(s["from_gear"], s["to_gear"]) for s in self.shifts]
+        if seen != [tuple(p) for p in pairs]:
+            raise HilAssertion(f"expected shifts {' '.join(f'{a}-{b}' for a, b in pairs)}, saw "
+                               f"{' '.join(f'{a}-{b}' for a, b in seen) or 'none'}: {self._shift_list()}")
+        return self.shifts
+
+    def expect_no_shift(self, during: tuple[float, float] | None = None,
+                        while_: Callable[[Signals], Any] | None = None, what: str = "") -> None:
+        """No shift starts in ``during`` and/or while ``while_`` holds (e.g. the brake is pressed)."""
+        win = self._window(during)
+        if while_ is not None:
+            win &= self._mask(while_)
+        t = self.t
+        for s in self.shifts:
+            i = min(len(t) - 1, int(np.searchsorted(t, s["t_start_s"] - 1e-9)))
+            if win[i]:
+                cond = what or ("while the condition held" if while_ else "")
+                span = f" in {during[0]:g}-{during[1]:g} s" if during else ""
+                raise HilAssertion(f"expected no shift{span} {cond}".rstrip() + f": {describe_shift(s)}")
+
+    def check_shift_quality(self, limits: ShiftLimits, shifts: Iterable[dict[str, Any]] | None = None) -> None:
+        """Every shift (or those given) within ``limits``; the message names each offending shift."""
+        bad = []
+        for s in (self.shifts if shifts is None else shifts):
+            v = limits.violations(s)
+            if v:
+                bad.append(f"{describe_shift(s)}: {'; '.join(v)}")
+        if bad:
+            raise HilAssertion(f"{len(bad)} shift(s) outside the shift-quality limits:\n  " + "\n  ".join(bad))
+
+    # ---- expectations on signals
+    def _first_bad(self, mask: np.ndarray, win: np.ndarray) -> int | None:
+        idx = np.flatnonzero(win & ~mask)
+        return int(idx[0]) if idx.size else None
+
+    def _values_at(self, i: int, pred_names: Sequence[str]) -> str:
+        vals = []
+        for n in pred_names:
+            try:
+                vals.append(f"{n}={self.signal(n)[i]:g}")
+            except KeyError:
+                pass
+        return ", ".join(vals)
+
+    def expect_always(self, pred: Callable[[Signals], Any], during: tuple[float, float] | None = None,
+                      what: str = "", show: Sequence[str] = ()) -> None:
+        """``pred`` holds on every 10 ms row in ``during`` (default: the whole drive)."""
+        win = self._window(during)
+        i = self._first_bad(self._mask(pred), win)
+        if i is not None:
+            n_bad = int(np.count_nonzero(win & ~self._mask(pred)))
+            extra = self._values_at(i, show or _names_in(pred))
+            raise HilAssertion(f"expected {what or 'the condition'} to hold" +
+                               (f" during {during[0]:g}-{during[1]:g} s" if during else "") +
+                               f": false first at t={self.t[i]:.2f} s ({n_bad} rows)" + (f"; {extra}" if extra else ""))
+
+    def expect_eventually(self, pred: Callable[[Signals], Any], within: tuple[float, float] | None = None,
+                          what: str = "", show: Sequence[str] = ()) -> float:
+        """``pred`` holds on some row in ``within``; returns the first time it does."""
+        win = self._window(within)
+        idx = np.flatnonzero(win & self._mask(pred))
+        if not idx.size:
+            last = int(np.flatnonzero(win)[-1]) if win.any() else len(self.t) - 1
+            extra = self._values_at(last, show or _names_in(pred))
+            raise HilAssertion(f"expected {what or 'the condition'}" +
+                               (f" within {within[0]:g}-{within[1]:g} s" if within else "") +
+                               ": it never held" + (f"; at the end: {extra}" if extra else ""))
+        return float(self.t[idx[0]])
+
+    # ---- artifacts
+    def write_artifacts(self, out: Path) -> list[Path]:
+        """trace.csv, can.log, summary.json, scenario.toml and plot.png (when matplotlib is there)."""
+        from .runner import write_can_log, write_trace_csv
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        write_trace_csv(self.trace, out / "trace.csv")
+        write_can_log(self.log, out / "can.log")
+        (out / "summary.json").write_text(json.dumps(self.summary, indent=2, default=str) + "\n", encoding="utf-8")
+        written += [out / "trace.csv", out / "can.log", out / "summary.json"]
+        if self.builder is not None:
+            (out / "scenario.toml").write_text(self.builder.to_toml(), encoding="utf-8")
+            written.append(out / "scenario.toml")
+        try:
+            from .plot import plot_data
+            plot_data(self.trace, out / "plot.png", title=f"{self.scenario.name} ({self.mode})")
+            written.append(out / "plot.png")
+        except ImportError:
+            pass
+        return written
+
+
+def _names_in(pred: Callable) -> list[str]:
+    """The names a predicate reads (``s["v_kmh"]``), from its source when it is available."""
+    import inspect
+    try:
+        src = inspect.getsource(pred)
+    except (OSError, TypeError):
+        return []
+    return list(dict.fromkeys(re.findall(r"""\[\s*["']([A-Za-z_][A-Za-z0-9_]*)["']\s*\]""", src)))
+
+
+# --------------------------------------------------------------------------
+# the rig
+# --------------------------------------------------------------------------
+
+@dataclass
+class Rig:
+    """The plant and a TCM: ours in lockstep (default), or on a bus in real time.
+
+    ``tcm_command``: an external TCM (argv string or list), started for each drive on ``interface``
+    / ``channel`` (a bus that crosses processes); ``realtime``: run ours in real time too.
+    ``params`` / ``calibration``: overrides (``{"vehicle.mass_kg": "1600"}``)."""
+
+    tcm_command: str | Sequence[str] | None = None
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    realtime: bool = False
+    allow_network: bool = False
+    params: dict[str, str] = field(default_factory=dict)
+    calibration: dict[str, str] = field(default_factory=dict)
+    drives: list[Drive] = field(default_factory=list)
+
+    @property
+    def mode(self) -> str:
+        if self.tcm_command:
+            cmd = self.tcm_command if isinstance(self.tcm_command, str) else shlex.join(self.tcm_command)
+            return f"real time, external TCM {cmd!r} on {self.interface} {self.channel}"
+        if self.realtime:
+            return f"real time, our TCM on {self.interface or 'virtual'}"
+        return "lockstep, our TCM"
+
+    def run(self, scenario, **calibration: str) -> Drive:
+        """Drive ``scenario`` (a :class:`ScenarioBuilder`, a ``Scenario``, a built-in name or a .toml
+        path); keyword arguments are calibration overrides for this drive (``shift__torque_phase_s``
+        for ``shift.torque_phase_s``)."""
+        from plant.params import load_params
+        from tcm.calibration import load_calibration
+
+        from .cli import run_summary
+        from .scenario import Scenario, load_scenario
+        builder = scenario if isinstance(scenario, ScenarioBuilder) else None
+        if builder is not None:
+            scn = builder.build()
+        elif isinstance(scenario, Scenario):
+            scn = scenario
+        else:
+            scn = load_scenario(str(scenario))
+        cal_over = dict(self.calibration)
+        cal_over.update({k.replace("__", "."): str(v) for k, v in calibration.items()})
+        if cal_over and self.tcm_command:
+            raise ValueError("calibration overrides change our TCM; an external TCM has its own calibration")
+        params = load_params().with_overrides(dict(self.params))
+        cal = load_calibration(cal_over)
+        if self.tcm_command or self.realtime:
+            from .buses import bus_settings
+            from .realtime import RtOptions, run_realtime
+            cfg = bus_settings(self.interface or ("virtual" if not self.tcm_command else None), self.channel,
+                               self.bitrate, allow_network=self.allow_network)
+            tcm = self.tcm_command if self.tcm_command else "auto"
+            if isinstance(tcm, str) and tcm != "auto":
+                tcm = shlex.split(tcm)
+            result = run_realtime(scn, params, cal, cfg, tcm=tcm, opts=RtOptions.from_env())
+        else:
+            from .runner import run_lockstep
+            result = run_lockstep(scn, params, cal)
+        summary = run_summary(result, params)
+        if getattr(result, "realtime", None):
+            summary["realtime"] = result.realtime
+        drive = Drive(scn, builder, result, summary, self.mode)
+        self.drives.append(drive)
+        return drive

@@ -1,0 +1,194 @@
+"""The dct-hil pytest plugin as a TCM engineer uses it in their own repository (pytester), the
+scenario builder, and the assertions' failure messages."""
+from __future__ import annotations
+
+import json
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+from importlib.metadata import entry_points
+
+import numpy as np
+import pytest
+
+from hil.scenario import load_scenario
+from hil.testing import HilAssertion, Rig, ScenarioBuilder, ShiftLimits
+
+from test_realtime import GROUP, NETNS_SKIP, _in_netns
+
+pytest_plugins = ["pytester"]
+
+
+def test_registered_through_the_pytest11_entry_point():
+    eps = [ep for ep in entry_points(group="pytest11") if ep.name == "dct_hil"]
+    assert eps and eps[0].value == "hil.pytest_plugin"
+
+
+# ---- scenario builder ---------------------------------------------------------------------------
+def test_builder_profiles_hold_and_ramp():
+    b = (ScenarioBuilder("b", duration_s=20).pedal(1.0, 50, ramp_s=0.5).pedal(10.0, 0.0)
+         .brake(11.0, 40, ramp_s=0.2).grade(0.0, 0.05).lever(15.0, "N").tip(3.0, "up"))
+    s = b.build()
+    assert s(0.5).app == 0.0 and s(1.25).app == pytest.approx(0.25) and s(5.0).app == pytest.approx(0.5)
+    assert s(10.0).app == 0.0 and s(11.1).brake == pytest.approx(0.2) and s(12).brake == pytest.approx(0.4)
+    assert s(0).grade_rad == pytest.approx(0.05) and s(14.9).lever.name == "D" and s(15).lever.name == "N"
+    assert s(3.05).tip_up and not s(3.2).tip_up
+    with pytest.raises(ValueError, match="before the last one"):
+        ScenarioBuilder().pedal(5, 10).pedal(4, 20)
+
+
+def test_builder_to_toml_is_a_scenario_file_dct_hil_runs(tmp_path):
+    b = (ScenarioBuilder("roundtrip", duration_s=12).pedal(0.5, 80, ramp_s=0.2).lever(10, "N")
+         .fault("ECM_EngineData", "stuck_at", start_s=5.0, end_s=6.0, signal="EngineSpeed", value=2000.0))
+    p = tmp_path / "s.toml"
+    p.write_text(b.to_toml())
+    a, c = b.build(), load_scenario(str(p))
+    for t in np.linspace(0, 12, 97):
+        assert a(t) == c(t)
+    assert c.faults == a.faults and c.faults[0].signal == "EngineSpeed"
+
+
+def test_builder_errors_are_the_scenario_file_errors():
+    from hil.scenario import ScenarioError
+    with pytest.raises(ScenarioError, match="app_pct value 120.0"):
+        ScenarioBuilder().pedal(1, 120).build()
+    with pytest.raises(ScenarioError, match="faults\\[0\\]"):
+        ScenarioBuilder().fault("NoSuchMessage", "drop", start_s=1).build()
+
+
+# ---- the drive and its assertions -------------------------------------------------------------
+@pytest.fixture(scope="module")
+def drive():
+    return Rig().run(ScenarioBuilder("short_case1", duration_s=9).pedal(0.5, 80))
+
+
+def test_expect_shift_and_its_failure_message(drive):
+    s = drive.expect_shift(1, 2, within_s=6)
+    assert s["kind"] == "power_on_upshift" and 3.5 < s["t_start_s"] < 5.0
+    drive.expect_shift(2, 3, after_s=s["t_start_s"])
+    with pytest.raises(HilAssertion, match=r"expected shift 3-4 after 0 s; shifts seen: shift 1-2 at 4\.\d\d s"):
+        drive.expect_shift(3, 4)
+    with pytest.raises(HilAssertion, match="expected shift 1-2 between 0 s and 2 s"):
+        drive.expect_shift(1, 2, within_s=2)
+    with pytest.raises(HilAssertion, match="a power_off_upshift 1-2"):
+        drive.expect_shift(1, 2, kind="power_off_upshift")
+    drive.expect_shifts([(1, 2), (2, 3)])
+    with pytest.raises(HilAssertion, match="expected shifts 1-2, saw 1-2 2-3|expected shifts 1-2 saw"):
+        drive.expect_shifts([(1, 2)])
+
+
+def test_shift_quality_message_names_the_shift_and_its_figures(drive):
+    drive.check_shift_quality(ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=True))
+    with pytest.raises(HilAssertion) as e:
+        drive.check_shift_quality(ShiftLimits(max_duration_s=0.3, max_jerk_m_s3=5.0))
+    msg = str(e.value)
+    assert "2 shift(s) outside the shift-quality limits" in msg
+    assert "shift 1-2 at 4." in msg and "power_on_upshift" in msg
+    assert "duration 0.6" in msg and "> max 0.3 s" in msg and "> max 5 m/s^3" in msg
+    # limits by kind leave the others alone
+    drive.check_shift_quality(ShiftLimits(max_duration_s=0.01, kinds=("power_off_downshift",)))
+
+
+def test_signal_predicates_on_trace_and_bus(drive):
+    drive.expect_always(lambda s: s["engine_rpm"] < 6800, what="no over-rev")
+    t = drive.expect_eventually(lambda s: s["v_kmh"] > 50, what="50 km/h")
+    assert 4.0 < t < 9.0
+    # the DBC's EngineSpeed on the bus agrees with the plant's engine speed (one frame, 0.25 rpm steps)
+    bus, plant = drive.signal("EngineSpeed")[10:], drive.signal("engine_rpm")[10:]
+    assert np.nanmax(np.abs(bus - plant)) < 60.0
+    assert drive.at("CurrentGear", 8.9) == drive.at("gear", 8.9) == 3
+    with pytest.raises(HilAssertion, match=r"expected v below 30 km/h to hold: false first at t=\d\.\d\d s .*v_kmh=3"):
+        drive.expect_always(lambda s: s["v_kmh"] < 30, what="v below 30 km/h")
+    with pytest.raises(HilAssertion, match="expected reverse within 0-9 s: it never held"):
+        drive.expect_eventually(lambda s: s["gear"] == 7, within=(0, 9), what="reverse")
+    with pytest.raises(KeyError, match="did you mean EngineSpeed"):
+        drive.signal("EngineSped")
+
+
+def test_no_shift_while(drive):
+    drive.expect_no_shift(during=(0.0, 3.0))
+    drive.expect_no_shift(while_=lambda s: s["v_kmh"] > 90)
+    with pytest.raises(HilAssertion, match="expected no shift in 0-9 s: shift 1-2"):
+        drive.expect_no_shift(during=(0.0, 9.0))
+    with pytest.raises(HilAssertion, match="expected no shift while the pedal is down: shift 1-2"):
+        drive.expect_no_shift(while_=lambda s: s["app_pct"] > 50, what="while the pedal is down")
+
+
+# ---- the plugin in a user's repository ------------------------------------------------------------
+USER_TESTS = textwrap.dedent("""
+    from hil.testing import ShiftLimits
+
+    def test_passes(rig, scenario):
+        scenario.duration_s = 6.0
+        rig.run(scenario.pedal(0.5, 80)).expect_shift(1, 2, within_s=5)
+
+    def test_fails_on_a_shift(rig, scenario):
+        scenario.duration_s = 6.0
+        d = rig.run(scenario.pedal(0.5, 80))
+        d.check_shift_quality(ShiftLimits(max_duration_s=0.2))
+
+    def test_limits_fixture(shift_limits):
+        assert shift_limits.max_duration_s == 0.5 and shift_limits.kinds == ("power_on_upshift",)
+""")
+
+
+def test_plugin_writes_artifacts_of_failing_drives_next_to_the_junit_xml(pytester):
+    pytester.makepyfile(test_user=USER_TESTS)
+    pytester.makefile(".toml", limits='max_duration_s = 0.5\nkinds = ["power_on_upshift"]\n')
+    res = pytester.runpytest("-p", "no:cacheprovider", "--junitxml=reports/junit.xml", "--hil-limits=limits.toml")
+    res.assert_outcomes(passed=2, failed=1)
+    out = res.stdout.str()
+    assert "shift 1-2 at 4." in out and "duration 0.6" in out and "> max 0.2 s" in out
+    assert "dct-hil artifacts" in out
+    root = pytester.path / "reports" / "hil-artifacts"
+    dirs = [p for p in root.iterdir()]
+    assert len(dirs) == 1 and "test_fails_on_a_shift" in dirs[0].name          # passing tests leave nothing
+    run = next(dirs[0].iterdir())
+    for name in ("trace.csv", "can.log", "summary.json", "scenario.toml", "plot.png"):
+        assert (run / name).stat().st_size > 0, name
+    assert json.loads((run / "summary.json").read_text())["shifts"][0]["from_gear"] == 1
+    assert load_scenario(str(run / "scenario.toml")).duration_s == 6.0
+    xml = ET.parse(pytester.path / "reports" / "junit.xml")
+    props = {p.get("name"): p.get("value") for p in xml.iter("property")}
+    assert props["hil_artifacts"] == str(dirs[0])
+
+
+def test_plugin_artifacts_always_and_explicit_dir(pytester):
+    pytester.makepyfile(test_user=USER_TESTS)
+    res = pytester.runpytest("-p", "no:cacheprovider", "-k", "test_passes", "--hil-artifacts=art",
+                             "--hil-artifacts-always")
+    res.assert_outcomes(passed=1)
+    assert list((pytester.path / "art").glob("*/*/trace.csv"))
+
+
+def test_plugin_options_reach_the_rig(pytester):
+    pytester.makepyfile(test_opts="""
+        def test_opts(rig):
+            assert rig.calibration == {"shift.torque_phase_s": "0.2"}
+            assert rig.params == {"vehicle.mass_kg": "1600"}
+            assert rig.mode == "lockstep, our TCM"
+    """)
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-set", "tcm.shift.torque_phase_s=0.2",
+                             "--hil-set", "plant.vehicle.mass_kg=1600")
+    res.assert_outcomes(passed=1)
+
+
+def test_rig_calibration_override_changes_the_drive():
+    sc = ScenarioBuilder("cal", duration_s=6).pedal(0.5, 80)
+    rig = Rig()
+    base = rig.run(sc).expect_shift(1, 2)
+    slow = rig.run(sc, shift__torque_phase_s="0.3").expect_shift(1, 2)
+    assert slow["duration_s"] > base["duration_s"] + 0.05
+    assert len(rig.drives) == 2
+
+
+@pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
+def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
+    """The suite run as a TCM engineer runs it against theirs: our TCM as an external command,
+    real time on udp_multicast inside a private network namespace (two of its tests)."""
+    cmd = f"{sys.executable} -m hil tcm --status-interval 0"
+    r = _in_netns([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "hil.suite",
+                   "-k", "full_load or lost_engine", "--tcm-command", cmd, "--hil-interface", "udp_multicast",
+                   "--hil-channel", GROUP, f"--junitxml={tmp_path / 'j.xml'}", f"--rootdir={tmp_path}"], timeout=300)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert "2 passed" in r.stdout
