@@ -1,8 +1,9 @@
-"""Lockstep runner: plant and TCM on a python-can virtual bus under a simulated clock.
+"""Lockstep runner: plant and TCM on an in-process python-can bus under a simulated clock.
 
 Every 10 ms tick: the plant reads what reached its bus, integrates to now and sends its frames;
 the TCM reads what reached its bus and sends its commands. Every frame is really encoded, sent
-through python-can's virtual bus, received and decoded. A third bus instance taps the bus for the
+through a python-can bus (:class:`hil.lockstep_bus.LockstepBus`: python-can's ``virtual`` without
+its per-receiver deep copies), received and decoded. A third bus instance taps the bus for the
 CAN log and the trace, as a bus monitor would. Timestamps are the simulated time of the sender
 (``preserve_timestamps``), so the same scenario gives byte-identical trace and log.
 """
@@ -26,6 +27,7 @@ from tcm.calibration import Calibration, load_calibration
 from tcm.node import TcmNode
 
 from .faults import FaultEvent, FaultInjector
+from .lockstep_bus import LockstepBus
 from .scenario import Scenario
 
 TICK_S = 0.01
@@ -90,6 +92,8 @@ def trace_row(now: float, plant: PlantNode, status: dict[str, Any], first: bool 
 
 def drain(bus: can.BusABC) -> list[can.Message]:
     """Everything waiting on a bus now, without blocking."""
+    if isinstance(bus, LockstepBus):
+        return bus.drain()
     out = []
     while True:
         m = bus.recv(timeout=0.0)
@@ -98,7 +102,17 @@ def drain(bus: can.BusABC) -> list[can.Message]:
         out.append(m)
 
 
-def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None) -> RunResult:
+def _lockstep_buses(channel: str, interface: str) -> list[can.BusABC]:
+    if interface == "lockstep":
+        return [LockstepBus(channel) for _ in range(3)]
+    if interface == "virtual":        # python-can's own (copies every frame per receiver): the cross-check
+        return [can.Bus(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
+                for _ in range(3)]
+    raise ValueError(f"lockstep runs on the 'lockstep' or the 'virtual' bus, not {interface!r}")
+
+
+def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
+                 bus: str = "lockstep") -> RunResult:
     params = params or load_params()
     cal = cal or load_calibration()
     db = load_database()
@@ -106,8 +120,7 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
     plant = PlantNode(params, scenario, ambient_c=scenario.ambient_c)
     tcm = TcmNode(cal)
     channel = f"dct-hil-lockstep-{next(_channel_ids)}"
-    kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
-    plant_bus, tcm_bus, tap = can.Bus(**kw), can.Bus(**kw), can.Bus(**kw)
+    plant_bus, tcm_bus, tap = _lockstep_buses(channel, bus)
     rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
     log: list[can.Message] = []
     sent = 0
@@ -127,7 +140,8 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
                 tcm_bus.send(m)
                 sent += 1
             for m in drain(tap):
-                m.channel = None      # the virtual bus's channel name is ours, not the log's
+                if m.channel is not None:
+                    m.channel = None      # the virtual bus's channel name is ours, not the log's
                 log.append(m)
                 if monitor.feed(m, now) == "TCM_Status":
                     # only a frame with a good CRC and counter counts; a rejected one leaves the last
