@@ -12,6 +12,7 @@ Built-in names: ``dct-hil scenarios``; any path to a .toml file works too.
 """
 from __future__ import annotations
 
+import bisect
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -47,13 +48,22 @@ class Scenario:
     faults: list[Fault] = field(default_factory=list)
 
     def __post_init__(self):
-        self._prof = {k: (np.array([p[0] for p in v], float), np.array([p[1] for p in v], float))
+        self._prof = {k: ([float(p[0]) for p in v], [float(p[1]) for p in v])
                       for k, v in (("app", self.app_pct), ("brake", self.brake_pct),
                                    ("grade", self.grade_rad), ("steer", self.steering_deg))}
 
     def _at(self, key: str, t: float) -> float:
+        """Piecewise-linear value at t, held before the first and after the last point (as
+        np.interp, which costs ten times more for one scalar; a step is two points at one time)."""
         ts, vs = self._prof[key]
-        return float(np.interp(t, ts, vs))
+        i = bisect.bisect_right(ts, t)
+        if i == 0:
+            return vs[0]
+        if i == len(ts):
+            return vs[-1]
+        t0, t1 = ts[i - 1], ts[i]
+        slope = (vs[i] - vs[i - 1]) / (t1 - t0)
+        return slope * (t - t0) + vs[i - 1]          # numpy's order of operations: the same bits
 
     def lever_at(self, t: float) -> Lever:
         cur = self.lever[0][1]

@@ -192,3 +192,16 @@ def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
                    "--hil-channel", GROUP, f"--junitxml={tmp_path / 'j.xml'}", f"--rootdir={tmp_path}"], timeout=300)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "2 passed" in r.stdout
+
+
+def test_profile_interpolation_agrees_with_numpy_including_steps():
+    """Scenario profiles are interpolated in pure Python (np.interp is slow per scalar): same values."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 8))
+        ts = np.sort(rng.choice(np.arange(0.0, 10.0, 0.5), n))        # repeated times are steps
+        vs = rng.uniform(0, 100, n)
+        sc = ScenarioBuilder("i", duration_s=10).build()
+        sc._prof["app"] = (ts.tolist(), vs.tolist())
+        for t in np.concatenate([rng.uniform(-1, 11, 50), ts]):
+            assert sc._at("app", float(t)) == float(np.interp(t, ts, vs))
