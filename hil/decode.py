@@ -6,7 +6,11 @@ Any log python-can reads (.log candump -L, .asc, .blf, ...; bad lines are skippe
 ``(n, 8)`` byte arrays and every signal is cut out of all frames of its message at once
 with 64-bit integer arithmetic (Intel and Motorola, signed, IEEE float), then scaled.  A
 frame is used only if its id is in the DBC, its length is the message's length and its
-CRC in byte 0 is right (CRC-8 SAE J1850, as dbc.frame_crc); the others are counted per kind.
+CRC in byte 0 is right (CRC-8 SAE J1850, as dbc.frame_crc); the others are counted per kind
+(wrong DLCs per message, with the DLC seen).  A log none of whose frames matches the DBC says
+so, with the ids seen and the frames of each.  A file that is no log at all (missing, a
+directory, an unknown suffix, binary data under a text suffix, garbage) or has no frame is a
+one-line error and exit status 2; a damaged log keeps its good frames and names the damage.
 
 Layout of the table (:func:`decode_log`, the CSV): a ``t_s`` column -- seconds since the
 first frame of the log -- then one column per signal, named as in the DBC.  By default
@@ -20,10 +24,11 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
+import os
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import IO, Iterable, Sequence
 
 import numpy as np
@@ -161,6 +166,8 @@ class DecodeResult:
     #: frames that passed the checks (of all messages, extracted or not)
     n_valid: int = 0
     decode_s: float = 0.0
+    #: message -> Counter of the data lengths of its frames rejected for a wrong DLC
+    wrong_lengths: dict[str, Counter] = field(default_factory=dict)
 
     @property
     def n_decoded(self) -> int:
@@ -257,6 +264,7 @@ def decode_frames(frames: Frames, db=None, messages: Iterable[str] | None = None
     first: dict[str, int] = {}
     by: dict[str, Counter] = {k: Counter() for k in REJECT_KINDS}
     out: dict[str, DecodedMessage] = {}
+    wrong_lengths: dict[str, Counter] = {}
     n_valid = 0
 
     def reject(kind: str, positions: np.ndarray, label: str) -> None:
@@ -296,6 +304,7 @@ def decode_frames(frames: Frames, db=None, messages: Iterable[str] | None = None
             good = frames.length[idx] == plan.length
             if not good.all():
                 reject("wrong_dlc", idx[~good], plan.name)
+                wrong_lengths.setdefault(plan.name, Counter()).update(frames.length[idx[~good]].tolist())
                 idx = idx[good]
             if plan.crc_seed is not None and len(idx):
                 ok = _crc_ok(frames.data[idx, :8], plan.crc_seed)
@@ -318,7 +327,7 @@ def decode_frames(frames: Frames, db=None, messages: Iterable[str] | None = None
     # DBC order
     names = [m.name for m in db.messages if m.name in out]
     return DecodeResult(frames, {nm: out[nm] for nm in names}, rejected, first, by, n_valid,
-                        time.perf_counter() - t_start)
+                        time.perf_counter() - t_start, wrong_lengths)
 
 
 # --------------------------------------------------------------------------
@@ -462,12 +471,20 @@ def decode_log(path, signals: Sequence[str] | None = None, *, period: float | No
 # report and CSV
 # --------------------------------------------------------------------------
 
-def report_lines(res: DecodeResult, prog: str = "decode") -> list[str]:
-    """What was skipped and why, for stderr: one line per kind, naming the file and lines."""
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def report_lines(res: DecodeResult, prog: str = "decode", db=None) -> list[str]:
+    """What was skipped and why, for stderr: one line per kind, naming the file and lines.
+
+    ``db`` (the DBC decoded with; the shipped one if None) names the messages of known ids
+    when no frame of the log matches it at all.
+    """
     fr = res.frames
     name = fr.path
-    unreadable = f", {fr.n_problems} unreadable {'lines' if fr.where_unit == 'line' else 'parts'}" \
-        if fr.n_problems else ""
+    part = "line" if fr.where_unit == "line" else "part"
+    unreadable = f", {_plural(fr.n_problems, 'unreadable ' + part)}" if fr.n_problems else ""
     lines = [f"{prog}: {name}: {len(fr)} frames read{unreadable}, {res.n_valid} valid, "
              f"{res.n_rejected} skipped; {res.n_decoded} frames of {len(res.messages)} messages decoded"]
     for kind in ("bad_line", "bad_frame", "read_error"):
@@ -475,10 +492,10 @@ def report_lines(res: DecodeResult, prog: str = "decode") -> list[str]:
         if not cnt:
             continue
         ps = [p for p in fr.problems if p.kind == kind]
-        what = {"bad_line": "bad lines skipped", "bad_frame": "unusable frames skipped",
-                "read_error": "read errors"}[kind]
+        what = {"bad_line": ("bad line", "skipped"), "bad_frame": ("unusable frame", "skipped"),
+                "read_error": ("read error", "")}[kind]
         first = f" (first: {ps[0].where}: {ps[0].reason})" if ps else ""
-        lines.append(f"{prog}: {name}: {cnt} {what}{first}")
+        lines.append(f"{prog}: {name}: {_plural(cnt, what[0])}{' ' + what[1] if what[1] else ''}{first}")
         if kind == "bad_line" and cnt > 1 and len(ps) > 1:
             lines.append(f"{prog}: {name}:   at " + ", ".join(p.where for p in ps[:10]) +
                          (", ..." if cnt > 10 else ""))
@@ -486,8 +503,12 @@ def report_lines(res: DecodeResult, prog: str = "decode") -> list[str]:
         cnt = res.rejected[kind]
         if not cnt:
             continue
-        detail = ", ".join(f"{k}: {v}" for k, v in res.rejected_by[kind].most_common(8))
-        more = ", ..." if len(res.rejected_by[kind]) > 8 else ""
+        by = res.rejected_by[kind]
+        if kind == "wrong_dlc":
+            detail = ", ".join(_wrong_dlc_detail(res, m, v, db) for m, v in by.most_common(8))
+        else:
+            detail = ", ".join(f"{k}: {v}" for k, v in by.most_common(8))
+        more = ", ..." if len(by) > 8 else ""
         lines.append(f"{prog}: {name}: {cnt} frame{'s' if cnt != 1 else ''} skipped: {_KIND_TEXT[kind]} "
                      f"({detail}{more}; first at {fr.location(res.first_rejected[kind])})")
     gaps = {m: d.counter_gaps for m, d in res.messages.items() if d.counter_gaps}
@@ -495,10 +516,53 @@ def report_lines(res: DecodeResult, prog: str = "decode") -> list[str]:
         lines.append(f"{prog}: {name}: alive counter gaps (frames lost or repeated, kept): " +
                      ", ".join(f"{m}: {g}" for m, g in gaps.items()))
     n_data = len(fr) - res.rejected["not_data_frame"]
-    if n_data and res.rejected["unknown_id"] > n_data / 2:
+    if n_data and not res.n_valid:
+        lines.append(_mismatch_line(res, n_data, prog, db))
+    elif n_data and res.rejected["unknown_id"] > n_data / 2:
         lines.append(f"{prog}: {name}: warning: most frames have ids the DBC does not know -- "
                      "is this a log of this bus (or give the right --dbc)?")
     return lines
+
+
+def _wrong_dlc_detail(res: DecodeResult, message: str, count: int, db) -> str:
+    lengths = res.wrong_lengths.get(message, Counter())
+    seen = ", ".join(f"{n} ({c})" if len(lengths) > 1 else f"{n}" for n, c in sorted(lengths.items()))
+    try:
+        expected = f" instead of {(load_dbc() if db is None else db).get_message_by_name(message).length}"
+    except KeyError:
+        expected = ""
+    return f"{message}: {count} with DLC {seen}{expected}" if seen else f"{message}: {count}"
+
+
+def _mismatch_line(res: DecodeResult, n_data: int, prog: str, db) -> str:
+    """No data frame of the log passed the checks: the ids seen, how many frames each."""
+    fr = res.frames
+    data = (fr.flags & (FLAG_ERR | FLAG_RTR)) == 0
+    ext = (fr.flags[data] & FLAG_EXT) != 0
+    keys = fr.can_id[data].astype(np.int64) | (ext.astype(np.int64) << 32)
+    uniq, counts = np.unique(keys, return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    names = {}
+    try:
+        for m in (load_dbc() if db is None else db).messages:
+            names[m.frame_id | (1 << 32 if m.is_extended_frame else 0)] = m.name
+    except Exception:  # noqa: BLE001 - a report never fails
+        pass
+    shown = []
+    for k, c in zip(uniq[order][:10].tolist(), counts[order][:10].tolist()):
+        label = f"0x{k & 0xFFFFFFFF:08X}" if k >> 32 else f"0x{k:03X}"
+        if k in names:
+            label += f" {names[k]}"
+        shown.append(f"{label}: {c}")
+    more = f", ... ({len(uniq)} ids in all)" if len(uniq) > 10 else ""
+    why = []
+    for kind, text in (("unknown_id", "with an id not in the DBC"), ("wrong_dlc", "with a wrong DLC"),
+                       ("checksum", "with a bad CRC")):
+        if res.rejected[kind]:
+            why.append(f"{res.rejected[kind]} {text}")
+    return (f"{prog}: none of the {n_data} frames in {fr.path} match the DBC "
+            f"(ids seen, frames each: {', '.join(shown)}{more}; {', '.join(why)}) -- "
+            "is this a log of this bus, or give the right --dbc")
 
 
 def _decimals(scale: float, offset: float, max_places: int = 9) -> int | None:
@@ -574,6 +638,16 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def _no_frames_reason(path: str) -> str:
+    try:
+        size = os.path.getsize(path)
+    except OSError:
+        size = -1
+    if size == 0:
+        return f"{path}: empty file (0 bytes): no frames to decode"
+    return f"{path}: no CAN frames in the log (only headers or comments): nothing to decode"
+
+
 def cmd_decode(args) -> int:
     from .cli import UsageError
     if args.period is not None and not (args.period > 0 and math.isfinite(args.period)):
@@ -587,8 +661,10 @@ def cmd_decode(args) -> int:
         t_read = time.perf_counter() - t
     except LogError as e:
         raise UsageError(str(e)) from None
+    if not len(frames):
+        raise UsageError(_no_frames_reason(args.file))
     res = decode_frames(frames, db, messages={m for _, m, _ in columns})
-    for line in report_lines(res):
+    for line in report_lines(res, db=db):
         print(line, file=sys.stderr)
     t = time.perf_counter()
     try:

@@ -7,6 +7,9 @@ Shared by the ``decode``, ``plot``, ``record`` and ``replay`` subcommands.
   (struct of arrays: time, id, flags, length, zero-padded payload, source line).
   It never raises on bad content: a bad line is skipped and recorded in
   :attr:`Frames.problems` with the file and line, and the rest of the file is read.
+  It raises :class:`LogError` (one line naming the file) only for a file that yields no
+  frame at all because it is not a log: missing, a directory, an unknown suffix, an empty
+  binary log, a binary file with a text suffix, garbage from the first line to the last.
 
   - ``.log`` is parsed here line by line (python-can's ``CanutilsLogReader`` stops at the
     first bad line, and silently accepts an odd number of hex digits).
@@ -14,6 +17,10 @@ Shared by the ``decode``, ``plot``, ``record`` and ``replay`` subcommands.
     reader resume after a line it raised on.
   - binary formats (``.blf``, ...) use python-can's readers; a corrupt or truncated
     file keeps the frames read before the damage and records where it stopped.
+  - a ``.gz`` that is cut short or corrupt keeps the frames before the damage, likewise.
+  - what python-can's readers only log (a TRC line they drop, an ASC line whose DLC and
+    data length disagree, a BLF container in an unknown compression) is recorded as a
+    problem of that line or frame, not printed; such an ASC line is skipped too.
 
 * :func:`write_frames` writes frames with python-can's writer for the suffix.
 * :func:`frame_bits` -- bits on the wire of one classic CAN frame, stuffing included
@@ -28,10 +35,13 @@ Shared by the ``decode``, ``plot``, ``record`` and ``replay`` subcommands.
 from __future__ import annotations
 
 import gzip
+import logging
 import math
 import os
 import re
 import pathlib
+import threading
+import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Iterator
@@ -197,6 +207,8 @@ class _Builder:
                 f |= FLAG_ERR
                 data = b""
                 n = 0
+                if not 0 <= can_id <= 0xFFFFFFFF:
+                    raise ValueError(f"error frame identifier {can_id} out of range")
             else:
                 if msg.is_extended_id:
                     f |= FLAG_EXT
@@ -209,6 +221,8 @@ class _Builder:
                     f |= FLAG_RTR
                     data = b""
                     n = int(msg.dlc)
+                    if not 0 <= n <= 8:
+                        raise ValueError(f"remote frame with DLC {n} (0..8)")
                 else:
                     data = bytes(msg.data or b"")
                     n = len(data)
@@ -289,18 +303,24 @@ def read_frames(path: str | pathlib.Path) -> Frames:
     """Every usable frame of the log at ``path``; bad lines go to ``problems``.
 
     Raises :class:`LogError` (naming the file) only when the file cannot be read at all:
-    missing, a directory, an unknown suffix, or not a log of its format from the start.
+    missing, a directory, an unknown suffix, an empty binary log, or not a log of its
+    format from the start (no frame in it and unreadable content: a binary file named
+    ``.log``, random text, a foreign binary format).  A text log without any line
+    (``candump`` of a silent bus) is an empty :class:`Frames`, not an error.
     """
     path = str(path)
-    cls = _reader_class(path)
     p = pathlib.Path(path)
     if not p.exists():
         raise LogError(f"{path}: no such file")
     if p.is_dir():
         raise LogError(f"{path}: is a directory, not a log file")
+    cls = _reader_class(path)
     suffix, gz = log_suffix(path)
     from can.io.generic import TextIOMessageReader
     text = issubclass(cls, TextIOMessageReader)
+    fmt = _format_name(cls, suffix)
+    if not text and not gz and _file_size(p) == 0:
+        raise LogError(f"{path}: empty file (0 bytes), not a {fmt} log")
     try:
         if text:
             f = gzip.open(path, "rt", encoding="utf-8", errors="replace") if gz else \
@@ -309,15 +329,113 @@ def read_frames(path: str | pathlib.Path) -> Frames:
             f = gzip.open(path, "rb") if gz else open(path, "rb")
     except OSError as e:
         raise LogError(f"{path}: cannot open: {e.strerror or e}") from None
-    with f:
+    with f, _ReaderLog(cls) as log:
         try:
             if suffix == ".log":
-                return _read_candump(f, path)
-            if text:
-                return _read_text(cls, f, path, resumable=suffix in (".asc", ".csv"))
-            return _read_binary(cls, f, path)
-        except (OSError, EOFError, gzip.BadGzipFile) as e:   # e.g. a broken .gz stream
-            raise LogError(f"{path}: cannot read: {e}") from None
+                fr = _read_candump(f, path)
+            elif text:
+                fr = _read_text(cls, f, path, resumable=suffix in (".asc", ".csv"), log=log)
+            else:
+                fr = _read_binary(cls, f, path, fmt, log=log)
+        except _READ_ERRORS as e:   # e.g. a broken .gz stream where a reader cannot go on
+            raise LogError(f"{path}: cannot read: {_exc_name(e)}: {e}") from None
+    if not len(fr) and fr.n_problems:
+        raise LogError(_no_frame_message(path, p, gz, fmt, fr))
+    return fr
+
+
+#: what reading a damaged file (a .gz cut short or corrupt) raises from the file object
+_READ_ERRORS = (OSError, EOFError, zlib.error)
+
+
+def _file_size(p: pathlib.Path) -> int:
+    try:
+        return p.stat().st_size
+    except OSError:
+        return -1
+
+
+def _format_name(cls, suffix: str) -> str:
+    if suffix == ".log":
+        return "candump -L"
+    name = cls.__name__
+    return name[:-6] if name.endswith("Reader") else name
+
+
+def _binary_hint(p: pathlib.Path, gz: bool) -> str:
+    """``"binary data (a NUL byte at offset 12)"`` if the start of the file is not text, else ""."""
+    try:
+        with (gzip.open(p, "rb") if gz else open(p, "rb")) as f:
+            head = f.read(8192)
+    except (*_READ_ERRORS, ValueError):
+        return ""
+    nul = head.find(b"\0")
+    if nul >= 0:
+        return f"binary data (a NUL byte at offset {nul})"
+    txt = head.decode("utf-8", errors="replace")
+    odd = sum(1 for c in txt if (c < " " and c not in "\t\n\r\f\v") or c == "\ufffd")
+    if txt and odd > len(txt) // 10:
+        return f"binary data ({odd} of its first {len(txt)} characters are not text)"
+    return ""
+
+
+def _no_frame_message(path: str, p: pathlib.Path, gz: bool, fmt: str, fr: Frames) -> str:
+    """One line: why a file that yielded problems and no frame is not a log of its format."""
+    first = fr.problems[0] if fr.problems else None
+    if fr.where_unit != "line":
+        return f"{path}: not a readable {fmt} log: {first.reason if first else 'no frame in it'}"
+    hint = _binary_hint(p, gz)
+    if hint:
+        detail = hint
+    elif first is None:
+        detail = "nothing readable"
+    elif first.kind == "read_error":
+        detail = f"{first.where}: {first.reason}"
+    else:
+        bad = fr.problem_counts.get("bad_line", 0)
+        detail = f"{bad} unreadable line{'s' if bad != 1 else ''}, the first: {first.where}: {first.reason}"
+    return f"{path}: not a readable {fmt} log: no frame in it; {detail}"
+
+
+class _ReaderLog(logging.Filter):
+    """Turns what python-can's reader of one format logs while reading into problems.
+
+    python-can's readers log a warning and go on where they drop a line (TRC), keep a frame
+    whose DLC and data length disagree (ASC) or skip a container (BLF).  This filter sits on
+    the reader module's logger while the file is read: it keeps the warnings of this thread
+    (with the line or frame it was at) and stops them, so they reach neither stderr nor a
+    handler of the application; other threads' records pass.
+    """
+
+    def __init__(self, cls) -> None:
+        super().__init__()
+        self.logger = logging.getLogger(getattr(cls, "__module__", "can.io"))
+        self.thread = threading.get_ident()
+        #: (where, message) in the order logged
+        self.records: list[tuple[int, str]] = []
+        #: where the reader is: the current line (text) or frame number (binary)
+        self.position = lambda: 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.thread != self.thread or record.levelno < logging.WARNING:
+            return True
+        try:
+            message = record.getMessage()
+        except Exception:  # noqa: BLE001 - a bad format string of the reader's
+            message = str(record.msg)
+        self.records.append((self.position(), message))
+        return False
+
+    def take(self) -> list[tuple[int, str]]:
+        out, self.records = self.records, []
+        return out
+
+    def __enter__(self) -> _ReaderLog:
+        self.logger.addFilter(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.logger.removeFilter(self)
 
 
 # -- candump -L ---------------------------------------------------------------
@@ -351,7 +469,7 @@ def _parse_candump_line(s: str) -> tuple[float, Any, int, int, bytes, int]:
     if not sep or not id_str:
         raise _BadLine(f"frame {frame!r} is not 'id#data'")
     try:
-        if not id_str.isalnum():
+        if not (id_str.isascii() and id_str.isalnum()):
             raise ValueError
         can_id = int(id_str, 16)
     except ValueError:
@@ -407,41 +525,47 @@ def _read_candump(f, path: str) -> Frames:
     chan_cache: dict[str, int] = {}
     fromhex = bytes.fromhex
     lineno = 0
-    for lineno, line in enumerate(f, 1):
-        s = line.strip()
-        if not s or s[0] == "#":
-            continue
-        # fast path: "(t) chan iii#<16 hex> R" -- the layout python-can and candump -L write
-        parts = s.split()
-        try:
-            if (len(parts) == 4 and parts[3] == "R" and len(parts[2]) == 20 and parts[2][3] == "#"
-                    and parts[0][0] == "(" and parts[0][-1] == ")"):
-                frame = parts[2]
-                t = float(parts[0][1:-1])
-                can_id = int(frame[:3], 16)
-                data = fromhex(frame[4:])
-                if len(data) != 8 or can_id > 0x7FF or not frame[:3].isalnum() or not math.isfinite(t):
-                    raise ValueError
-                fl, n, chan = FLAG_RX, 8, parts[1]
-            else:
-                raise ValueError
-        except ValueError:
-            try:
-                t, chan, can_id, fl, data, n = _parse_candump_line(s)
-            except _BadLine as e:
-                excerpt = s if len(s) <= 60 else s[:57] + "..."
-                b.problem(f"line {lineno}", "bad_line", f"{e}: {excerpt!r}")
+    try:
+        for lineno, line in enumerate(f, 1):
+            s = line.strip()
+            if not s or s[0] == "#":
                 continue
-        ci = chan_cache.get(chan)
-        if ci is None:
-            ci = chan_cache[chan] = b.channel_index(chan)
-        t_l.append(t)
-        id_l.append(can_id)
-        fl_l.append(fl)
-        len_l.append(n)
-        d_l.append(data)
-        w_l.append(lineno)
-        ch_l.append(ci)
+            # fast path: "(t) chan iii#<16 hex> R" -- the layout python-can and candump -L write
+            parts = s.split()
+            try:
+                if (len(parts) == 4 and parts[3] == "R" and len(parts[2]) == 20 and parts[2][3] == "#"
+                        and parts[0][0] == "(" and parts[0][-1] == ")"):
+                    frame = parts[2]
+                    t = float(parts[0][1:-1])
+                    can_id = int(frame[:3], 16)
+                    data = fromhex(frame[4:])
+                    if (len(data) != 8 or can_id > 0x7FF or not math.isfinite(t)
+                            or not (frame[:3].isascii() and frame[:3].isalnum())):
+                        raise ValueError
+                    fl, n, chan = FLAG_RX, 8, parts[1]
+                else:
+                    raise ValueError
+            except ValueError:
+                try:
+                    t, chan, can_id, fl, data, n = _parse_candump_line(s)
+                except _BadLine as e:
+                    excerpt = s if len(s) <= 60 else s[:57] + "..."
+                    b.problem(f"line {lineno}", "bad_line", f"{e}: {excerpt!r}")
+                    continue
+            ci = chan_cache.get(chan)
+            if ci is None:
+                ci = chan_cache[chan] = b.channel_index(chan)
+            t_l.append(t)
+            id_l.append(can_id)
+            fl_l.append(fl)
+            len_l.append(n)
+            d_l.append(data)
+            w_l.append(lineno)
+            ch_l.append(ci)
+    except _READ_ERRORS as e:           # a .gz cut short or corrupt: keep what came before
+        b.problem(f"line {lineno + 1}", "read_error",
+                  f"{_exc_name(e)}: {e}: the rest of the file is unreadable (cut short or corrupt?); "
+                  f"{len(t_l)} frames read before")
     return b.build()
 
 
@@ -462,6 +586,8 @@ class _LineSource:
         self.lineno = 0
         self.primed: list[str] = []
         self.pending: list[tuple[int, str]] = []
+        #: what the file raised (a .gz cut short or corrupt); the source ends there
+        self.error: BaseException | None = None
 
     def __iter__(self):
         return self
@@ -469,7 +595,13 @@ class _LineSource:
     def __next__(self) -> str:
         if self.primed:
             return self.primed.pop()
-        line = next(self._f)
+        if self.error is not None:
+            raise StopIteration
+        try:
+            line = next(self._f)
+        except _READ_ERRORS as e:
+            self.error = e
+            raise StopIteration from None
         self.lineno += 1
         self.pending.append((self.lineno, line))
         return line
@@ -495,6 +627,8 @@ _ASC_KNOWN = re.compile(
 # ... but a timestamped line with a numeric channel and a hex id is a frame line
 _ASC_FRAME = re.compile(r"\s*\d+\.\d+\s+\d+\s+[0-9A-Fa-f]+x?(\s|$)")
 _ASC_EVENT_WORDS = re.compile(r"\s*\d+\.\d+\s+\d+\s+(statistic|errorframe|status|chip)", re.IGNORECASE)
+# ... and a line of a time stamp, perhaps a channel, and nothing else was cut short
+_ASC_CUT = re.compile(r"\s*\d+\.\d+(\s+\d+)?\s*$")
 
 
 def _check_skipped_asc(b: _Builder, lines: list[tuple[int, str]]) -> None:
@@ -503,7 +637,7 @@ def _check_skipped_asc(b: _Builder, lines: list[tuple[int, str]]) -> None:
         text = line.strip()
         if not _ASC_KNOWN.match(text):
             reason = "not an ASC line"
-        elif _ASC_FRAME.match(text) and not _ASC_EVENT_WORDS.match(text):
+        elif (_ASC_FRAME.match(text) and not _ASC_EVENT_WORDS.match(text)) or _ASC_CUT.match(text):
             reason = "frame line without direction, DLC or data (truncated?)"
         else:
             continue
@@ -511,24 +645,37 @@ def _check_skipped_asc(b: _Builder, lines: list[tuple[int, str]]) -> None:
         b.problem(f"line {lineno}", "bad_line", f"{reason}: {excerpt!r}")
 
 
-def _read_text(cls, f, path: str, resumable: bool) -> Frames:
+def _read_text(cls, f, path: str, resumable: bool, log: _ReaderLog) -> Frames:
     b = _Builder(path, "line")
     src = _LineSource(f)
+    log.position = lambda: src.lineno
     asc = cls.__name__ == "ASCReader"
+    fmt = _format_name(cls, "")
     try:
         reader = cls(src)
     except Exception as e:  # noqa: BLE001 - any reader failure is a problem of the file
-        raise LogError(f"{path}: not a readable {cls.__name__[:-6]} log: {e}") from None
+        raise LogError(f"{path}: not a readable {fmt} log: {_exc_name(e)}: {e}") from None
+
+    def logged() -> set[int]:
+        """Lines python-can warned about since the last call, each a bad line."""
+        lines = set()
+        for lineno, message in log.take():
+            b.problem(f"line {lineno}", "bad_line", f"python-can: {message}")
+            lines.add(lineno)
+        return lines
+
     it = iter(reader)
     resumes = 0
     while True:
         try:
             msg = next(it)
         except StopIteration:
+            logged()
             if asc:
                 _check_skipped_asc(b, src.take())
             break
         except Exception as e:  # noqa: BLE001
+            logged()
             lines = src.take()
             if asc:
                 _check_skipped_asc(b, lines[:-1])
@@ -544,7 +691,14 @@ def _read_text(cls, f, path: str, resumable: bool) -> Frames:
         lines = src.take()
         if asc:
             _check_skipped_asc(b, lines[:-1])
+        if src.lineno in logged():      # e.g. an ASC line whose DLC and data length disagree
+            continue
         b.add_message(msg, src.lineno)
+    if src.error is not None:
+        e = src.error
+        b.problem(f"line {src.lineno + 1}", "read_error",
+                  f"{_exc_name(e)}: {e}: the rest of the file is unreadable (cut short or corrupt?); "
+                  f"{len(b.t)} frames read before")
     return b.build()
 
 
@@ -553,26 +707,35 @@ def _exc_name(e: BaseException) -> str:
     return t.__name__ if t.__module__ == "builtins" else f"{t.__module__}.{t.__name__}"
 
 
-def _read_binary(cls, f, path: str) -> Frames:
+def _read_binary(cls, f, path: str, fmt: str, log: _ReaderLog) -> Frames:
     b = _Builder(path, "frame")
+    k = 0
+    log.position = lambda: k + 1
     try:
         reader = cls(f)
         it = iter(reader)
     except Exception as e:  # noqa: BLE001
-        raise LogError(f"{path}: not a readable {cls.__name__[:-6]} log: {type(e).__name__}: {e}") from None
-    k = 0
+        raise LogError(f"{path}: not a readable {fmt} log: {_exc_name(e)}: {e}") from None
+
+    def logged() -> None:
+        for where, message in log.take():
+            b.problem(f"frame {where}", "bad_frame", f"python-can: {message}: that part of the file is skipped")
+
     while True:
         try:
             msg = next(it)
         except StopIteration:
             break
         except Exception as e:  # noqa: BLE001
+            logged()
             b.problem(f"frame {k + 1}", "read_error",
                       f"{_exc_name(e)}: {e or 'corrupt data'}: the rest of the file is unreadable "
                       f"({k} frames read before)")
             break
+        logged()
         k += 1
         b.add_message(msg, k)
+    logged()
     declared = getattr(reader, "file_size", None)       # BLF: the size its writer wrote on close
     if isinstance(declared, int) and not isinstance(f, gzip.GzipFile):
         actual = os.path.getsize(path)
@@ -582,9 +745,6 @@ def _read_binary(cls, f, path: str) -> Frames:
             b.problem(f"frame {k + 1}", "read_error",
                       f"file is {actual} bytes but {what} (truncated or not closed?); "
                       f"{k} frames read")
-    if k == 0 and b.counts["read_error"] and not b.t:
-        p = b.problems[0]
-        raise LogError(f"{path}: not a readable {cls.__name__[:-6]} log: {p.reason}")
     return b.build()
 
 
