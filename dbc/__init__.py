@@ -19,7 +19,17 @@ counter in bits 8..11.
 812.25
 """
 
-from .codec import ERROR_KINDS, TIMEOUT_TOLERANCE_S, Encoder, MessageStatus, Receiver
+from .codec import (
+    E2E_ERROR_KINDS,
+    E2E_MAX_ERRORS,
+    E2E_RECOVERY_FRAMES,
+    E2E_WINDOW_FRAMES,
+    ERROR_KINDS,
+    TIMEOUT_TOLERANCE_S,
+    Encoder,
+    MessageStatus,
+    Receiver,
+)
 from .crc import crc8_sae_j1850, data_id_bytes, frame_crc
 from .database import (
     DBC_FILE,
@@ -32,6 +42,10 @@ from .database import (
 
 __all__ = [
     "DBC_FILE",
+    "E2E_ERROR_KINDS",
+    "E2E_MAX_ERRORS",
+    "E2E_RECOVERY_FRAMES",
+    "E2E_WINDOW_FRAMES",
     "ERROR_KINDS",
     "TIMEOUT_TOLERANCE_S",
     "Encoder",

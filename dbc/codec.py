@@ -50,6 +50,10 @@ from .fastcodec import raw_limits as _raw_limits
 
 __all__ = [
     "ERROR_KINDS",
+    "E2E_ERROR_KINDS",
+    "E2E_WINDOW_FRAMES",
+    "E2E_MAX_ERRORS",
+    "E2E_RECOVERY_FRAMES",
     "TIMEOUT_TOLERANCE_S",
     "Encoder",
     "Receiver",
@@ -67,6 +71,30 @@ ERROR_KINDS: tuple[str, ...] = (
     "malformed",
     "not_data_frame",
 )
+
+#: Rejections that count against a message's E2E state: the frame came, but its protection
+#: (CRC, alive counter, length) says it cannot be trusted. Out-of-range values are a content
+#: check, not E2E, and malformed input is not a frame of the message at all.
+E2E_ERROR_KINDS: tuple[str, ...] = ("wrong_dlc", "checksum", "counter_repeat", "counter_jump")
+#: rejections that leave the frame's counter unread: the next good frame jumps over it, and that
+#: jump (rejected, as the contract says) is not counted as a second E2E error of the same fault
+_COUNTER_UNREAD = frozenset(("wrong_dlc", "checksum", "malformed"))
+
+#: E2E state machine (AUTOSAR E2E_SM style), per consumed message, over its own frames.
+#: The window: the results of the last 10 frames (100 ms at the 10 ms cycle of the control
+#: messages: the time the TCM's fault reactions are specified over).
+E2E_WINDOW_FRAMES = 10
+#: More than 2 E2E errors in the window make the message INVALID (no value, like a timeout). Two
+#: isolated bad frames are tolerated: the 3-cycle timeout rides through two losses anyway and a
+#: healthy bus gives practically none (CAN's own CRC catches line noise), so a 3rd within 100 ms
+#: is a broken sender or gateway. A skipping or frozen counter, on every frame, is caught at its
+#: 3rd bad frame (20 ms), before the timeout, and is no longer let through one frame in four as a
+#: "sender restart" after each timeout.
+E2E_MAX_ERRORS = 2
+#: An INVALID message is valid again after this many good frames in a row (one clean window:
+#: 100 ms at 10 ms, 1 s for the 100 ms ECM_EngineTemp); any E2E error restarts the count, so a
+#: sender that alternates good and bad frames stays invalid.
+E2E_RECOVERY_FRAMES = 10
 
 #: A message is timed out when its age exceeds ``timeout_cycles * cycle time``
 #: by more than this (absorbs float rounding of ``now_s - last_rx_s``).
@@ -334,10 +362,14 @@ class MessageStatus:
     dlc_errors: int
     range_errors: int
     malformed: int
-    #: no valid value right now (never received, or older than the timeout)
+    #: no valid value right now (never received, older than the timeout, or E2E-invalid)
     timed_out: bool
     #: valid -> timed-out transitions seen so far
     timeouts: int
+    #: too many E2E errors in the window: no value until the recovery frames came
+    e2e_invalid: bool = False
+    #: transitions into the E2E-invalid state so far
+    e2e_invalidations: int = 0
 
     @property
     def errors_total(self) -> int:
@@ -353,7 +385,7 @@ class _RxMessage:
         "name", "message", "frame_id", "length", "crc_seed", "has_counter",
         "decode", "range_checks", "signal_names", "cycle_time_s", "timeout_s", "limit_s",
         "values", "last_rx_s", "last_counter", "valid", "accepted", "timeouts",
-        "errors",
+        "errors", "e2e_hist", "e2e_invalid", "e2e_ok_run", "e2e_invalidations", "e2e_unread",
     )
 
     def __init__(self, msg: Message, timeout_cycles: float) -> None:
@@ -395,6 +427,11 @@ class _RxMessage:
         self.accepted = 0
         self.timeouts = 0
         self.errors = dict.fromkeys(ERROR_KINDS, 0)
+        self.e2e_hist = 0  # bit i set: the (i+1)-th last frame was an E2E error
+        self.e2e_invalid = False
+        self.e2e_ok_run = 0  # good frames in a row while invalid
+        self.e2e_invalidations = 0
+        self.e2e_unread = False  # the last frame was rejected before its counter was read
 
     def age_out(self, now_s: float) -> None:
         if self.valid and now_s - self.last_rx_s > self.limit_s:
@@ -426,13 +463,26 @@ class Receiver:
        rejected; any step other than +1 is rejected but resynchronises, so the
        next +1 is accepted.  While the message has no valid value (never
        received, or timed out) a jump is accepted (sender restart) -- but a
-       repeat is not, so a frozen sender stays timed out;
+       repeat is not, so a frozen sender stays timed out, and neither is a
+       jump while the message is E2E-invalid (below);
     6. ``malformed``: cantools could not decode the frame, or the input was
        not a usable ``can.Message`` at all (or ``now_s`` not a finite number);
     7. ``out_of_range``: a decoded physical value lies outside the signal's
        DBC ``[minimum, maximum]``; the whole frame is rejected.
 
     Counts add up: ``accepted + errors_total + ignored == frames_fed``.
+
+    E2E state per message (AUTOSAR E2E state machine style): the results of
+    its last ``e2e_window`` frames are kept; a rejection of a kind in
+    :data:`E2E_ERROR_KINDS` is an error (a counter jump right after a frame
+    rejected for its length or CRC is that frame's doing: not counted
+    again). More than ``e2e_max_errors`` errors
+    in the window make the message *E2E-invalid*: it has no value (as if timed
+    out) until ``e2e_recovery_frames`` frames in a row passed every check.
+    Those frames count as accepted (their values are kept, so the newest is
+    there at recovery) but :meth:`feed` returns None for them and
+    :meth:`value` stays None. Defaults :data:`E2E_WINDOW_FRAMES`,
+    :data:`E2E_MAX_ERRORS`, :data:`E2E_RECOVERY_FRAMES` (reasons there).
     """
 
     def __init__(
@@ -440,11 +490,24 @@ class Receiver:
         db: Database | None = None,
         messages: Iterable[str] | None = None,
         timeout_cycles: int = 3,
+        e2e_window: int = E2E_WINDOW_FRAMES,
+        e2e_max_errors: int = E2E_MAX_ERRORS,
+        e2e_recovery_frames: int = E2E_RECOVERY_FRAMES,
     ) -> None:
         self.db: Database = load_database() if db is None else db
         if not timeout_cycles > 0:
             raise ValueError(f"timeout_cycles must be > 0, got {timeout_cycles!r}")
+        if not (isinstance(e2e_window, int) and 1 <= e2e_window <= 64):
+            raise ValueError(f"e2e_window must be an int in 1..64 frames, got {e2e_window!r}")
+        if not (isinstance(e2e_max_errors, int) and 0 <= e2e_max_errors < e2e_window):
+            raise ValueError(f"e2e_max_errors must be an int in 0..e2e_window-1, got {e2e_max_errors!r}")
+        if not (isinstance(e2e_recovery_frames, int) and e2e_recovery_frames >= 1):
+            raise ValueError(f"e2e_recovery_frames must be an int >= 1, got {e2e_recovery_frames!r}")
         self.timeout_cycles = timeout_cycles
+        self.e2e_window = e2e_window
+        self.e2e_max_errors = e2e_max_errors
+        self.e2e_recovery_frames = e2e_recovery_frames
+        self._e2e_mask = (1 << e2e_window) - 1
         if messages is None:
             names = [m.name for m in self.db.messages]
         elif isinstance(messages, str):
@@ -480,7 +543,9 @@ class Receiver:
     # -- bus side -----------------------------------------------------------
 
     def feed(self, msg: can.Message, now_s: float) -> str | None:
-        """Check one received frame; the accepted message's name, else None.
+        """Check one received frame; the accepted message's name when its value
+        is usable now, else None (rejected, ignored, or accepted while the
+        message is still E2E-invalid).
 
         Never raises, whatever ``msg`` is.  The checks run in the order the
         class documents; the first that fails names the error kind.
@@ -528,7 +593,7 @@ class Receiver:
                     delta = (counter - last) & 0x0F
                     if delta == 0:
                         return self._reject("counter_repeat", rx)
-                    if delta != 1 and rx.valid:
+                    if delta != 1 and (rx.valid or rx.e2e_invalid):
                         return self._reject("counter_jump", rx)
 
             decode = rx.decode
@@ -549,16 +614,43 @@ class Receiver:
 
         rx.values = values
         rx.last_rx_s = now_s
-        rx.valid = True
         rx.accepted += 1
         self.accepted += 1
+        rx.e2e_unread = False
+        if rx.e2e_invalid:
+            rx.e2e_ok_run += 1
+            if rx.e2e_ok_run < self.e2e_recovery_frames:
+                return None  # good, but the message is not trusted again yet
+            rx.e2e_invalid = False
+            rx.e2e_hist = 0
+        elif rx.e2e_hist:
+            rx.e2e_hist = (rx.e2e_hist << 1) & self._e2e_mask
+        rx.valid = True
         return rx.name
 
     def _reject(self, kind: str, rx: _RxMessage | None) -> None:
         self.errors[kind] += 1
         if rx is not None:
             rx.errors[kind] += 1
+            if kind in E2E_ERROR_KINDS:
+                self._e2e_error(rx, kind)
+            rx.e2e_unread = kind in _COUNTER_UNREAD
         return None
+
+    def _e2e_error(self, rx: _RxMessage, kind: str) -> None:
+        if rx.e2e_invalid:
+            rx.e2e_ok_run = 0
+            return
+        if kind == "counter_jump" and rx.e2e_unread:
+            # the jump over a frame rejected unread: one fault, counted once (a slot, no error)
+            rx.e2e_hist = (rx.e2e_hist << 1) & self._e2e_mask
+            return
+        rx.e2e_hist = ((rx.e2e_hist << 1) | 1) & self._e2e_mask
+        if rx.e2e_hist.bit_count() > self.e2e_max_errors:
+            rx.e2e_invalid = True
+            rx.e2e_ok_run = 0
+            rx.e2e_invalidations += 1
+            rx.valid = False
 
     # -- application side ---------------------------------------------------
 
@@ -601,6 +693,8 @@ class Receiver:
             malformed=e["malformed"],
             timed_out=not rx.valid,
             timeouts=rx.timeouts,
+            e2e_invalid=rx.e2e_invalid,
+            e2e_invalidations=rx.e2e_invalidations,
         )
 
     def statuses(self, now_s: float) -> dict[str, MessageStatus]:

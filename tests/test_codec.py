@@ -21,6 +21,10 @@ from hypothesis import strategies as st
 
 import dbc
 from dbc import (
+    E2E_ERROR_KINDS,
+    E2E_MAX_ERRORS,
+    E2E_RECOVERY_FRAMES,
+    E2E_WINDOW_FRAMES,
     ERROR_KINDS,
     Encoder,
     MessageStatus,
@@ -96,13 +100,14 @@ def copy_frame(frame: can.Message, **changes) -> can.Message:
 
 
 def feed_outcome(rx: Receiver, frame, now_s) -> str:
-    """Feed one frame; return 'accepted', 'ignored' or the one error kind counted."""
+    """Feed one frame; return 'accepted', 'held' (accepted while its message is E2E-invalid:
+    counted, value held back), 'ignored' or the one error kind counted."""
     acc, ign, errs = rx.accepted, rx.ignored, dict(rx.errors)
     name = rx.feed(frame, now_s)
     if rx.accepted != acc:
-        assert rx.accepted == acc + 1 and name in rx.messages
+        assert rx.accepted == acc + 1 and (name is None or name in rx.messages)
         assert (rx.ignored, rx.errors) == (ign, errs)
-        return "accepted"
+        return "accepted" if name is not None else "held"
     assert name is None
     if rx.ignored != ign:
         assert rx.ignored == ign + 1 and rx.errors == errs
@@ -405,8 +410,20 @@ def assert_rejected(rx, frame, kind, now_s=0.01):
     before = dict(rx.errors)
     assert feed_outcome(rx, frame, now_s) == kind
     assert rx.errors[kind] == before[kind] + 1
-    # the last good value is kept
-    assert rx.get(ABS, "VehicleSpeed", now_s) == 50.0
+    # the last good value is kept -- until more than E2E_MAX_ERRORS E2E errors in the window make
+    # the message E2E-invalid (these tests feed many bad frames in a row; test_e2e_* for that)
+    if rx.status(ABS, now_s).e2e_invalid:
+        assert rx.value(ABS, now_s) is None
+    else:
+        assert rx.get(ABS, "VehicleSpeed", now_s) == 50.0
+
+
+def recover(enc, rx, now_s, frames=E2E_RECOVERY_FRAMES - 1):
+    """Feed good ABS frames one 10 ms cycle apart; the time of the last."""
+    for k in range(frames):
+        now_s += 0.01
+        rx.feed(enc.encode(ABS, {"VehicleSpeed": 60.0}, now_s), now_s)
+    return now_s
 
 
 def test_never_received():
@@ -476,8 +493,11 @@ def test_wrong_dlc(link):
     for frame in cases:
         assert_rejected(rx, frame, "wrong_dlc")
     assert rx.status(ABS, 0.01).dlc_errors == len(cases)
-    # the counter was not consumed by any of them: the good frame still fits
-    assert rx.feed(good, 0.01) == ABS
+    # the counter was not consumed by any of them: the good frame still fits (accepted, no jump),
+    # but 7 DLC errors in a row made the message E2E-invalid: its value returns after a clean run
+    assert feed_outcome(rx, good, 0.01) == "held"
+    t = recover(enc, rx, 0.01)
+    assert rx.get(ABS, "VehicleSpeed", t) == 60.0
 
 
 @pytest.mark.parametrize("byte", range(8))
@@ -489,31 +509,40 @@ def test_corrupted_crc_every_byte_and_bit(link, byte):
         data[byte] ^= 1 << bit
         assert_rejected(rx, copy_frame(good, data=data), "checksum")
     assert rx.status(ABS, 0.01).checksum_errors == 8
-    # rejected frames did not advance the counter
-    assert rx.feed(good, 0.02) == ABS
-    assert rx.get(ABS, "VehicleSpeed", 0.02) == 60.0
+    # rejected frames did not advance the counter: the good frame is accepted (no jump); after 8
+    # CRC errors the message is E2E-invalid until a clean run of good frames
+    assert feed_outcome(rx, good, 0.02) == "held"
+    assert rx.value(ABS, 0.02) is None
+    t = recover(enc, rx, 0.02)
+    assert rx.get(ABS, "VehicleSpeed", t) == 60.0
 
 
 def test_frozen_counter_stops_acceptance_and_times_out(link):
+    """A frozen counter: every repeat is rejected. Since the E2E state machine, the 3rd repeat
+    (E2E_MAX_ERRORS + 1) makes the message invalid at 0.04 s, one cycle before its 3-cycle timeout
+    would have (so it counts as an E2E invalidation, not a timeout), and the sender, once it runs
+    again, is trusted after a clean run of E2E_RECOVERY_FRAMES frames rather than at once."""
     enc, rx = link
     frozen = enc.encode(ABS, {"VehicleSpeed": 50.0}, 0.01)
     assert rx.feed(frozen, 0.01) == ABS
     for k in range(2, 30):
         now = k * 0.01
         assert feed_outcome(rx, copy_frame(frozen), now) == "counter_repeat"
-        age = now - 0.01
-        if age <= 0.03:
+        if k - 1 <= E2E_MAX_ERRORS:
             assert rx.get(ABS, "VehicleSpeed", now) == 50.0
         else:
             assert rx.value(ABS, now) is None
-            assert rx.status(ABS, now).timed_out
+            assert rx.status(ABS, now).timed_out and rx.status(ABS, now).e2e_invalid
     s = rx.status(ABS, 0.30)
-    assert s.timed_out and s.timeouts == 1
+    assert s.timed_out and s.timeouts == 0 and s.e2e_invalidations == 1
     assert s.counter_errors == 28 and s.accepted == 2
-    # once the sender runs again, the next counter is accepted at once
-    assert rx.feed(enc.encode(ABS, {"VehicleSpeed": 70.0}, 0.31), 0.31) == ABS
-    assert rx.get(ABS, "VehicleSpeed", 0.31) == 70.0
-    assert rx.status(ABS, 0.31).timeouts == 1
+    # once the sender runs again its frames are good, but held back until the recovery run
+    assert feed_outcome(rx, enc.encode(ABS, {"VehicleSpeed": 70.0}, 0.31), 0.31) == "held"
+    assert rx.value(ABS, 0.31) is None
+    t = recover(enc, rx, 0.31)
+    assert t == pytest.approx(0.31 + 0.01 * (E2E_RECOVERY_FRAMES - 1))
+    assert rx.get(ABS, "VehicleSpeed", t) == 60.0 and not rx.status(ABS, t).e2e_invalid
+    assert rx.status(ABS, t).timeouts == 0
 
 
 def test_skipped_counter_rejects_one_frame_then_resyncs(link):
@@ -543,6 +572,105 @@ def test_first_frame_after_timeout_skips_the_jump_check(link):
     # ... but a repeated counter after a timeout is still refused
     assert feed_outcome(rx, copy_frame(late), 1.0) == "counter_repeat"
     assert rx.status(ABS, 1.0).timed_out
+
+
+# -- E2E state machine ----------------------------------------------------------
+
+
+def jumping(enc, n, step=2, t0=0.01):
+    """n ABS frames 10 ms apart whose counter advances by ``step`` (CRC correct)."""
+    out = []
+    for k in range(n):
+        for _ in range(step - 1):
+            enc.encode(ABS, {}, 0.0)            # frames the receiver never sees
+        out.append((t0 + 0.01 * k, enc.encode(ABS, {"VehicleSpeed": 80.0 + k}, t0 + 0.01 * k)))
+    return out
+
+
+def test_e2e_skipping_counter_is_invalid_at_the_third_jump_and_stays_so(link):
+    """Before the E2E state machine, the 4th jumping frame found the message timed out and was
+    accepted as a sender restart: one frame in four got through and the message never looked
+    lost. Now the 3rd jump makes it invalid, and while invalid a jump is no restart."""
+    enc, rx = link
+    outcomes = [feed_outcome(rx, m, t) for t, m in jumping(enc, 40)]
+    assert outcomes == ["counter_jump"] * 40
+    s = rx.status(ABS, 0.40)
+    assert s.e2e_invalid and s.timed_out and s.e2e_invalidations == 1 and s.accepted == 1
+    # invalid from the 3rd bad frame (t = 0.03), before the 3-cycle timeout (age > 30 ms at 0.04)
+    enc2 = Encoder()
+    rx2 = Receiver(messages=TCM_RX)
+    rx2.feed(enc2.encode(ABS, {"VehicleSpeed": 50.0}, 0.0), 0.0)
+    for i, (t, m) in enumerate(jumping(enc2, 3)):
+        rx2.feed(m, t)
+        assert (rx2.value(ABS, t) is None) == (i + 1 > E2E_MAX_ERRORS), i
+    assert rx2.status(ABS, 0.03).timeouts == 0
+
+
+def test_e2e_recovers_after_a_clean_run_and_an_error_restarts_it(link):
+    enc, rx = link
+    t = 0.0
+    for t, m in jumping(enc, 5):
+        rx.feed(m, t)
+    assert rx.status(ABS, t).e2e_invalid
+    good = [enc.encode(ABS, {"VehicleSpeed": 90.0 + k}, 0.0) for k in range(2 * E2E_RECOVERY_FRAMES)]
+    t0 = t
+    # the first good frame resynchronises (its step from the last jump is 1), then: half a run,
+    # one bad CRC, and the count starts again
+    for k in range(E2E_RECOVERY_FRAMES // 2):
+        t = t0 + 0.01 * (k + 1)
+        assert feed_outcome(rx, good[k], t) == "held"
+    bad = bytearray(good[E2E_RECOVERY_FRAMES // 2].data)
+    bad[0] ^= 0xFF
+    t += 0.01
+    assert feed_outcome(rx, copy_frame(good[0], data=bad), t) == "checksum"
+    outcomes = []
+    for k in range(E2E_RECOVERY_FRAMES // 2, E2E_RECOVERY_FRAMES // 2 + E2E_RECOVERY_FRAMES):
+        t += 0.01
+        outcomes.append(feed_outcome(rx, good[k], t))
+    assert outcomes == ["held"] * (E2E_RECOVERY_FRAMES - 1) + ["accepted"]
+    assert rx.get(ABS, "VehicleSpeed", t) == 90.0 + E2E_RECOVERY_FRAMES // 2 + E2E_RECOVERY_FRAMES - 1
+    assert not rx.status(ABS, t).e2e_invalid and rx.status(ABS, t).e2e_invalidations == 1
+
+
+@pytest.mark.parametrize("every,invalid", [(5, False), (4, True), (3, True)])
+def test_e2e_window_tolerates_isolated_errors_only(every, invalid):
+    """One bad CRC every 5th frame is at most 2 in any 10: tolerated, the value never lapses; every
+    4th or 3rd frame puts a 3rd error in some window: invalid."""
+    enc = Encoder()
+    rx = Receiver(messages=TCM_RX)
+    lapses = 0
+    for k in range(200):
+        t = 0.01 * k
+        m = enc.encode(ABS, {"VehicleSpeed": 50.0}, t)
+        if k % every == every - 1:
+            data = bytearray(m.data)
+            data[0] ^= 0x01
+            m = copy_frame(m, data=data)
+        rx.feed(m, t)
+        lapses += rx.value(ABS, t) is None
+    s = rx.status(ABS, 2.0)
+    assert (s.e2e_invalidations > 0) == invalid
+    assert (lapses > 0) == invalid
+    assert s.timeouts == 0                # never 3 cycles without a good frame
+
+
+def test_e2e_parameters_are_checked_and_can_be_set():
+    with pytest.raises(ValueError, match="e2e_window"):
+        Receiver(messages=TCM_RX, e2e_window=0)
+    with pytest.raises(ValueError, match="e2e_max_errors"):
+        Receiver(messages=TCM_RX, e2e_window=4, e2e_max_errors=4)
+    with pytest.raises(ValueError, match="e2e_recovery_frames"):
+        Receiver(messages=TCM_RX, e2e_recovery_frames=0)
+    enc = Encoder()
+    rx = Receiver(messages=TCM_RX, e2e_window=4, e2e_max_errors=0, e2e_recovery_frames=2)
+    rx.feed(enc.encode(ABS, {}, 0.0), 0.0)
+    m = enc.encode(ABS, {}, 0.01)
+    data = bytearray(m.data)
+    data[0] ^= 0x01
+    assert feed_outcome(rx, copy_frame(m, data=data), 0.01) == "checksum"
+    assert rx.status(ABS, 0.01).e2e_invalid          # 0 errors allowed: the first one counts
+    assert feed_outcome(rx, m, 0.02) == "held"
+    assert feed_outcome(rx, enc.encode(ABS, {}, 0.03), 0.03) == "accepted"
 
 
 def test_feed_counts_timeouts_without_status_calls(link):
@@ -899,7 +1027,7 @@ class FrameFactory:
 
 
 class ReferenceModel:
-    """Counter / range / timeout rules of one consumed message, from the contract."""
+    """Counter / range / timeout / E2E-window rules of one consumed message, from the contract."""
 
     def __init__(self, msg, timeout_cycles=3):
         self.msg = msg
@@ -908,11 +1036,39 @@ class ReferenceModel:
         self.last_rx_s = None
         self.valid = False
         self.timeouts = 0
+        self.window = collections.deque(maxlen=E2E_WINDOW_FRAMES)   # True: an E2E error
+        self.invalid = False
+        self.ok_run = 0
+        self.unread = False            # the last frame was rejected before its counter was read
 
     def age_out(self, now_s):
         if self.valid and now_s - self.last_rx_s > self.timeout_s + 1e-9:
             self.valid = False
             self.timeouts += 1
+
+    def outcome(self, kind: str) -> str:
+        """Apply a frame's outcome to the E2E state; 'held' for a good frame while invalid."""
+        unread, self.unread = self.unread, kind in ("wrong_dlc", "checksum", "malformed")
+        if kind in E2E_ERROR_KINDS:
+            if self.invalid:
+                self.ok_run = 0
+            elif kind == "counter_jump" and unread:
+                self.window.append(False)   # the jump over the frame rejected unread: counted once
+            else:
+                self.window.append(True)
+                if sum(self.window) > E2E_MAX_ERRORS:
+                    self.invalid, self.ok_run, self.valid = True, 0, False
+        elif kind == "accepted":
+            if self.invalid:
+                self.ok_run += 1
+                if self.ok_run < E2E_RECOVERY_FRAMES:
+                    return "held"
+                self.invalid = False
+                self.window.clear()
+            else:
+                self.window.append(False)
+            self.valid = True
+        return kind
 
     def expect(self, data: bytes, now_s: float) -> str:
         self.age_out(now_s)
@@ -921,13 +1077,13 @@ class ReferenceModel:
         if last is not None:
             step = (counter - last) % 16
             if step == 0:
-                return "counter_repeat"
-            if step != 1 and self.valid:
-                return "counter_jump"
+                return self.outcome("counter_repeat")
+            if step != 1 and (self.valid or self.invalid):
+                return self.outcome("counter_jump")
         if not raw_in_range(self.msg, data):
-            return "out_of_range"
-        self.valid, self.last_rx_s = True, now_s
-        return "accepted"
+            return self.outcome("out_of_range")
+        self.last_rx_s = now_s
+        return self.outcome("accepted")
 
 
 def _check_frames(rx: Receiver, frames, tally: collections.Counter) -> None:
@@ -937,6 +1093,13 @@ def _check_frames(rx: Receiver, frames, tally: collections.Counter) -> None:
     last_now = 0.0
     for frame, now in frames:
         expected = expected_static(consumed, frame, now)
+        model = None
+        if expected in ("wrong_dlc", "checksum", "malformed", "stateful") and isinstance(frame, can.Message) \
+                and isinstance(now, float) and math.isfinite(now):   # else rejected before the message
+            model = models.get(getattr(MSG_BY_ID.get(frame.arbitration_id), "name", None))
+        if model is not None and expected != "stateful":
+            model.age_out(now)              # the receiver ages a message out on each of its frames
+            expected = model.outcome(expected)
         if expected == "stateful":
             expected = models[MSG_BY_ID[frame.arbitration_id].name].expect(
                 bytes(frame.data), now)
@@ -1013,7 +1176,7 @@ def test_fuzz_feed_never_raises_and_counts_add_up():
     tally = _run_fuzz(examples=110, batch=1000)
     assert tally["frames"] >= 100_000
     # the generator really exercises every path
-    for kind in (*ERROR_KINDS, "accepted", "ignored"):
+    for kind in (*ERROR_KINDS, "accepted", "ignored", "held"):   # held: the E2E recovery path
         assert tally[kind] > 0, kind
     assert sum(v for k, v in tally.items() if k != "frames") == tally["frames"]
 

@@ -74,8 +74,14 @@ def test_freeze_counter_and_bad_checksum_are_caught_by_the_receiver():
     inj, rx, arr = drive([Fault(message="ECM_EngineData", kind="freeze_counter", start_s=0.5, end_s=1.0),
                           Fault(message="ABS_VehicleData", kind="bad_checksum", start_s=0.5, end_s=1.0)])
     st_ecm, st_abs = rx.status("ECM_EngineData", 2.0), rx.status("ABS_VehicleData", 2.0)
-    assert st_ecm.checksum_errors == 0 and st_ecm.counter_errors == 49     # first frame of the fault passes
-    assert st_abs.checksum_errors == 50 and st_abs.counter_errors == 0
+    # the first frame of the fault passes, 49 repeat; after the end the sender's next frame jumps (over
+    # the frozen value, over the 50 bad-CRC frames) and is rejected too: both messages are E2E-invalid
+    # by then (3rd error), and for an E2E-invalid message a jump is no sender restart (before the E2E
+    # state machine it was accepted as one, the message being timed out)
+    assert st_ecm.checksum_errors == 0 and st_ecm.counter_errors == 49 + 1
+    assert st_abs.checksum_errors == 50 and st_abs.counter_errors == 1
+    for st in (st_ecm, st_abs):                                          # lost, then back after the recovery
+        assert st.e2e_invalidations == 1 and not st.e2e_invalid and st.timeouts == 0
     assert all(crc_ok(m) for _, m in of(arr, ECM.frame_id))
     assert [s["frames_altered"] for s in inj.summary()] == [50, 50]
 
