@@ -48,6 +48,37 @@ def split_overrides(pairs: Sequence[str]) -> tuple[dict[str, str], dict[str, str
     return plant, tcm
 
 
+def frames_summary(result) -> dict[str, Any]:
+    """Frame counts, the rejected ones by receiver error kind; frames with ids the DBC does not
+    have (a flood, foreign traffic) apart, not among the errors."""
+    by_kind = dict(getattr(result, "frame_errors_by_kind", None) or {})
+    unknown = by_kind.pop("unknown_id", None)
+    return {"sent": result.frames_sent, "received": result.frames_received, "errors": result.frame_errors,
+            "errors_by_kind": {k: n for k, n in by_kind.items() if n} if by_kind or unknown is not None else None,
+            "unknown_id": unknown}
+
+
+def fault_injection_summary(result) -> dict[str, Any]:
+    """What the injector did: per fault (``FaultInjector.summary()``: kind, parameters, start and
+    end, frames dropped / delayed / altered / added, first frame affected) and its begin/end events."""
+    events = result.fault_events
+    per_fault = events.summary() if hasattr(events, "summary") else []
+    return {"faults": per_fault,
+            "events": [{"t_s": round(e.t_s, 3), "message": e.message, "signal": e.signal, "kind": e.kind,
+                        "what": e.what} for e in events]}
+
+
+def format_frames_line(frames: dict[str, Any]) -> str:
+    """``N frame errors (checksum 3, counter_jump 9); M frames with unknown ids`` for the CLI."""
+    text = f"{frames['errors']} frame errors"
+    kinds = frames.get("errors_by_kind") or {}
+    if kinds:
+        text += " (" + ", ".join(f"{k} {n}" for k, n in kinds.items()) + ")"
+    if frames.get("unknown_id"):
+        text += f"; {frames['unknown_id']} frames with unknown ids (not errors of the contract)"
+    return text
+
+
 def run_summary(result, plant_params) -> dict[str, Any]:
     m = summarize(result.trace)
     pt = result.plant.powertrain
@@ -67,12 +98,13 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "energy_j": {k: round(v, 1) for k, v in pt.energy_terms_j().items()},
         "launch": m["launch"],
         "shifts": m["shifts"],
-        "frames": {"sent": result.frames_sent, "received": result.frames_received, "errors": result.frame_errors},
+        "frames": frames_summary(result),
         "clutch_temp_max_c": temps,
         "clutch_temp_estimate_error_max_c": temp_err,
         "creep_speed_kmh": creep_speed_kmh(result.trace),
         "refused_requests": refused_requests(result.trace),
         "faults": fault_reactions(result.trace, result.fault_events, result.plant.events),
+        "fault_injection": fault_injection_summary(result),
         "invariants": {
             "both_clutches_locked_ticks": int(((result.trace["locked_c1"] == 1) & (result.trace["locked_c2"] == 1)).sum()),
         },
@@ -81,6 +113,10 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "shift duration": "from the TCM's shift decision (target gear differs from current gear on TCM_Status, "
                               "preselection included) to the lock of the on-coming clutch in the plant",
             "kind": "power-on when the off-going clutch carried more than 10 N m in the first 50 ms",
+            "faults": "per injected fault: its class (loss, value, timing, foreign), the reaction expected for "
+                      "that message, signal and kind, and the reaction the TCM status and plant showed",
+            "fault_injection": "what the injector did to the frames, per fault, with the begin/end times",
+            "frames.errors": "frames of the DBC's messages the receivers rejected; unknown ids counted apart",
         },
     }
 
@@ -105,7 +141,7 @@ def cmd_run(args) -> int:
     write_can_log(result.log, out / "can.log")
     print(f"{scenario.name}: {summary['duration_s']} s simulated in {summary['wall_s']} s "
           f"({summary['realtime_factor']}x real time), {summary['frames']['sent']} frames, "
-          f"{summary['frames']['errors']} frame errors")
+          f"{format_frames_line(summary['frames'])}")
     launch = summary["launch"] or {}
     print(f"launch: {launch.get('duration_s')} s, engagement force {launch.get('engagement_force_n')} N; "
           f"0-100 km/h: {summary['time_0_100_kmh_s']} s (gear {summary['gear_at_100_kmh']}); "
@@ -189,5 +225,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":       # `python -m hil.cli`: run the imported module's main, whose
+    from hil.cli import main as _main   # UsageError is the one the subcommands raise
+    sys.exit(_main())

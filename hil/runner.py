@@ -50,6 +50,21 @@ STATUS_COLUMNS = (("drive_mode", "DriveMode"), ("limp_home", "LimpHome"), ("faul
 STATUS_TAIL = (("clutch_temp_warning", "FaultClutchTempWarning"), ("clutch_temp_critical", "FaultClutchTempCritical"))
 
 
+#: receiver error kinds that are not faults of the contract's own frames: an id the DBC does not
+#: have is foreign traffic (an unknown_id_flood, another bus's gateway), which a node's acceptance
+#: filter would drop; it is reported apart so a flood does not look like a broken run
+FOREIGN_KINDS = ("unknown_id",)
+
+
+def frame_error_counts(*receivers) -> dict[str, int]:
+    """Rejected frames by error kind (dbc.ERROR_KINDS), summed over the receivers."""
+    out: dict[str, int] = {}
+    for rx in receivers:
+        for kind, n in rx.errors.items():
+            out[kind] = out.get(kind, 0) + n
+    return out
+
+
 @dataclass
 class RunResult:
     scenario: Scenario
@@ -58,10 +73,15 @@ class RunResult:
     tcm: Any
     frames_sent: int
     frames_received: int
+    #: frames of the contract's messages the receivers rejected (CRC, counter, DLC, range, ...);
+    #: frames with unknown ids are not in it (``frame_errors_by_kind["unknown_id"]``)
     frame_errors: int
     wall_s: float
     log: list[can.Message] = field(default_factory=list)
     fault_events: list[FaultEvent] = field(default_factory=list)
+    #: every receiver error kind, unknown ids included, summed over the plant's and the TCM's
+    #: receivers (empty when the TCM's receiver is not in this process)
+    frame_errors_by_kind: dict[str, int] = field(default_factory=dict)
 
 
 def initial_status(scenario: Scenario) -> dict[str, Any]:
@@ -144,8 +164,9 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
                     m.channel = None      # the virtual bus's channel name is ours, not the log's
                 log.append(m)
                 if monitor.feed(m, now) == "TCM_Status":
-                    # only a frame with a good CRC and counter counts; a rejected one leaves the last
-                    status = monitor.value("TCM_Status", now)
+                    # only a frame with a good CRC and counter counts; a rejected one (or one held
+                    # back while the message is E2E-invalid) leaves the last
+                    status = monitor.value("TCM_Status", now) or status
             row = trace_row(now, plant, status, first=not k)
             for c, v in zip(TRACE_COLUMNS, row):
                 rows[c].append(v)
@@ -156,9 +177,10 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
             b.shutdown()
     wall = time.perf_counter() - t_wall
     trace = {c: np.asarray(v) for c, v in rows.items()}
-    errors = plant.receiver.errors_total + tcm.receiver.errors_total
+    by_kind = frame_error_counts(plant.receiver, tcm.receiver)
+    errors = sum(n for k, n in by_kind.items() if k not in FOREIGN_KINDS)
     return RunResult(scenario, trace, plant, tcm, sent, plant.frames_received + tcm.frames_received,
-                     errors, wall, log, injector.events)
+                     errors, wall, log, injector.events, by_kind)
 
 
 def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:

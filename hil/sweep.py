@@ -66,7 +66,7 @@ METRICS: dict[str, str] = {
     "clutch_temp_max_c": "hottest plant clutch temperature",
     "stalled": "the engine stalled",
     "energy_balance_error": "relative energy balance error of the plant",
-    "frame_errors": "CAN frames rejected by the receivers",
+    "frame_errors": "CAN frames of the DBC's messages rejected by the receivers (unknown ids not counted)",
 }
 FIXED_HEAD = ("run_id",)
 STATUS_COLS = ("status", "pass", "failed_limits")

@@ -6,11 +6,13 @@ from __future__ import annotations
 import math
 import pickle
 
+import numpy as np
 import pytest
 
 from dbc import Encoder, Receiver, frame_crc, load_database
 from hil.faults import (FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, FaultInjector, parse_faults)
-from hil.metrics import fault_reactions, shift_events
+from hil.cli import format_frames_line, main, run_summary
+from hil.metrics import fault_class, fault_reactions, shift_events
 from hil.runner import TICK_S, run_lockstep
 from hil.scenario import ScenarioError, parse_scenario
 
@@ -420,3 +422,104 @@ def test_closed_loop_wrong_dlc_engine_data_sends_tcm_to_limp_home(closed):
     assert f["detected_after_s"] is not None and f["detected_after_s"] <= 0.04 + 1e-9
     assert f["reaction_after_s"] is not None and f["reaction_after_s"] <= 0.1
     assert r.tcm.receiver.status("ECM_EngineData", 16.0).dlc_errors == r.fault_events.summary()[0]["frames_altered"]
+
+
+# ---- persistent E2E errors: lost, as for a dropped message --------------------------------------------
+
+def test_closed_loop_skip_counter_is_a_lost_message_for_the_tcm(closed):
+    """Before the receivers' E2E state machine the 4th jumping frame of every 4 was accepted as a
+    sender restart (the message had just timed out): the TCM ran on 25 Hz engine data, no flag. Now
+    the 3rd jump makes ECM_EngineData invalid (20 ms): FaultEngineData and limp-home within 40 ms;
+    10 good frames after the end it is valid again and the flag goes."""
+    r = closed('[[faults]]\nmessage = "ECM_EngineData"\nkind = "skip_counter"\nstart_s = 6.0\nend_s = 7.0\n')
+    tr, t = r.trace, r.trace["t_s"]
+    (f,) = fault_reactions(tr, r.fault_events, r.plant.events)
+    assert f["fault_class"] == "loss" and f["reaction"] == "limp_home" and f["as_expected"]
+    assert f["detected_after_s"] is not None and f["detected_after_s"] <= 0.04 + 1e-9
+    on = (t >= 6.05) & (t < 7.0)
+    assert np.all(tr["fault_engine"][on] == 1) and np.all(tr["limp_home"][on] == 1)
+    assert np.all(tr["fault_engine"][(t >= 7.0 + 0.1 + 0.03) & (t < 8.0)] == 0)
+    st = r.tcm.receiver.status("ECM_EngineData", 16.0)
+    assert st.e2e_invalidations == 1 and not st.e2e_invalid and st.timeouts == 0
+
+
+def test_closed_loop_skip_counter_on_the_tcm_commands_opens_the_clutches(closed):
+    r = closed('[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "skip_counter"\nstart_s = 6.0\nend_s = 6.5\n')
+    (f,) = fault_reactions(r.trace, r.fault_events, r.plant.events)
+    assert f["reaction"] == "clutches_open" and f["as_expected"] and f["detected_after_s"] <= 0.04 + 1e-9
+    kinds = [e.kind for e in r.plant.events]
+    assert "tcm_commands_lost" in kinds and "tcm_commands_resumed" in kinds
+
+
+# ---- what the rig expects and reports ----------------------------------------------------------------
+
+@pytest.mark.parametrize("kind,message,params,cls", [
+    ("drop", "ECM_EngineData", {}, "loss"), ("skip_counter", "ECM_EngineData", {}, "loss"),
+    ("wrong_dlc", "ABS_VehicleData", {"dlc": 4}, "loss"), ("stuck_at", "ECM_EngineData", {}, "value"),
+    ("unknown_id_flood", None, {"load_pct": 30}, "foreign"),
+    ("jitter", "TCM_ClutchCmd", {"jitter_s": 0.015}, "timing"),      # held <= 20 ms: inside the 30 ms timeout
+    ("jitter", "TCM_ClutchCmd", {"jitter_s": 0.035}, "loss"),
+    ("delay", "ABS_VehicleData", {"delay_s": 0.02}, "timing"), ("delay", "ABS_VehicleData", {"delay_s": 0.025}, "loss"),
+    ("burst_loss", "ECM_EngineData", {"burst_frames": 2, "period_s": 0.5}, "timing"),
+    ("burst_loss", "ECM_EngineData", {"burst_frames": 3, "period_s": 0.5}, "loss"),       # a timeout per burst
+    ("burst_loss", "ECM_EngineData", {"burst_frames": 1, "period_s": 0.04}, "loss"),      # 3 jumps in 10 frames
+    ("burst_loss", "ECM_EngineData", {"burst_frames": 1, "period_s": 0.06}, "timing"),    # 2 in 10
+])
+def test_fault_class_from_kind_and_parameters(kind, message, params, cls):
+    assert fault_class(kind, message, params) == cls
+
+
+def test_value_and_timing_faults_expect_no_reaction_where_none_is_due(closed):
+    """The metric used to expect limp-home for any fault on ECM_EngineData (a stuck pedal signal:
+    no TCM can see it) and clutches_open for any fault on TCM_ClutchCmd (jitter within the timeout:
+    nothing happens). The expectation now follows the kind, and the reaction is what was seen."""
+    r = closed('[[faults]]\nmessage = "ECM_EngineData"\nkind = "stuck_at"\nsignal = "AccelPedalPosition"\n'
+               'value = 80.0\nstart_s = 6.0\n'
+               '[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "jitter"\njitter_s = 0.015\nstart_s = 3.0\n')
+    jitter, pedal = fault_reactions(r.trace, r.fault_events, r.plant.events)       # in time order
+    for f in (pedal, jitter):
+        assert f["expected_reaction"] is None and f["reaction"] == "none" and f["as_expected"], f
+        assert f["detected_after_s"] is None and f["flags"] == {}
+    assert (pedal["fault_class"], jitter["fault_class"]) == ("value", "timing")
+    assert not any(e.kind == "tcm_commands_lost" for e in r.plant.events)
+
+
+def test_an_unexpected_reaction_is_reported_as_such(closed):
+    """A jitter beyond the timeout loses TCM_ClutchCmd now and then: the rig expects clutches_open
+    (the plant unpowers the actuators) and reports whether it happened."""
+    r = closed('[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "jitter"\njitter_s = 0.05\nstart_s = 3.0\nend_s = 4.0\n')
+    (f,) = fault_reactions(r.trace, r.fault_events, r.plant.events)
+    assert f["fault_class"] == "loss" and f["expected_reaction"] == "clutches_open"
+    assert f["as_expected"] == (f["reaction"] == "clutches_open")
+    assert f["as_expected"] == any(e.kind == "tcm_commands_lost" and 3.0 <= e.t_s <= 4.5 for e in r.plant.events)
+
+
+def test_summary_has_the_injector_summary_and_frame_errors_by_kind(closed, tmp_path, capsys):
+    flood = closed('[[faults]]\nkind = "unknown_id_flood"\nload_pct = 30\nstart_s = 0.0\n')
+    s = run_summary(flood, None)
+    (inj,) = s["fault_injection"]["faults"]
+    assert inj == flood.fault_events.summary()[0]
+    assert inj["start_s"] == 0.0 and inj["first_affected_s"] == pytest.approx(0.01) and inj["frames_added"] > 19000
+    assert s["fault_injection"]["events"] == [{"t_s": 0.0, "message": "0x7F0", "signal": None,
+                                               "kind": "unknown_id_flood", "what": "begin"}]
+    # the flood is foreign traffic, not frame errors of the contract
+    assert flood.frame_errors == 0 and s["frames"]["errors"] == 0 and s["frames"]["errors_by_kind"] == {}
+    assert s["frames"]["unknown_id"] == inj["frames_added"]
+    assert format_frames_line(s["frames"]) == f"0 frame errors; {inj['frames_added']} frames with unknown ids (not errors of the contract)"
+    skip = closed('[[faults]]\nmessage = "ECM_EngineData"\nkind = "skip_counter"\nstart_s = 6.0\nend_s = 7.0\n')
+    k = run_summary(skip, None)["frames"]
+    assert k["errors_by_kind"] == {"counter_jump": skip.frame_errors} and k["unknown_id"] == 0
+    # the CLI writes it to summary.json and prints the line
+    path = tmp_path / "s.toml"
+    path.write_text('duration_s = 2.0\napp_pct = [[0.0, 0.0], [0.5, 30.0]]\nlever = [[0.0, "D"]]\n'
+                    '[[faults]]\nmessage = "ABS_VehicleData"\nkind = "drop"\nstart_s = 1.0\nend_s = 1.5\n'
+                    '[[faults]]\nkind = "unknown_id_flood"\nload_pct = 10\nstart_s = 0.5\n', encoding="utf-8")
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 0
+    import json
+    doc = json.loads((tmp_path / "out" / "summary.json").read_text(encoding="utf-8"))
+    drop, fl = doc["fault_injection"]["faults"]
+    assert (drop["kind"], drop["start_s"], drop["end_s"], drop["frames_dropped"]) == ("drop", 1.0, 1.5, 50)
+    assert fl["frames_added"] == doc["frames"]["unknown_id"] > 0 and doc["frames"]["errors"] == 0
+    assert [e["what"] for e in doc["fault_injection"]["events"]] == ["begin", "begin", "end"]
+    out = capsys.readouterr().out
+    assert f"0 frame errors; {fl['frames_added']} frames with unknown ids" in out
