@@ -26,7 +26,7 @@ import dataclasses
 
 from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
-from . import laws, thermal
+from . import laws, plausibility, thermal
 from .calibration import Calibration, load_calibration
 from .driver import FORWARD, DriverState, forced_manual_gear, lever_mode, tip_edges, tip_target
 from .inputs import TcmInputs
@@ -72,6 +72,7 @@ class TcmOutputs:
     faults: dict[str, bool] = field(default_factory=dict)
     refused: RefuseReason = RefuseReason.NONE
     clutch_temp_est_c: tuple[float, float] = (20.0, 20.0)
+    implausible: tuple[str, ...] = ()  # speed sensors the plausibility monitor has confirmed bad
 
 
 @dataclass
@@ -109,6 +110,10 @@ class TcmState:
     cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
     lever_valid_t_s: float = -1e9
     creeping: bool = False
+    plaus: plausibility.PlausibilityState = field(default_factory=plausibility.PlausibilityState)
+    guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
+    held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
+    limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
 
 
 class TcmController:
@@ -125,7 +130,7 @@ class TcmController:
         s.t_phase_s += dt
         s.t_shift_s += dt
         s.t_since_shift_s += dt
-        inp = self._substitute(inp)
+        inp = self._plausibility(inp, dt)
         self._estimate_shaft_accel(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
@@ -151,7 +156,7 @@ class TcmController:
             reverse = mode == DriveMode.R
             if s.phase is Phase.NEUTRAL or reverse != s.reverse:
                 s.reverse = reverse
-                s.gear = Gear.REVERSE if reverse else start_gear(cal, inp.app, inp.v_vehicle_m_s)
+                s.gear = Gear.REVERSE if reverse else self._start_gear(inp.app, inp)
                 s.target = s.gear
                 s.force_n = [min(s.force_n[0], 0.0), min(s.force_n[1], 0.0)]
                 self._enter(Phase.STANDSTILL)
@@ -162,6 +167,7 @@ class TcmController:
                 handler(inp, dt)
         s.driver.mode = mode
         self._torque_cut(inp, dt)
+        self._limp_speed_limit(inp, dt)
         return self._outputs(inp, mode)
 
     def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
@@ -175,13 +181,80 @@ class TcmController:
         if s.request[0] is TorqueRequestMode.NONE and s.cut > 0.0:
             s.request = (TorqueRequestMode.LIMIT, demand - s.cut)
 
+    def _limp_speed_limit(self, inp: TcmInputs, dt: float) -> None:
+        """Limp-home holds one gear: keep the engine below limp.engine_speed_max_rpm by a torque
+        limit request, on the engine speed the TCM trusts (the locked input shaft if need be). The
+        limit moves at limp.speed_limit_ramp_nm_s from the torque the engine gives: a step would
+        set the driveline shuffling."""
+        s, cal = self.s, self.cal
+        demand = max(inp.torque_demand_nm, 0.0)
+        if not s.limp or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
+            s.limp_limit_nm = None
+            return
+        target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal)
+        if s.limp_limit_nm is None:
+            if target >= demand:
+                return
+            s.limp_limit_nm = max(min(inp.torque_engine_nm, demand), 0.0)
+        rate = cal.limp.speed_limit_ramp_nm_s
+        s.limp_limit_nm = laws.rate_limit(s.limp_limit_nm, target, rate, rate, dt)
+        if s.limp_limit_nm >= demand:
+            s.limp_limit_nm = None                     # the driver asks for less: no limit
+            return
+        s.request = (TorqueRequestMode.LIMIT, s.limp_limit_nm)
+
     # ---- driver, signals, heat ---------------------------------------------------------------
-    def _substitute(self, inp: TcmInputs) -> TcmInputs:
-        """Lost ABS vehicle speed: use the output shaft speed instead (same physical quantity)."""
-        if not inp.vehicle_valid and inp.shafts_valid:
-            v = abs(inp.omega_out_rad_s) * self.cal.vehicle.output_radius_m_per_rad
-            return dataclasses.replace(inp, v_vehicle_m_s=v)
+    def _clutch_holds(self, inp: TcmInputs) -> bool:
+        """The gear's clutch, kept clamped in this phase, holds the engine torque with margin by
+        its actual force (plausibility.clutch_holds): it cannot slip."""
+        s = self.s
+        if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
+            return False
+        force = inp.force_c1_n if shaft_of(s.gear) == 1 else inp.force_c2_n
+        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal)
+
+    def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
+        """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
+        its actual force has held the engine torque with margin for plausibility.lock_settle_s
+        (the driven plate rings on its damper for a while after a lock), else None. ``dt`` > 0
+        advances the hold timer (once per cycle)."""
+        s = self.s
+        holds = self._clutch_holds(inp)
+        if dt > 0.0:
+            s.held_s = s.held_s + dt if holds else 0.0
+        return s.gear if holds and s.held_s >= self.cal.plausibility.lock_settle_s - 1e-9 else None
+
+    def _plausibility(self, inp: TcmInputs, dt: float) -> TcmInputs:
+        """Check the speed sensors against each other, then replace every failed or lost speed
+        by its substitute (tcm.plausibility): lost or implausible ABS speed from the output shaft,
+        an input shaft from output x ratio, the engine from the locked input shaft."""
+        s = self.s
+        locked = self._locked_gear(inp, dt)
+        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal)
+        sub = plausibility.substitute_speeds(s.plaus, inp, locked, self.cal)
+        if sub:
+            inp = dataclasses.replace(inp, **sub)
+        s.guard_out_rad_s = plausibility.guard_output_speed_rad_s(s.plaus, inp, self.cal)
         return inp
+
+    def _engine_speed_ok(self, inp: TcmInputs) -> bool:
+        return inp.engine_valid and not self.s.plaus.failed("engine")
+
+    def _overrevs(self, gear: int) -> bool:
+        """Over-rev guard: the engine would run above downshift_max_engine_rpm in ``gear``."""
+        w = plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
+        return w > self.cal.gearbox.downshift_max_engine_rpm * RAD_S_PER_RPM
+
+    def _guard_shaft_speed(self, gear: int) -> float:
+        """Input-shaft speed of ``gear`` from the guard's output speed (highest plausible)."""
+        return plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
+
+    def _start_gear(self, app: float, inp: TcmInputs) -> int:
+        """Gear to engage while rolling: by the schedule, but never one that over-revs."""
+        g = start_gear(self.cal, app, inp.v_vehicle_m_s)
+        while g < 6 and self._overrevs(g):
+            g += 1
+        return g
 
     def _refuse(self, reason: RefuseReason, t_s: float) -> None:
         d = self.s.driver
@@ -198,7 +271,8 @@ class TcmController:
         base = s.manual_target or s.gear
         # engine speed in the base gear from the shaft the current gear turns (not the engine, which
         # may be slipping): what the engine will run at after the shift
-        w_base = inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1]
+        w_base = max(inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1],
+                     self._guard_shaft_speed(base))
         target, reason = tip_target(base, step, w_base, cal)
         self._refuse(reason, inp.t_s)
         if reason is RefuseReason.NONE and target != s.gear:
@@ -216,7 +290,7 @@ class TcmController:
             if not inp.feedback_valid:
                 force = s.force_n[h]
             # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
-            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if inp.engine_valid and inp.shafts_valid else 0.0
+            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if s.plaus.engine_known and inp.shafts_valid else 0.0
             s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal)
         hottest = max(s.temp_c)
         if hottest > cal.thermal.critical_c:
@@ -230,7 +304,10 @@ class TcmController:
     def _limp(self, inp: TcmInputs, dt: float) -> None:
         """Engine speed/torque or shaft speeds lost: hold a safe gear, no slip control."""
         s, cal = self.s, self.cal
-        ok = inp.engine_valid and inp.shafts_valid
+        bad = s.plaus.failed_set()
+        # an implausible engine speed has a substitute only while a clutch is locked: no slip
+        # control, so limp-home; one bad shaft sensor has one, two have not
+        ok = self._engine_speed_ok(inp) and inp.shafts_valid and len(bad & {"input1", "input2", "output"}) < 2
         s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
         if not ok:
             if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
@@ -246,13 +323,13 @@ class TcmController:
         """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
         every clutch at once, whatever the phase, and wait in the gear that fits the speed."""
         s, cal = self.s, self.cal
-        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not inp.engine_valid:
+        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not s.plaus.engine_known:
             return False
         if inp.app * 100.0 > cal.launch.app_min_pct or \
                 inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
             return False
         s.force_n = [0.0, 0.0]
-        s.gear = start_gear(cal, 0.0, inp.v_vehicle_m_s)
+        s.gear = self._start_gear(0.0, inp)
         s.target = s.gear
         s.kind = ShiftType.NONE
         self._enter(Phase.STANDSTILL)
@@ -313,8 +390,8 @@ class TcmController:
             s.force_n[h] = laws.rate_limit(s.force_n[h], 0.0, rate, rate, dt)
         if max(s.force_n) == 0.0:
             # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
-            g = start_gear(self.cal, 0.0, inp.v_vehicle_m_s)
-            other = preselect_while_driving(g, self.cal, inp.omega_in(shaft_of(g)))
+            g = self._start_gear(0.0, inp)
+            other = preselect_while_driving(g, self.cal, self._guard_shaft_speed(g))
             s.sync[shaft_of(g) - 1] = g
             s.sync[shaft_of(other) - 1] = other
 
@@ -350,7 +427,7 @@ class TcmController:
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
         g = s.gear
-        if inp.app * 100.0 <= cal.launch.app_min_pct or not inp.engine_valid:
+        if inp.app * 100.0 <= cal.launch.app_min_pct or not self._engine_speed_ok(inp):
             self._enter(Phase.STANDSTILL)
             return
         slip = self._slip(inp, g)
@@ -397,8 +474,11 @@ class TcmController:
         s, cal = self.s, self.cal
         g = s.gear
         # a clutch that should be locked but slips (actuator lost its power and came back, the
-        # torque outgrew the clamp): re-engage it under engine-speed control, as at launch
-        slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid
+        # torque outgrew the clamp): re-engage it under engine-speed control, as at launch. A clutch
+        # whose actual force holds the torque with margin cannot slip: a speed difference then is a
+        # sensor error, for the plausibility monitor
+        slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid \
+            and not self._clutch_holds(inp)
         s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
         if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not s.limp and inp.engine_valid:
             if inp.app * 100.0 > cal.launch.app_min_pct:
@@ -409,7 +489,7 @@ class TcmController:
                 self._enter(Phase.STANDSTILL)
             return
         self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
-        other = preselect_while_driving(g, cal, inp.omega_in(shaft_of(g)))
+        other = preselect_while_driving(g, cal, self._guard_shaft_speed(g))
         want = self._wanted_gear(inp)
         if 1 <= g < 6 and want > g:
             other = g + 1             # the schedule already wants the next gear: preselect it now
@@ -418,8 +498,12 @@ class TcmController:
             self._select(other)
         if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid):
             return                                        # no shift decisions on missing data
+        if s.plaus.pending():
+            return                                        # nor while the speed signals disagree
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
             return
+        if want < g and self._overrevs(g - 1):
+            return                     # over-rev guard: whatever asked for it, no such downshift
         if want != g:
             s.manual_target = 0
             self._start_shift(inp, g + (1 if want > g else -1))
@@ -627,17 +711,23 @@ class TcmController:
             cur = Gear(s.gear)
             tgt = Gear(s.target) if shifting else cur
         hot = max(s.temp_c)
+        bad = s.plaus.failed_set()
         return TcmOutputs(
             force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
             torque_request_mode=s.request[0], torque_request_nm=s.request[1],
             current_gear=cur, target_gear=tgt, shift_active=shifting,
             shift_phase=BUS_PHASE[s.phase], shift_type=s.kind if shifting else ShiftType.NONE,
             drive_mode=DriveMode.LIMP_HOME if s.limp else mode,
-            faults={"FaultEngineData": not inp.engine_valid, "FaultVehicleSpeed": not inp.vehicle_valid,
-                    "FaultShaftSpeeds": not inp.shafts_valid, "FaultActuatorFeedback": not inp.feedback_valid,
+            # a flag means the data is unusable: its message lost (E2E or timeout) or, for the
+            # speeds, the value implausible (tcm.plausibility)
+            faults={"FaultEngineData": not inp.engine_valid or "engine" in bad,
+                    "FaultVehicleSpeed": not inp.vehicle_valid or "vehicle" in bad,
+                    "FaultShaftSpeeds": not inp.shafts_valid or bool(bad & {"input1", "input2", "output"}),
+                    "FaultActuatorFeedback": not inp.feedback_valid,
                     "FaultLever": not inp.lever_valid, "LimpHome": s.limp,
                     "FaultClutchTempWarning": hot > cal.thermal.warning_c,
                     "FaultClutchTempCritical": s.overheated},
             refused=s.driver.refused,
             clutch_temp_est_c=(s.temp_c[0], s.temp_c[1]),
+            implausible=tuple(sorted(bad)),
         )

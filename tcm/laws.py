@@ -110,3 +110,9 @@ def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: floa
     (eq. 3.1 solved for the clutch torque), plus the PI correction."""
     return engine_torque_nm - cal.model.engine_inertia_kgm2 * engine_accel_ref \
         + cal.shift.slip_kp_nm_s_rad * err_rad_s + integ
+
+
+def speed_limit_torque_nm(omega_engine_rad_s: float, cal: Calibration) -> float:
+    """Limp-home engine speed limit as a torque limit: P governor, zero torque at the maximum."""
+    lp = cal.limp
+    return max(0.0, lp.speed_limit_gain_nm_s_rad * (lp.engine_speed_max_rpm * RAD_S_PER_RPM - omega_engine_rad_s))

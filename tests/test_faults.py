@@ -401,7 +401,8 @@ def test_closed_loop_flood_at_30_pct_does_not_change_the_shifts(closed):
 
 def test_closed_loop_stuck_engine_speed_passes_e2e_and_is_counted(closed):
     """A stuck engine-speed sensor behind a healthy ECM: the frames are perfect, so no E2E check can
-    see it; the run completes, the summary shows every frame hit, the TCM believes 2000 rpm."""
+    see it; the run completes, the summary shows every frame hit, the TCM's receiver holds 2000 rpm.
+    (The TCM's plausibility check sees it: tests/test_plausibility.py; here only that it is flagged.)"""
     r = closed('[[faults]]\nmessage = "ECM_EngineData"\nkind = "stuck_at"\nsignal = "EngineSpeed"\n'
                'value = 2000.0\nstart_s = 6.0\n')
     (s,) = r.fault_events.summary()
@@ -409,7 +410,9 @@ def test_closed_loop_stuck_engine_speed_passes_e2e_and_is_counted(closed):
     assert s["first_affected_s"] == pytest.approx(6.0) and s["signal"] == "EngineSpeed"
     assert r.tcm.receiver.errors_total == 0
     assert r.tcm.receiver.get("ECM_EngineData", "EngineSpeed", 16.0) == 2000.0
-    assert not (r.trace["fault_engine"] == 1).any()               # nothing flagged on TCM_Status
+    # flagged by the speed plausibility check (engine vs the locked input shaft), not by E2E
+    flagged = r.trace["t_s"][r.trace["fault_engine"] == 1]
+    assert flagged.size and 6.0 < flagged[0] <= 6.0 + 0.1 + 0.02
     assert r.trace["t_s"][-1] == pytest.approx(16.0) and not r.plant.powertrain.stalled
     (ev,) = [e for e in r.fault_events if e.what == "begin"]
     assert (ev.t_s, ev.message, ev.kind, ev.signal) == (pytest.approx(6.0), "ECM_EngineData", "stuck_at", "EngineSpeed")

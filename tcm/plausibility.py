@@ -1,0 +1,266 @@
+"""Speed-signal plausibility: the driveline's speed sensors checked against each other.
+
+A message that arrives intact can still carry a wrong value (a stuck sensor behind a healthy
+sender): no CRC or alive counter sees that. The TCM has five speeds of one driveline, tied by
+known ratios whenever a gear is engaged or a clutch locked, so each can be checked against the
+others:
+
+=====================  =========================  ==========================================
+check                  sensors it ties            holds when
+=====================  =========================  ==========================================
+``engine_vs_input``    engine, locked shaft       a clutch is surely locked (:func:`clutch_holds`)
+``input1_vs_output``   input shaft 1, output      a forward/reverse gear is engaged on P1
+``input2_vs_output``   input shaft 2, output      a gear is engaged on P2
+``vehicle_vs_output``  ABS vehicle speed, output  always (same wheel speed, rigid final drive)
+=====================  =========================  ==========================================
+
+A check runs only when one of its two speeds is above the calibrated minimum (at standstill every
+sensor reads zero, a stuck-at-zero one too: no information). Blame, single-fault: the sensor that
+is common to every failing check and absent from every passing one (a passing check clears both
+its sensors); a failing check explained by a sensor already confirmed bad is set aside, so a second
+fault is found too. If no single sensor is to blame nothing is blamed (the debounce waits).
+
+Debounce per sensor, time based: +dt while blamed, -dt while cleared (down to 0), confirmed
+*failed* at the debounce time; a failed sensor heals after it passed its checks for ``heal_s``
+without interruption (a frozen value that the real speed only sweeps through never heals).
+
+Substitutes for a failed sensor come from the redundant ones (:func:`substitute_speeds`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .calibration import Calibration
+from .inputs import TcmInputs
+from .schedule import shaft_of
+
+RAD_S_PER_RPM = 2.0 * math.pi / 60.0
+SENSORS = ("engine", "input1", "input2", "output", "vehicle")
+REVERSE = 7
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    sensors: frozenset[str]
+    ok: bool
+
+
+@dataclass
+class Debounce:
+    fail_s: float = 0.0
+    heal_s: float = 0.0
+    failed: bool = False
+
+
+@dataclass
+class PlausibilityState:
+    sensors: dict[str, Debounce] = field(default_factory=lambda: {n: Debounce() for n in SENSORS})
+    input_sub_rad_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # last substitutes
+    output_sign: float = 1.0
+    engine_known: bool = True          # the engine speed in use is measured or substituted
+
+    def failed(self, sensor: str) -> bool:
+        return self.sensors[sensor].failed
+
+    def failed_set(self) -> frozenset[str]:
+        return frozenset(n for n, d in self.sensors.items() if d.failed)
+
+    def pending(self) -> bool:
+        """A sensor is blamed but not yet confirmed: the speeds disagree, which one is right is
+        not known yet."""
+        return any(d.fail_s > 0.0 and not d.failed for d in self.sensors.values())
+
+
+# ---- ratios ---------------------------------------------------------------------------------
+
+def input_per_output(gear: int, cal: Calibration) -> float | None:
+    """Input-shaft speed per output-shaft (S1) speed with ``gear`` engaged (magnitude), or None
+    for no gear (neutral, synchronizing). Reverse turns the output backwards (see the sign rule in
+    :func:`substitute_speeds`)."""
+    g = cal.gearbox
+    if 1 <= gear <= 6:
+        return g.overall_ratio[gear - 1] / g.final_drive_s1
+    if gear == REVERSE:
+        return g.overall_ratio_reverse / g.final_drive_s1
+    return None
+
+
+# ---- the checks -------------------------------------------------------------------------------
+
+def agree(a: float, b: float, tol_abs: float, tol_frac: float) -> bool:
+    """Two measurements of one speed agree within an absolute or relative tolerance."""
+    return abs(a - b) <= max(tol_abs, tol_frac * max(abs(a), abs(b)))
+
+
+def clutch_holds(force_actual_n: float, engine_torque_nm: float, cal: Calibration) -> bool:
+    """A clutch this tightly clamped cannot slip: its static capacity (actual force x the TCM's
+    static k-factor) exceeds the engine torque by the margin, and it is at least at the minimum
+    clamp force. Then engine and input shaft must turn together; a difference is a sensor error."""
+    p = cal.plausibility
+    capacity = force_actual_n * cal.clutch.torque_per_force_static_nm_n
+    return force_actual_n >= cal.clutch.clamp_force_min_n and capacity >= p.lock_capacity_margin * abs(engine_torque_nm)
+
+
+def speed_checks(inp: TcmInputs, locked_gear: int | None, cal: Calibration) -> list[Check]:
+    """The checks that can run now, on the raw (unsubstituted) speeds."""
+    p = cal.plausibility
+    w_min = p.min_speed_rpm * RAD_S_PER_RPM
+    out: list[Check] = []
+    if not inp.shafts_valid:
+        return out
+    w_out = abs(inp.omega_out_rad_s)
+    if inp.feedback_valid:
+        for h in (1, 2):
+            r = input_per_output(inp.sync(h), cal)
+            if r is None:
+                continue
+            w_in, w_ref = inp.omega_in(h), w_out * r
+            if max(w_in, w_ref) >= w_min:
+                ok = agree(w_in, w_ref, p.shaft_tol_rpm * RAD_S_PER_RPM, p.shaft_tol_frac)
+                out.append(Check(f"input{h}_vs_output", frozenset((f"input{h}", "output")), ok))
+    if inp.engine_valid and locked_gear is not None:
+        h = shaft_of(locked_gear)
+        w_e, w_in = inp.omega_engine_rad_s, inp.omega_in(h)
+        if max(w_e, w_in) >= w_min:
+            ok = agree(w_e, w_in, p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac)
+            out.append(Check("engine_vs_input", frozenset(("engine", f"input{h}")), ok))
+    if inp.vehicle_valid:
+        v, v_out = inp.v_vehicle_m_s, w_out * cal.vehicle.output_radius_m_per_rad
+        if max(v, v_out) >= p.min_vehicle_kmh / 3.6:
+            ok = agree(v, v_out, p.vehicle_tol_kmh / 3.6, p.vehicle_tol_frac)
+            out.append(Check("vehicle_vs_output", frozenset(("vehicle", "output")), ok))
+    return out
+
+
+def blame(checks: list[Check], known_bad: frozenset[str]) -> tuple[str | None, frozenset[str], frozenset[str]]:
+    """(the one sensor to blame or None, the sensors cleared by a passing check, the sensors in a
+    failing check)."""
+    cleared = frozenset().union(*(c.sensors for c in checks if c.ok))
+    implicated = frozenset().union(*(c.sensors for c in checks if not c.ok))
+    failing = [c.sensors for c in checks if not c.ok and not (c.sensors & known_bad)]
+    if not failing:
+        return None, cleared, implicated
+    common = frozenset.intersection(*failing) - cleared
+    return (next(iter(common)) if len(common) == 1 else None), cleared, implicated
+
+
+def debounce_step(d: Debounce, blamed: bool, cleared: bool, implicated: bool, dt: float,
+                  debounce_s: float, heal_s: float) -> None:
+    """One step of a sensor's fail/heal debounce (see the module text)."""
+    if not d.failed:
+        if blamed:
+            d.fail_s += dt
+        elif cleared:
+            d.fail_s = max(0.0, d.fail_s - dt)
+        if d.fail_s >= debounce_s - 1e-9:
+            d.failed, d.heal_s = True, 0.0
+        return
+    if implicated:
+        d.heal_s = 0.0
+    elif cleared:
+        d.heal_s += dt
+        if d.heal_s >= heal_s - 1e-9:
+            d.failed, d.fail_s, d.heal_s = False, 0.0, 0.0
+
+
+def debounce_time_s(sensor: str, cal: Calibration) -> float:
+    p = cal.plausibility
+    return {"engine": p.debounce_engine_s, "vehicle": p.debounce_vehicle_s}.get(sensor, p.debounce_shaft_s)
+
+
+def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None, dt: float,
+                 cal: Calibration) -> list[Check]:
+    """Run the checks on the raw speeds and advance every sensor's debounce."""
+    checks = speed_checks(inp, locked_gear, cal)
+    culprit, cleared, implicated = blame(checks, st.failed_set())
+    for name, d in st.sensors.items():
+        debounce_step(d, name == culprit, name in cleared, name in implicated, dt,
+                      debounce_time_s(name, cal), cal.plausibility.heal_s)
+    return checks
+
+
+# ---- substitutes ----------------------------------------------------------------------------
+
+def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
+                      cal: Calibration) -> dict[str, float]:
+    """Replacement values for failed (or lost) speeds, from the redundant sensors:
+
+    - output shaft: an engaged input shaft with a good sensor / its ratio (negative in reverse),
+      else the ABS vehicle speed / r (sign of the last good reading);
+    - input shaft h: output shaft x the ratio of the gear engaged on h; with no gear engaged,
+      the engine speed if h's clutch is locked, else the last substitute (nothing needs a free
+      shaft's speed);
+    - engine (implausible, or its message lost): the input shaft of the locked clutch;
+    - vehicle speed (implausible, or its message lost): output shaft x r.
+
+    Returns only the fields it replaces (names of :class:`TcmInputs`); ``st.engine_known`` says
+    whether the engine speed then in use is measured or substituted.
+    """
+    bad = st.failed_set()
+    sub: dict[str, float] = {}
+    if not inp.shafts_valid:
+        st.engine_known = inp.engine_valid and "engine" not in bad
+        return sub
+    w_out = inp.omega_out_rad_s
+    if "output" in bad:
+        w_new = None
+        for h in (1, 2):
+            g = inp.sync(h)
+            r = input_per_output(g, cal)
+            if r is not None and f"input{h}" not in bad and inp.feedback_valid:
+                w_new = inp.omega_in(h) / r * (-1.0 if g == REVERSE else 1.0)
+                break
+        if w_new is None and inp.vehicle_valid and "vehicle" not in bad:
+            w_new = st.output_sign * inp.v_vehicle_m_s / cal.vehicle.output_radius_m_per_rad
+        if w_new is not None:
+            w_out = w_new
+            sub["omega_out_rad_s"] = w_out
+    elif abs(w_out) > 1.0:
+        st.output_sign = 1.0 if w_out > 0 else -1.0
+    w_e = inp.omega_engine_rad_s
+    engine_ok = inp.engine_valid and "engine" not in bad
+    for h in (1, 2):
+        if f"input{h}" not in bad:
+            continue
+        r = input_per_output(inp.sync(h), cal) if inp.feedback_valid else None
+        if r is not None:
+            st.input_sub_rad_s[h - 1] = abs(w_out) * r
+        elif locked_gear is not None and shaft_of(locked_gear) == h and engine_ok:
+            st.input_sub_rad_s[h - 1] = w_e
+        sub[f"omega_in{h}_rad_s"] = st.input_sub_rad_s[h - 1]
+    st.engine_known = engine_ok
+    if not engine_ok and locked_gear is not None:
+        h = shaft_of(locked_gear)
+        sub["omega_engine_rad_s"] = sub.get(f"omega_in{h}_rad_s", inp.omega_in(h))
+        st.engine_known = True
+    if "vehicle" in bad or not inp.vehicle_valid:
+        sub["v_vehicle_m_s"] = abs(w_out) * cal.vehicle.output_radius_m_per_rad
+    return sub
+
+
+def guard_output_speed_rad_s(st: PlausibilityState, inp: TcmInputs, cal: Calibration) -> float:
+    """Output-shaft speed for over-speed guards: the highest of the estimates from every sensor
+    not confirmed bad (output shaft, each engaged input shaft, ABS vehicle speed). A sensor stuck
+    low can then never make a downshift or a preselection look safe; one stuck high only makes
+    the TCM refuse, which is the safe side."""
+    bad = st.failed_set()
+    est = []
+    if inp.shafts_valid:
+        if "output" not in bad:
+            est.append(abs(inp.omega_out_rad_s))
+        if inp.feedback_valid:
+            for h in (1, 2):
+                r = input_per_output(inp.sync(h), cal)
+                if r is not None and f"input{h}" not in bad:
+                    est.append(inp.omega_in(h) / r)
+    if inp.vehicle_valid and "vehicle" not in bad:
+        est.append(inp.v_vehicle_m_s / cal.vehicle.output_radius_m_per_rad)
+    return max(est) if est else abs(inp.omega_out_rad_s)
+
+
+def engine_speed_in_gear_rad_s(omega_out_rad_s: float, gear: int, cal: Calibration) -> float:
+    """Engine (= input shaft) speed with ``gear`` engaged and its clutch locked."""
+    r = input_per_output(gear, cal)
+    return abs(omega_out_rad_s) * (r or 0.0)

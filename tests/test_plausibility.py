@@ -1,0 +1,316 @@
+"""Speed-signal plausibility (tcm.plausibility): a wrong value inside a perfect frame.
+
+Closed loops through the bus with stuck_at / freeze_value faults: the TCM detects the bad sensor
+within its debounce time (plus one status frame), shows it on TCM_Status, reacts (substitute or
+limp-home) and never over-revs the engine; healthy drives raise no flag. Unit tests of the blame
+rule, the debounce and the guards.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dbc.enums import TorqueRequestMode
+from hil.cli import run_summary
+from hil.runner import run_lockstep
+from hil.scenario import load_scenario, parse_scenario
+from tcm import plausibility as P
+from tcm.calibration import load_calibration
+from tcm.controller import TcmController
+from tcm.inputs import TcmInputs
+
+P_NONE = TorqueRequestMode.NONE
+
+CAL = load_calibration()
+RAD = 2.0 * math.pi / 60.0
+FUEL_CUT_RPM = 6800.0            # the engine's red line (fuel cut from 6700 rpm)
+STATUS_S = 0.02                  # the TCM's decision reaches the trace with its next status frame
+DRIVE = """duration_s = 16.0
+app_pct = [[0.0, 0.0], [0.5, {app}]]
+lever = [[0.0, "D"]]
+"""
+FLAGS = ("fault_engine", "fault_shafts", "fault_vehicle", "limp_home")
+
+
+def fault(message, signal, start_s, kind="stuck_at", value=None, end_s=None):
+    lines = ["[[faults]]", f'message = "{message}"', f'kind = "{kind}"', f'signal = "{signal}"', f"start_s = {start_s}"]
+    if value is not None:
+        lines.append(f"value = {value}")
+    if end_s is not None:
+        lines.append(f"end_s = {end_s}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def run():
+    cache = {}
+
+    def get(faults="", app=80.0):
+        key = (faults, app)
+        if key not in cache:
+            r = run_lockstep(parse_scenario(DRIVE.format(app=app) + faults, "plausibility"))
+            cache[key] = (r, run_summary(r, None))
+        return cache[key]
+    return get
+
+
+def first(tr, col, t0=0.0):
+    t = tr["t_s"]
+    idx = np.flatnonzero((tr[col] == 1) & (t >= t0 - 1e-9))
+    return float(t[idx[0]]) if idx.size else None
+
+
+def window(tr, col, t0, t1):
+    t = tr["t_s"]
+    return tr[col][(t >= t0 - 1e-9) & (t < t1 - 1e-9)]
+
+
+def pairs(summary, after_s=0.0):
+    return [(s["from_gear"], s["to_gear"]) for s in summary["shifts"] if s["t_start_s"] >= after_s]
+
+
+# ---- engine speed --------------------------------------------------------------------------------
+
+def test_stuck_engine_speed_is_caught_by_the_locked_input_shaft_and_limps_home_below_the_red_line(run):
+    """The colleague's case: ECM engine speed stuck at 2000 rpm at 6 s in 2nd (80 % pedal). Before,
+    the TCM took the 3000 rpm "slip" for a slipping clutch, re-engaged it under engine-speed control
+    and held 2nd at the fuel cut with C2 slipping, no flag. Now: engine vs the locked input shaft
+    fails, the input shaft agrees with the output shaft: the engine speed is blamed within
+    debounce_engine_s; limp-home on TCM_Status, 2nd held with the clutch locked, the engine kept at
+    limp.engine_speed_max_rpm by the torque limit (the engine speed in use: the locked input shaft)."""
+    r, s = run(fault("ECM_EngineData", "EngineSpeed", 6.0, value=2000.0))
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 6.0)
+    assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_engine_s + STATUS_S
+    assert first(tr, "limp_home", 6.0) == t_det
+    after = t_det + 0.01
+    assert np.all(window(tr, "drive_mode", after, 16.0) == 6)                 # LimpHome
+    assert np.all(window(tr, "gear", after, 16.0) == 2)                       # holds its gear
+    assert np.all(window(tr, "locked_c2", after, 16.0) == 1)                  # clutch locked, not slipping
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    # above the limp limit at detection: the torque limit ramps in (no shuffle), the engine rises a
+    # little more meanwhile, then coasts down to the limit
+    rpm_det = float(window(tr, "engine_rpm", t_det, t_det + 0.01)[0])
+    assert float(np.max(window(tr, "engine_rpm", t_det, 16.0))) <= rpm_det + 200.0
+    assert float(np.max(window(tr, "engine_rpm", 14.0, 16.0))) <= CAL.limp.engine_speed_max_rpm + 50.0
+    assert not r.plant.powertrain.stalled
+    (f,) = s["faults"]
+    assert f["fault_class"] == "value" and f["expected_reaction"] == "limp_home" and f["as_expected"]
+
+
+def test_frozen_engine_speed_is_caught_once_the_engine_moves_away(run):
+    """freeze_value holds the right value at first: the check fails once the real speed has left
+    it by the tolerance (250 rpm or 5 %); at 80 % in 1st that takes ~0.15 s, so flagged within
+    0.35 s here."""
+    r, s = run(fault("ECM_EngineData", "EngineSpeed", 3.0, kind="freeze_value"))
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 3.0)
+    assert t_det is not None and t_det - 3.0 <= 0.35
+    assert first(tr, "limp_home", 3.0) == t_det
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    assert s["faults"][0]["as_expected"]
+
+
+# ---- input and output shafts ---------------------------------------------------------------------
+
+def test_input_shaft_stuck_at_zero_is_substituted_and_the_drive_goes_on(run):
+    """InputShaft2Speed stuck at 0 from 6 s, in 2nd. Before: the TCM saw a 5000 rpm slip, held 2nd
+    at the red line, and preselected 1st on P1 (its over-speed guard computed from the dead sensor),
+    spinning P1 to ~11000 rpm. Now: flagged within debounce_shaft_s, no limp-home (output shaft x
+    ratio of the gear engaged on P2 is an exact substitute), the shifts of the healthy drive."""
+    clean_r, clean = run()
+    r, s = run(fault("HIL_ShaftSpeeds", "InputShaft2Speed", 6.0, value=0.0))
+    tr = r.trace
+    t_det = first(tr, "fault_shafts", 6.0)
+    assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_shaft_s + STATUS_S
+    assert not np.any(tr["limp_home"] == 1) and not np.any(tr["fault_engine"] == 1)
+    assert np.all(window(tr, "fault_shafts", t_det, 16.0) == 1)
+    assert pairs(s) == pairs(clean) == [(1, 2), (2, 3), (3, 4)]
+    assert [x["t_start_s"] for x in s["shifts"]] == pytest.approx([x["t_start_s"] for x in clean["shifts"]], abs=0.05)
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    for col in ("input1_rpm", "input2_rpm"):                  # no shaft faster than in the healthy drive
+        assert float(np.max(tr[col])) <= float(np.max(clean_r.trace[col])) + 50.0
+    assert s["faults"][0]["reaction"] == "shaft_speed_substituted" and s["faults"][0]["as_expected"]
+
+
+def test_a_healed_input_shaft_is_trusted_again_after_heal_s(run):
+    r, _ = run(fault("HIL_ShaftSpeeds", "InputShaft2Speed", 6.0, value=0.0, end_s=8.0))
+    tr = r.trace
+    heal = CAL.plausibility.heal_s
+    assert np.all(window(tr, "fault_shafts", 6.2, 8.0 + heal - 0.1) == 1)
+    assert np.all(window(tr, "fault_shafts", 8.0 + heal + 0.2, 16.0) == 0)
+
+
+def test_output_shaft_stuck_at_zero_is_blamed_by_both_input_shafts_and_abs(run):
+    clean_r, clean = run()
+    r, s = run(fault("HIL_ShaftSpeeds", "OutputShaftSpeed", 6.0, value=0.0))
+    tr = r.trace
+    t_det = first(tr, "fault_shafts", 6.0)
+    assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_shaft_s + STATUS_S
+    assert not np.any(tr["fault_vehicle"] == 1) and not np.any(tr["limp_home"] == 1)
+    assert pairs(s) == pairs(clean)
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+
+
+# ---- vehicle speed -------------------------------------------------------------------------------
+
+def test_abs_speed_stuck_at_zero_at_65_kmh_no_downshift_no_overrev(run):
+    """The colleague's case: ABS VehicleSpeed stuck at 0 at 66 km/h in 2nd. Before: 2-1 at once and
+    the engine dragged to ~8500-10000 rpm. Now: no downshift while the speeds disagree, flagged within
+    debounce_vehicle_s, the output-shaft speed used instead, the upshifts of the healthy drive."""
+    _, clean = run()
+    r, s = run(fault("ABS_VehicleData", "VehicleSpeed", 6.0, value=0.0))
+    tr = r.trace
+    assert 60.0 < float(window(tr, "v_kmh", 6.0, 6.01)[0]) < 70.0
+    t_det = first(tr, "fault_vehicle", 6.0)
+    assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_vehicle_s + STATUS_S
+    assert not any(b < a for a, b in pairs(s, 6.0))
+    assert pairs(s) == pairs(clean)
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    assert not np.any(tr["limp_home"] == 1)
+    f = s["faults"][0]
+    assert f["reaction"] == "vehicle_speed_from_output_shaft" and f["as_expected"]
+
+
+def test_abs_speed_stuck_at_zero_where_first_would_not_overrev_still_no_downshift(run):
+    """At 40 % pedal (2nd, 45 km/h) a 2-1 would stay below the over-rev limit, so the guard alone
+    would let it happen and the TCM would shift back up after detection: shift decisions wait while
+    a speed check is failing and not yet resolved."""
+    r, s = run(fault("ABS_VehicleData", "VehicleSpeed", 6.0, value=0.0), app=40.0)
+    assert int(window(r.trace, "gear", 6.0, 6.01)[0]) == 2
+    assert not any(b < a for a, b in pairs(s, 5.9)), s["shifts"]
+    assert first(r.trace, "fault_vehicle", 6.0) is not None
+
+
+# ---- no false alarms -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["case2", "hill_launches", "lost_tcm_commands", "reverse"])
+def test_healthy_speeds_raise_no_flag(name):
+    """Downshifts, hill starts, a clutch re-engaging after lost commands (its driven plate rings
+    and the halfshaft shuffles: the largest healthy residuals), reverse: no plausibility fault."""
+    r = run_lockstep(load_scenario(name))
+    for col in FLAGS:
+        assert not np.any(r.trace[col] == 1), col
+    assert not r.tcm.controller.s.plaus.failed_set()
+
+
+# ---- the rules -----------------------------------------------------------------------------------
+
+def check(name, a, b, ok):
+    return P.Check(name, frozenset((a, b)), ok)
+
+
+def test_blame_is_the_one_sensor_in_every_failing_check_and_no_passing_one():
+    e_bad = check("engine_vs_input", "engine", "input2", False)
+    i1_ok, i2_ok = check("i1", "input1", "output", True), check("i2", "input2", "output", True)
+    v_ok = check("v", "vehicle", "output", True)
+    assert P.blame([e_bad, i1_ok, i2_ok, v_ok], frozenset())[0] == "engine"
+    i2_bad = check("i2", "input2", "output", False)
+    assert P.blame([e_bad, i1_ok, i2_bad, v_ok], frozenset())[0] == "input2"
+    v_bad = check("v", "vehicle", "output", False)
+    assert P.blame([i1_ok, i2_ok, v_bad], frozenset())[0] == "vehicle"
+    i1_bad = check("i1", "input1", "output", False)
+    assert P.blame([i1_bad, i2_bad, v_bad], frozenset())[0] == "output"
+    # one failing check and neither of its sensors cleared: no one to blame
+    assert P.blame([e_bad], frozenset())[0] is None
+    # a check explained by a known bad sensor is set aside: a second fault is found
+    assert P.blame([e_bad, i1_ok, i2_bad, v_ok], frozenset({"input2"}))[0] is None
+    assert P.blame([e_bad, i1_bad, i2_bad, v_ok], frozenset({"input2"}))[0] == "input1"
+
+
+def test_debounce_counts_up_down_confirms_and_heals():
+    d = P.Debounce()
+    for _ in range(5):
+        P.debounce_step(d, True, False, True, 0.01, 0.1, 2.0)
+    for _ in range(3):
+        P.debounce_step(d, False, True, False, 0.01, 0.1, 2.0)       # cleared: counts down
+    assert d.fail_s == pytest.approx(0.02) and not d.failed
+    for _ in range(8):
+        P.debounce_step(d, True, False, True, 0.01, 0.1, 2.0)
+    assert d.failed
+    for _ in range(150):
+        P.debounce_step(d, False, True, False, 0.01, 0.1, 2.0)
+    P.debounce_step(d, False, False, True, 0.01, 0.1, 2.0)           # in a failing check again
+    assert d.failed and d.heal_s == 0.0
+    for _ in range(200):
+        P.debounce_step(d, False, True, False, 0.01, 0.1, 2.0)
+    assert not d.failed
+
+
+def test_checks_need_speed_and_a_surely_locked_clutch():
+    inp = TcmInputs(t_s=0.0, shafts_valid=True, feedback_valid=True, engine_valid=True, vehicle_valid=True,
+                    sync_p1=1, sync_p2=2)
+    assert P.speed_checks(inp, 1, CAL) == []                          # at rest: no information
+    assert not P.clutch_holds(500.0, 0.0, CAL)                        # below the minimum clamp
+    assert not P.clutch_holds(2000.0, 150.0, CAL)                     # 156 N m capacity < 1.15 x 150
+    assert P.clutch_holds(2500.0, 150.0, CAL)
+
+
+def test_guard_uses_the_highest_plausible_speed_and_refuses_the_overrev():
+    """ABS says 0, the shafts say 65 km/h: the guard believes the shafts (a sensor stuck low must
+    not make a downshift look safe), so 1st would over-rev and 2nd is the lowest gear to engage."""
+    w_out = 65.0 / 3.6 / CAL.vehicle.output_radius_m_per_rad
+    w_in2 = w_out * P.input_per_output(2, CAL)
+    inp = TcmInputs(t_s=1.0, omega_out_rad_s=w_out, omega_in2_rad_s=w_in2, omega_in1_rad_s=w_out * P.input_per_output(3, CAL),
+                    v_vehicle_m_s=0.0, sync_p1=3, sync_p2=2, shafts_valid=True, feedback_valid=True,
+                    vehicle_valid=True, engine_valid=True)
+    st = P.PlausibilityState()
+    assert P.guard_output_speed_rad_s(st, inp, CAL) == pytest.approx(w_out, rel=1e-6)
+    c = TcmController(CAL)
+    c.s.guard_out_rad_s = P.guard_output_speed_rad_s(st, inp, CAL)
+    assert c._overrevs(1) and not c._overrevs(2)
+    assert c._start_gear(0.0, inp) == 2                # the schedule alone says 1st (v = 0)
+    # a sensor confirmed bad no longer counts
+    st.sensors["output"].failed = True
+    assert P.guard_output_speed_rad_s(st, dataclasses.replace(inp, omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)
+
+
+def test_substitutes_come_from_the_redundant_sensors():
+    w_out = 400.0
+    inp = TcmInputs(t_s=1.0, omega_engine_rad_s=200.0, omega_in1_rad_s=0.0, omega_in2_rad_s=w_out * P.input_per_output(2, CAL),
+                    omega_out_rad_s=w_out, v_vehicle_m_s=0.0, sync_p1=3, sync_p2=2, shafts_valid=True,
+                    feedback_valid=True, engine_valid=True, vehicle_valid=True)
+    st = P.PlausibilityState()
+    for n in ("engine", "input1", "vehicle"):
+        st.sensors[n].failed = True
+    sub = P.substitute_speeds(st, inp, 2, CAL)
+    assert sub["omega_in1_rad_s"] == pytest.approx(w_out * P.input_per_output(3, CAL))
+    assert sub["omega_engine_rad_s"] == pytest.approx(inp.omega_in2_rad_s)         # the locked shaft
+    assert sub["v_vehicle_m_s"] == pytest.approx(w_out * CAL.vehicle.output_radius_m_per_rad)
+    assert st.engine_known
+    # no clutch locked: no substitute for the engine speed, and the TCM knows it
+    st2 = P.PlausibilityState()
+    st2.sensors["engine"].failed = True
+    assert "omega_engine_rad_s" not in P.substitute_speeds(st2, inp, None, CAL) and not st2.engine_known
+
+
+def test_limp_speed_limit_ramps_in_and_out():
+    """The limit starts from the engine's torque and moves at the ramp rate; released once the
+    driver asks for less than it."""
+    c = TcmController(CAL)
+    c.s.limp = True
+    w = (CAL.limp.engine_speed_max_rpm + 100.0) * RAD
+    inp = TcmInputs(t_s=0.0, omega_engine_rad_s=w, torque_engine_nm=150.0, torque_demand_nm=150.0)
+    got = []
+    for k in range(40):
+        c.s.request = (P_NONE, 0.0)
+        c._limp_speed_limit(dataclasses.replace(inp, t_s=0.01 * k), 0.01)
+        got.append(c.s.request[1])
+    ramp = CAL.limp.speed_limit_ramp_nm_s * 0.01
+    assert got[0] == pytest.approx(150.0 - ramp)
+    assert all(a - b == pytest.approx(ramp) for a, b in zip(got[:30], got[1:30]))
+    assert got[-1] == 0.0
+    c.s.request = (P_NONE, 0.0)
+    c._limp_speed_limit(dataclasses.replace(inp, torque_demand_nm=0.0), 0.01)
+    assert c.s.request == (P_NONE, 0.0) and c.s.limp_limit_nm is None
+
+
+def test_limp_speed_limit_law():
+    w_max = CAL.limp.engine_speed_max_rpm * RAD
+    from tcm.laws import speed_limit_torque_nm
+    assert speed_limit_torque_nm(w_max, CAL) == 0.0
+    assert speed_limit_torque_nm(w_max + 10.0, CAL) == 0.0
+    assert speed_limit_torque_nm(w_max - 10.0, CAL) == pytest.approx(10.0 * CAL.limp.speed_limit_gain_nm_s_rad)
