@@ -666,6 +666,8 @@ def cmd_decode(args) -> int:
     res = decode_frames(frames, db, messages={m for _, m, _ in columns})
     for line in report_lines(res, db=db):
         print(line, file=sys.stderr)
+    if res.n_valid == 0:            # a DBC mismatch: nothing to tabulate (the report said why)
+        return 2
     t = time.perf_counter()
     try:
         if args.output:

@@ -316,7 +316,7 @@ def test_dbc_mismatch_names_the_ids_and_counts(tmp_path, capsys):
                     "0x3E8: 40, 0x18FEF100: 25, 0x7DF: 5; 70 with an id not in the DBC) -- "
                     "is this a log of this bus, or give the right --dbc"]
     rc, _, err = decode_cli(capsys, p)
-    assert rc == 0 and line[0] in err
+    assert rc == 2 and line[0] in err                     # nothing to tabulate: unusable input
     assert "70 frames skipped: unknown id (0x3E8: 40, 0x18FEF100: 25, 0x7DF: 5; first at line 1)" in err
 
 
@@ -340,7 +340,7 @@ def test_dbc_ids_with_the_wrong_dlc_are_counted_per_message(clean, tmp_path, cap
     # only wrong DLCs of DBC ids: nothing matches either, and the line says why
     only = write_log(tmp_path / "only_dlc.log", short)
     rc, _, err = decode_cli(capsys, only)
-    assert rc == 0 and f"none of the 12 frames in {only} match the DBC" in err
+    assert rc == 2 and f"none of the 12 frames in {only} match the DBC" in err
     assert "0x100 ECM_EngineData: 6" in err and "12 with a wrong DLC" in err
 
 

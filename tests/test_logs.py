@@ -387,9 +387,9 @@ def test_dbc_mismatch_is_reported(ref, tmp_path, capsys):
                            is_extended_id=False) for m in sub.messages()]
     path = tmp_path / "foreign.log"
     write_frames(foreign, path)
-    assert main(["decode", str(path), "-o", os.devnull]) == 0
+    assert main(["decode", str(path), "-o", os.devnull]) == 2          # nothing in it is of this bus
     err = capsys.readouterr().err
-    assert "500 frames skipped: unknown id" in err and "right --dbc" in err
+    assert "none of the 500 frames" in err and "right --dbc" in err
     assert main(["decode", str(path), "--dbc", str(tmp_path / "none.dbc")]) == 2
     assert "none.dbc" in capsys.readouterr().err
 
