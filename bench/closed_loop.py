@@ -4,7 +4,8 @@
 
 1. Wall time and real-time factor of ``run_lockstep`` after one warm-up run (numba compiled,
    caches warm), best and median of N runs: the runner's own ``wall_s`` (the tick loop) and the
-   whole call (set-up included).
+   whole call (set-up included); interleaved with the same run on python-can's ``virtual`` bus
+   (``run_lockstep(bus="virtual")``), the ratio of the two.
 2. A wall-clock budget without a profiler: timers wrapped around the entry points of each part
    (plant kernel, codec encode / feed / queries, python-can's virtual bus send / recv, the TCM
    controller, cantools' decode in the runner's tap), each counted exclusive of the parts it calls;
@@ -164,12 +165,13 @@ def main(argv=None) -> int:
     t_first = time.perf_counter() - t0
 
     # ---- 1. wall time ---------------------------------------------------------------------
-    loop, whole = [], []
-    for _ in range(args.runs):
+    loop, whole, loop_virtual = [], [], []
+    for _ in range(args.runs):        # interleaved with python-can's virtual bus: the ratio is fair
         t0 = time.perf_counter()
         r = run_lockstep(sc)
         whole.append(time.perf_counter() - t0)
         loop.append(r.wall_s)
+        loop_virtual.append(run_lockstep(sc, bus="virtual").wall_s)
     sim = sc.duration_s
     print(f"\n1. {sc.name}: {sim:.0f} s simulated, {r.frames_sent} frames sent, "
           f"{r.frames_received} received, {r.frame_errors} frame errors")
@@ -178,6 +180,9 @@ def main(argv=None) -> int:
     for label, ts in (("runner wall_s (tick loop)", loop), ("whole run_lockstep call", whole)):
         print(f"   {label:34s} {min(ts):8.3f} {statistics.median(ts):9.3f} "
               f"{sim / min(ts):7.1f} ({sim / statistics.median(ts):5.1f})")
+    print(f"   {'same on python-can virtual bus':34s} {min(loop_virtual):8.3f} {statistics.median(loop_virtual):9.3f} "
+          f"{sim / min(loop_virtual):7.1f} ({sim / statistics.median(loop_virtual):5.1f})   "
+          f"lockstep bus {min(loop_virtual) / min(loop):.2f}x faster")
     rtf = sim / min(loop)
     print(f"   goal >= {GOAL_RTF:.0f}x real time ({sim:.0f} s in < {sim / GOAL_RTF:.2f} s): "
           f"{'met' if rtf >= GOAL_RTF else 'NOT met'} ({rtf:.1f}x, needs {GOAL_RTF / rtf:.1f}x more)")
