@@ -8,7 +8,11 @@ The writer comes from the suffix (``.log`` candump -L, ``.asc``, ``.blf``, ...: 
 about twice a second, shows the frame count, the frame rate and the bus load (bits per
 frame of classic CAN with worst-case bit stuffing, at ``--bitrate``, default 500 kbit/s).
 Recording stops after ``--duration`` seconds, on Ctrl-C (SIGINT) or SIGTERM; the file is
-always closed so that it is complete and readable.
+always closed so that it is complete and readable, and it holds the frames the kernel had
+received before the stop (those still queued for a recorder that is behind are written first,
+for up to 10 s).  The bus socket (SocketCAN, udp_multicast) gets a ``--rcvbuf`` receive buffer
+(16 MiB, as ``candump -r`` sets one): seconds of a full bus, so that a recorder the machine stalls
+for a while catches up instead of losing frames in the kernel.
 
 ``--interface``, ``--channel`` and ``--bitrate`` not given are taken from python-can's
 configuration (``can.util.load_config``: ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``,
@@ -18,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -28,7 +34,49 @@ import can
 
 from .logs import DEFAULT_BITRATE, LogError, log_suffix, message_bits, open_writer
 
-__all__ = ["BusLoadMeter", "Recorder", "open_bus", "add_subparser", "StopSignals"]
+__all__ = ["BusLoadMeter", "Recorder", "open_bus", "add_subparser", "StopSignals", "enlarge_receive_buffer",
+           "RCVBUF_BYTES"]
+
+#: receive buffer asked of the kernel for the bus's socket (SocketCAN, udp_multicast). The default
+#: (net.core.rmem_default, 208 KiB) holds about 250 udp_multicast datagrams (~830 bytes each in the
+#: kernel): 60 ms of a 4000 frames/s bus. A recorder the loaded machine stalls for longer lost frames
+#: there (bench/record.py: 3728 of 480000 in 120 s, all of them kernel drops at ~13 % CPU). 16 MiB
+#: (the kernel doubles it for its bookkeeping) is seconds of full load; memory is taken only while
+#: the recorder is behind.
+RCVBUF_BYTES = 16 * 1024 * 1024
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+#: on a stop, at most this long to write the frames the socket received before it (a full buffer,
+#: ~40000 udp_multicast frames, takes ~1.5 s at the ~30000 frames/s one core of this machine writes)
+CATCH_UP_S = 10.0
+
+
+def enlarge_receive_buffer(bus: can.BusABC, size: int = RCVBUF_BYTES) -> int | None:
+    """Ask for a ``size``-byte receive buffer on the bus's socket, as ``candump -r`` does:
+    SO_RCVBUFFORCE where permitted (CAP_NET_ADMIN), else SO_RCVBUF (capped by net.core.rmem_max).
+    ``size`` 0 leaves the buffer as it is.  Returns the size the kernel reports afterwards (twice
+    the usable size, as it counts its own bookkeeping), or None for a bus without a socket
+    (virtual, most vendor interfaces)."""
+    try:
+        fd = bus.fileno()
+    except Exception:  # noqa: BLE001 - NotImplementedError, or whatever a backend raises
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        sock = socket.socket(fileno=os.dup(fd))       # a second handle on the same socket
+    except OSError:                                    # ENOTSOCK: an fd that is no socket
+        return None
+    with sock:
+        for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF) if size > 0 else ():
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                break
+            except OSError:
+                continue
+        try:
+            return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        except OSError:
+            return None
 
 
 class BusLoadMeter(can.Listener):
@@ -38,8 +86,11 @@ class BusLoadMeter(can.Listener):
         self.frames = 0
         self.bits = 0
         self.error_frames = 0
+        #: timestamp of the latest frame (the bus's clock: wall-clock for SocketCAN and udp_multicast)
+        self.last_timestamp = -math.inf
 
     def on_message_received(self, msg: can.Message) -> None:
+        self.last_timestamp = msg.timestamp
         self.frames += 1
         if msg.is_error_frame:
             self.error_frames += 1
@@ -52,16 +103,22 @@ class Recorder:
     ``bus`` is owned by the caller (not shut down here).
     """
 
-    def __init__(self, bus: can.BusABC, path: str, bitrate: int = DEFAULT_BITRATE) -> None:
+    def __init__(self, bus: can.BusABC, path: str, bitrate: int = DEFAULT_BITRATE,
+                 rcvbuf: int = RCVBUF_BYTES) -> None:
         self.bus = bus
         self.path = str(path)
         self.bitrate = bitrate
         self.meter = BusLoadMeter()
         self.writer = open_writer(self.path)
         self.notifier: can.Notifier | None = None
+        #: on stop: True when the frames queued before it were written, False when CATCH_UP_S cut
+        #: that short, None when the bus has no socket to look at
+        self.caught_up: bool | None = None
         self.t_start = 0.0
         self.t_stop: float | None = None
         self._listener_error: Exception | None = None
+        #: the bus socket's receive buffer as the kernel reports it (None: no socket); 0 = left alone
+        self.rcvbuf = enlarge_receive_buffer(bus, max(0, rcvbuf))
 
     def start(self) -> Recorder:
         self.t_start = time.monotonic()
@@ -70,16 +127,45 @@ class Recorder:
         return self
 
     def stop(self) -> None:
-        """Stop receiving and close the file (``Notifier.stop`` stops its listeners)."""
+        """Write what the bus socket still holds from before this call, stop receiving and close
+        the file (``Notifier.stop`` stops its listeners)."""
         if self.t_stop is not None:
             return
         self.t_stop = time.monotonic()
         try:
             if self.notifier is not None:
+                self.caught_up = self._catch_up(time.time(), self.t_stop + CATCH_UP_S)
                 self.notifier.stop(timeout=5.0)      # joins the thread, then writer.stop()
         finally:
             if not _closed(self.writer):
                 self.writer.stop()                   # never started, or the notifier failed
+
+    def _catch_up(self, t_wall: float, until: float) -> bool | None:
+        """Let the notifier read on until the frames the kernel received before ``t_wall`` are
+        through: a frame stamped at or after it was read, or the socket holds nothing more.
+        A recorder behind the bus (a stall, a slow machine) has up to its receive buffer queued
+        there, which stopping at once would lose.  False when ``until`` (monotonic) cut it short,
+        None for a bus without a socket to look at (stopped at once, as before)."""
+        try:
+            fd = self.bus.fileno()
+        except Exception:  # noqa: BLE001 - NotImplementedError or a backend's own
+            return None
+        if not isinstance(fd, int) or fd < 0:
+            return None
+        import select
+        while time.monotonic() < until:
+            if self.meter.last_timestamp >= t_wall or self._listener_error is not None:
+                return True
+            if self.notifier is not None and getattr(self.notifier, "exception", None) is not None:
+                return True
+            try:
+                pending, _, _ = select.select([fd], [], [], 0)
+            except (OSError, ValueError):
+                return True
+            if not pending:
+                return True
+            time.sleep(0.005)
+        return False
 
     @property
     def elapsed(self) -> float:
@@ -215,6 +301,9 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="log to write (.log, .asc, .blf, ...)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C / SIGTERM)")
     p.add_argument("--quiet", "-q", action="store_true", help="no live status line")
+    p.add_argument("--rcvbuf", type=int, default=RCVBUF_BYTES, metavar="BYTES",
+                   help="receive buffer to ask for on the bus socket (SocketCAN, udp_multicast), so that a "
+                        f"stalled recorder loses nothing; 0 = the system default (default {RCVBUF_BYTES})")
     p.set_defaults(func=cmd_record)
     return p
 
@@ -233,6 +322,8 @@ def _cmd_record(args) -> int:
         raise UsageError(f"--duration {args.duration}: must be a non-negative number of seconds")
     if args.bitrate is not None and args.bitrate <= 0:
         raise UsageError(f"--bitrate {args.bitrate}: must be positive")
+    if args.rcvbuf < 0:
+        raise UsageError(f"--rcvbuf {args.rcvbuf}: must be 0 (system default) or a number of bytes")
     suffix, _ = log_suffix(args.output)
     try:
         from can.io.logger import MESSAGE_WRITERS
@@ -246,13 +337,18 @@ def _cmd_record(args) -> int:
     stop = threading.Event()
     try:
         try:
-            rec = Recorder(bus, args.output, bitrate)
+            rec = Recorder(bus, args.output, bitrate, args.rcvbuf)
         except LogError as e:
             raise UsageError(str(e)) from None
+        buf = ""
+        if rec.rcvbuf is not None:
+            buf = f"; receive buffer {rec.rcvbuf // 2 // 1024} KiB"
+            if args.rcvbuf and rec.rcvbuf // 2 < args.rcvbuf:
+                buf += f" (asked for {args.rcvbuf // 1024} KiB; net.core.rmem_max caps it without CAP_NET_ADMIN)"
         with StopSignals(stop) as sigs:
             print(f"record: recording {cfg['interface']} {cfg['channel']} into {args.output} "
-                  f"({'for %g s' % args.duration if args.duration is not None else 'Ctrl-C or SIGTERM stops'})",
-                  file=sys.stderr, flush=True)
+                  f"({'for %g s' % args.duration if args.duration is not None else 'Ctrl-C or SIGTERM stops'}"
+                  f"{buf})", file=sys.stderr, flush=True)
             reason = record(rec, args.duration, stop, None if args.quiet else sys.stderr)
             if reason == "stop":
                 reason = sigs.received or "stop"
@@ -263,6 +359,9 @@ def _cmd_record(args) -> int:
     print(("\n" if not args.quiet else "") +
           f"record: {rec.meter.frames} frames in {secs:.1f} s ({rec.meter.frames / secs if secs > 0 else 0:.0f} frames/s, "
           f"mean bus load {100 * load:.1f} %) -> {args.output} (stopped by {reason})", file=sys.stderr)
+    if rec.caught_up is False:
+        print(f"record: warning: still behind the bus {CATCH_UP_S:g} s after the stop: frames received "
+              "before it but still queued were not written", file=sys.stderr)
     if rec._listener_error is not None:
         print(f"dct-hil: error: recording stopped: {type(rec._listener_error).__name__}: "
               f"{rec._listener_error}", file=sys.stderr)
