@@ -20,6 +20,7 @@ time a frame's send returned minus its deadline (median / 99th percentile / max)
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import sys
 import threading
@@ -185,7 +186,16 @@ def replay_frames(frames: Frames, positions: np.ndarray, send: Callable[[int, ca
     gaps = np.diff(t)
     gaps = gaps[gaps > 0]
     period = (t[-1] - t[0] + (float(np.median(gaps)) if len(gaps) else 0.01)) / speed
-    msgs = [None] * n          # built lazily, once
+    # Each message is built when it is sent (~3 us) and dropped after: none is kept. A cache of
+    # them grew the heap by an object per frame (480000 on a 120 s log), and Python's full collections
+    # over such a heap stalled the playback for up to 0.3 s (bench/record.py, 120 s at 4000
+    # frames/s). The heap of the start-up (numba, cantools: ~110k objects, a 66 ms full
+    # collection) is frozen out of the collector while playing, for the same reason.
+    message = frames.message
+    frozen = hasattr(gc, "freeze") and gc.get_freeze_count() == 0
+    if frozen:
+        gc.collect()
+        gc.freeze()
     lateness = []
     prog = _Progress(n * loops if loops else None, progress)
     perf = time.perf_counter
@@ -208,9 +218,7 @@ def replay_frames(frames: Frames, positions: np.ndarray, send: Callable[[int, ca
                     now = perf()
                 if stop is not None and stop.is_set():
                     raise _Stopped
-                m = msgs[j]
-                if m is None:
-                    m = msgs[j] = frames.message(int(positions[j]))
+                m = message(int(positions[j]))
                 try:
                     send(int(positions[j]), m)
                 except (can.CanError, OSError, ValueError, TypeError) as e:
@@ -233,8 +241,10 @@ def replay_frames(frames: Frames, positions: np.ndarray, send: Callable[[int, ca
     except _Stopped:
         stats.interrupted = True
     finally:
-        prog.close(stats.sent)
         stats.wall_s = perf() - t_begin
+        if frozen:
+            gc.unfreeze()
+        prog.close(stats.sent)
         stats.lateness = np.asarray(lateness)
     return stats
 
