@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -217,6 +218,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, ScenarioError, ParamError, CalibrationError) as e:
         print(f"dct-hil: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:           # `dct-hil ... | head`: the reader has gone, nothing to say
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())   # the interpreter's final flush goes nowhere
+        except OSError:
+            pass
+        return 0
     except OSError as e:
         print(f"dct-hil: error: {e}", file=sys.stderr)
         return 1

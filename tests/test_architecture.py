@@ -35,3 +35,26 @@ def test_import_linter_contracts():
     p = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "3 kept, 0 broken" in p.stdout
+
+
+def test_cli_quiet_on_a_closed_pipe_and_on_ctrl_c_at_start_up():
+    """`dct-hil scenarios | head -1` prints no error; a Ctrl-C while the command line still imports
+    (numba, python-can) ends with 130 and one line, no traceback."""
+    import shutil
+    import signal
+    import subprocess
+    import time
+    import sys
+    from pathlib import Path
+    beside = Path(sys.executable).parent / "dct-hil"      # the venv's console script
+    exe = str(beside) if beside.exists() else shutil.which("dct-hil")
+    if exe is None:
+        import pytest
+        pytest.skip("dct-hil is not installed as a console script here")
+    r = subprocess.run(f"{exe} scenarios | head -1", shell=True, capture_output=True, text=True, timeout=60)
+    assert r.stdout.startswith("case1") and r.stderr == ""
+    p = subprocess.Popen([exe, "params"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err.strip() == "dct-hil: interrupted"
