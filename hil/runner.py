@@ -131,56 +131,97 @@ def _lockstep_buses(channel: str, interface: str) -> list[can.BusABC]:
     raise ValueError(f"lockstep runs on the 'lockstep' or the 'virtual' bus, not {interface!r}")
 
 
+class LockstepSession:
+    """The lockstep loop one 10 ms tick at a time. :func:`run_lockstep` drives it to the end;
+    ``hil.testing``'s live drives step it and change the driver between ticks (``driver``: any
+    callable t -> DriverInputs, the scenario by default)."""
+
+    def __init__(self, scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
+                 bus: str = "lockstep", driver=None) -> None:
+        self.scenario = scenario
+        self.params = params or load_params()
+        cal = cal or load_calibration()
+        db = load_database()
+        self._monitor = Receiver(db, messages=("TCM_Status",))   # the rig reads the TCM as any receiver would
+        self.plant = PlantNode(self.params, driver or scenario, ambient_c=scenario.ambient_c)
+        self.tcm = TcmNode(cal)
+        channel = f"dct-hil-lockstep-{next(_channel_ids)}"
+        self._buses = _lockstep_buses(channel, bus)
+        self.rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
+        self.log: list[can.Message] = []
+        #: the last frame heard of every identifier (a live drive's view of the bus)
+        self.last_frames: dict[int, can.Message] = {}
+        self.sent = 0
+        self.status = initial_status(scenario)
+        self.injector = FaultInjector(scenario.faults)
+        self.n_ticks = int(round(scenario.duration_s / TICK_S))
+        self.k = 0
+        self.finished = False
+        self.wall_s = 0.0
+
+    @property
+    def t_s(self) -> float:
+        """Time of the last tick run (-TICK_S before the first)."""
+        return (self.k - 1) * TICK_S
+
+    def step(self) -> bool:
+        """Run the next tick; False (and nothing run) once the drive is over."""
+        if self.finished:
+            return False
+        t0 = time.perf_counter()
+        k = self.k
+        now = k * TICK_S
+        plant_bus, tcm_bus, tap = self._buses
+        plant, tcm, injector = self.plant, self.tcm, self.injector
+        for m in injector.apply(plant.step(now, drain(plant_bus)), now):
+            plant_bus.send(m)
+            self.sent += 1
+        for m in injector.apply(tcm.step(now, drain(tcm_bus)), now):
+            tcm_bus.send(m)
+            self.sent += 1
+        monitor, log, last = self._monitor, self.log, self.last_frames
+        for m in drain(tap):
+            if m.channel is not None:
+                m.channel = None      # the virtual bus's channel name is ours, not the log's
+            log.append(m)
+            last[m.arbitration_id] = m
+            if monitor.feed(m, now) == "TCM_Status":
+                # only a frame with a good CRC and counter counts; a rejected one (or one held
+                # back while the message is E2E-invalid) leaves the last
+                self.status = monitor.value("TCM_Status", now) or self.status
+        row = trace_row(now, plant, self.status, first=not k)
+        for c, v in zip(TRACE_COLUMNS, row):
+            self.rows[c].append(v)
+        self.k = k + 1
+        stopped_after = self.scenario.end_when_stopped_after_s
+        if self.k > self.n_ticks or (stopped_after is not None and now > stopped_after
+                                     and abs(plant.powertrain.v_vehicle_m_s) < 0.05):
+            self.finished = True
+        self.wall_s += time.perf_counter() - t0
+        return True
+
+    def close(self) -> None:
+        for b in self._buses:
+            b.shutdown()
+
+    def result(self) -> RunResult:
+        trace = {c: np.asarray(v) for c, v in self.rows.items()}
+        plant, tcm = self.plant, self.tcm
+        by_kind = frame_error_counts(plant.receiver, tcm.receiver)
+        errors = sum(n for k, n in by_kind.items() if k not in FOREIGN_KINDS)
+        return RunResult(self.scenario, trace, plant, tcm, self.sent, plant.frames_received + tcm.frames_received,
+                         errors, self.wall_s, self.log, self.injector.events, by_kind)
+
+
 def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
                  bus: str = "lockstep") -> RunResult:
-    params = params or load_params()
-    cal = cal or load_calibration()
-    db = load_database()
-    monitor = Receiver(db, messages=("TCM_Status",))   # the rig reads the TCM as any receiver would
-    plant = PlantNode(params, scenario, ambient_c=scenario.ambient_c)
-    tcm = TcmNode(cal)
-    channel = f"dct-hil-lockstep-{next(_channel_ids)}"
-    plant_bus, tcm_bus, tap = _lockstep_buses(channel, bus)
-    rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
-    log: list[can.Message] = []
-    sent = 0
-    status = initial_status(scenario)
-    injector = FaultInjector(scenario.faults)
-    n_ticks = int(round(scenario.duration_s / TICK_S))
-    t_wall = time.perf_counter()
-    pt = plant.powertrain
-    stopped_after = scenario.end_when_stopped_after_s
+    session = LockstepSession(scenario, params, cal, bus)
     try:
-        for k in range(n_ticks + 1):
-            now = k * TICK_S
-            for m in injector.apply(plant.step(now, drain(plant_bus)), now):
-                plant_bus.send(m)
-                sent += 1
-            for m in injector.apply(tcm.step(now, drain(tcm_bus)), now):
-                tcm_bus.send(m)
-                sent += 1
-            for m in drain(tap):
-                if m.channel is not None:
-                    m.channel = None      # the virtual bus's channel name is ours, not the log's
-                log.append(m)
-                if monitor.feed(m, now) == "TCM_Status":
-                    # only a frame with a good CRC and counter counts; a rejected one (or one held
-                    # back while the message is E2E-invalid) leaves the last
-                    status = monitor.value("TCM_Status", now) or status
-            row = trace_row(now, plant, status, first=not k)
-            for c, v in zip(TRACE_COLUMNS, row):
-                rows[c].append(v)
-            if stopped_after is not None and now > stopped_after and abs(pt.v_vehicle_m_s) < 0.05:
-                break
+        while session.step():
+            pass
     finally:
-        for b in (plant_bus, tcm_bus, tap):
-            b.shutdown()
-    wall = time.perf_counter() - t_wall
-    trace = {c: np.asarray(v) for c, v in rows.items()}
-    by_kind = frame_error_counts(plant.receiver, tcm.receiver)
-    errors = sum(n for k, n in by_kind.items() if k not in FOREIGN_KINDS)
-    return RunResult(scenario, trace, plant, tcm, sent, plant.frames_received + tcm.frames_received,
-                     errors, wall, log, injector.events, by_kind)
+        session.close()
+    return session.result()
 
 
 def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:

@@ -10,6 +10,13 @@ pytest too::
     drive.check_shift_quality(ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=True))
     drive.expect_always(lambda s: s["engine_rpm"] > 700, what="no stall")
 
+    with Rig().live(ScenarioBuilder("kickdown")) as live:     # wait on the bus, then act
+        live.pedal(30, ramp_s=0.3)
+        live.run_until(lambda s: s["CurrentGear"] == 4, timeout_s=40, what="4th gear")
+        live.pedal(95, ramp_s=0.1)
+        live.run_for(3.0)
+    live.drive.expect_shift(4, 3, after_s=live.drive.t[-1] - 3.0, within_s=0.4)
+
 A :class:`Drive` holds the trace (plant truth and the TCM_Status the rig heard, 10 ms rows, see
 ``hil.runner.TRACE_COLUMNS``), the CAN log, the shift and launch metrics of ``hil.metrics`` and
 the injected fault events. Signals are looked up by trace column (``engine_rpm``, ``v_kmh``,
@@ -31,7 +38,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "Drive", "Rig", "Signals"]
+__all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "Drive", "LiveDrive", "Rig", "Signals"]
 
 
 class HilAssertion(AssertionError):
@@ -76,7 +83,7 @@ class ScenarioBuilder:
         if t_s > pts[-1][0]:
             pts.append([t_s, last])
         if ramp_s > 0:
-            pts.append([t_s + ramp_s, float(value)])
+            pts.append([round(t_s + ramp_s, 9), float(value)])
         else:
             pts.append([t_s, float(value)])
         return self
@@ -430,6 +437,143 @@ def _names_in(pred: Callable) -> list[str]:
 
 
 # --------------------------------------------------------------------------
+# live drives: wait on the bus, then act
+# --------------------------------------------------------------------------
+
+class _LiveSignals:
+    """The newest values: trace columns of the last tick, DBC signals of the last frame heard."""
+
+    def __init__(self, live: LiveDrive) -> None:
+        self._live = live
+
+    def __getitem__(self, name: str) -> float:
+        return self._live.value(name)
+
+
+class LiveDrive:
+    """A lockstep drive run tick by tick: wait until something happens on the bus, then change
+    what the driver does (``with rig.live(scenario) as live: ...``). The changes start at the
+    current time and ramp like the builder's; the finished drive is :attr:`drive` (a
+    :class:`Drive` with every expectation), also when the block ends early or by an exception."""
+
+    def __init__(self, rig: Rig, builder: ScenarioBuilder, params, cal, max_s: float) -> None:
+        from .runner import LockstepSession
+        self._rig = rig
+        self.builder = builder
+        self._scn = builder.build()
+        self._session = LockstepSession(self._scn, params, cal, driver=self._driver)
+        self._session.n_ticks = int(round(max_s / 0.01))
+        self._params = self._session.params
+        self.drive: Drive | None = None
+        self.s = _LiveSignals(self)
+        self._dbc: dict[str, Any] | None = None
+
+    def _driver(self, t: float):
+        return self._scn(t)
+
+    @property
+    def t_s(self) -> float:
+        return max(0.0, self._session.t_s)
+
+    # ---- the bus now
+    def value(self, name: str) -> float:
+        """A trace column of the last tick, or a DBC signal of the last frame heard (NaN before)."""
+        rows = self._session.rows
+        if name in rows:
+            return float(rows[name][-1]) if rows[name] else math.nan
+        if self._dbc is None:
+            from dbc import load_database
+            db = load_database()
+            self._dbc = {sig.name: msg for msg in db.messages for sig in msg.signals}
+        msg = self._dbc.get(name)
+        if msg is None:
+            import difflib
+            close = difflib.get_close_matches(name, list(rows) + list(self._dbc), n=3)
+            raise KeyError(f"no signal {name!r} in the trace or the DBC" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+        frame = self._session.last_frames.get(msg.frame_id)
+        if frame is None:
+            return math.nan
+        return float(msg.decode(frame.data, decode_choices=False)[name])
+
+    # ---- time
+    def run_for(self, seconds: float) -> float:
+        """Drive on for ``seconds``; the time reached."""
+        end = self.t_s + seconds
+        while self._session.t_s < end - 1e-9 and self._session.step():
+            pass
+        return self.t_s
+
+    def run_until(self, pred: Callable[[_LiveSignals], Any], timeout_s: float, what: str = "",
+                  show: Sequence[str] = ()) -> float:
+        """Drive on until ``pred`` holds on a tick (checked every 10 ms); its time. Fails with the
+        values at the deadline when it does not hold within ``timeout_s``."""
+        end = self.t_s + timeout_s
+        start = self.t_s
+        while True:
+            if self._session.rows["t_s"]:
+                with np.errstate(invalid="ignore"):
+                    if bool(pred(self.s)):
+                        return self.t_s
+            if self._session.t_s >= end - 1e-9 or not self._session.step():
+                break
+        names = list(show) or _names_in(pred)
+        vals = ", ".join(f"{n}={self.value(n):g}" for n in names if self._known(n))
+        raise HilAssertion(f"waited from {start:.2f} s for {what or 'the condition'}: not within {timeout_s:g} s"
+                           + (f"; at {self.t_s:.2f} s: {vals}" if vals else ""))
+
+    def _known(self, name: str) -> bool:
+        try:
+            self.value(name)
+        except KeyError:
+            return False
+        return True
+
+    # ---- the driver, from now on
+    def _change(self, fn: str, *args: Any, **kw: Any) -> LiveDrive:
+        getattr(self.builder, fn)(round(self.t_s + 0.01, 9) if self._session.rows["t_s"] else 0.0, *args, **kw)
+        self._scn = self.builder.build()
+        return self
+
+    def pedal(self, pct: float, ramp_s: float = 0.0) -> LiveDrive:
+        return self._change("pedal", pct, ramp_s=ramp_s)
+
+    def brake(self, pct: float, ramp_s: float = 0.0) -> LiveDrive:
+        return self._change("brake", pct, ramp_s=ramp_s)
+
+    def grade(self, rad: float, ramp_s: float = 0.0) -> LiveDrive:
+        return self._change("grade", rad, ramp_s=ramp_s)
+
+    def steering(self, deg: float, ramp_s: float = 0.0) -> LiveDrive:
+        return self._change("steering", deg, ramp_s=ramp_s)
+
+    def lever(self, position: str) -> LiveDrive:
+        return self._change("lever", position)
+
+    def tip(self, direction: str) -> LiveDrive:
+        return self._change("tip", direction)
+
+    # ---- the end
+    def finish(self) -> Drive:
+        """End the drive now: the :class:`Drive` of what ran (also set by leaving the ``with``)."""
+        if self.drive is None:
+            from .cli import run_summary
+            self._session.close()
+            self.builder.duration_s = max(self.t_s, 0.01)
+            result = self._session.result()
+            result.scenario = self.builder.build()
+            summary = run_summary(result, self._params)
+            self.drive = Drive(result.scenario, self.builder, result, summary, self._rig.mode + ", live")
+            self._rig.drives.append(self.drive)
+        return self.drive
+
+    def __enter__(self) -> LiveDrive:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.finish()
+
+
+# --------------------------------------------------------------------------
 # the rig
 # --------------------------------------------------------------------------
 
@@ -459,6 +603,21 @@ class Rig:
         if self.realtime:
             return f"real time, our TCM on {self.interface or 'virtual'}"
         return "lockstep, our TCM"
+
+    def live(self, scenario: ScenarioBuilder | None = None, max_s: float = 600.0, **calibration: str) -> LiveDrive:
+        """A live drive (see :class:`LiveDrive`) from ``scenario``'s start (lever, grade, faults);
+        ours in lockstep only: an external TCM runs in real time, give it the whole drive with
+        :meth:`run`. ``max_s``: the drive ends there whatever the waits say."""
+        if self.tcm_command or self.realtime:
+            raise ValueError("live drives step the TCM with the plant (lockstep, our TCM); an external or "
+                             "real-time TCM gets the whole drive as a scenario: rig.run(scenario)")
+        from plant.params import load_params
+        from tcm.calibration import load_calibration
+        builder = scenario or ScenarioBuilder("live")
+        cal_over = dict(self.calibration)
+        cal_over.update({k.replace("__", "."): str(v) for k, v in calibration.items()})
+        builder.duration_s = max_s
+        return LiveDrive(self, builder, load_params().with_overrides(dict(self.params)), load_calibration(cal_over), max_s)
 
     def run(self, scenario, **calibration: str) -> Drive:
         """Drive ``scenario`` (a :class:`ScenarioBuilder`, a ``Scenario``, a built-in name or a .toml

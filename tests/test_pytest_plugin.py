@@ -205,3 +205,48 @@ def test_profile_interpolation_agrees_with_numpy_including_steps():
         sc._prof["app"] = (ts.tolist(), vs.tolist())
         for t in np.concatenate([rng.uniform(-1, 11, 50), ts]):
             assert sc._at("app", float(t)) == float(np.interp(t, ts, vs))
+
+
+# ---- live drives: wait on the bus, then act ------------------------------------------------------
+def test_live_drive_waits_on_the_bus_and_acts():
+    rig = Rig()
+    with rig.live(ScenarioBuilder("live")) as live:
+        live.pedal(40, ramp_s=0.3)
+        t3 = live.run_until(lambda s: s["CurrentGear"] == 3, timeout_s=20, what="3rd gear")
+        assert live.value("CurrentGear") == 3 == live.value("gear")           # bus and trace agree
+        assert abs(live.value("EngineSpeed") - live.value("engine_rpm")) < 60
+        live.pedal(0, ramp_s=0.2).brake(50, ramp_s=0.3)
+        t_stop = live.run_until(lambda s: s["v_kmh"] < 0.3, timeout_s=20, what="a stop")
+        live.run_for(1.0)
+    d = live.drive
+    assert rig.drives == [d] and d.t[-1] == pytest.approx(t_stop + 1.0, abs=0.011)
+    s23 = d.expect_shift(2, 3)
+    assert s23["t_start_s"] < t3                          # 3rd reported after the decision
+    assert d.expect_eventually(lambda s: s["brake_pct"] > 0) > t3    # the brake came after the wait
+    # the drive as a time-based scenario gives the same drive again
+    again = rig.run(d.builder)
+    assert np.array_equal(again.trace["gear"], d.trace["gear"])
+    assert np.array_equal(again.trace["engine_rpm"], d.trace["engine_rpm"])
+
+
+def test_live_wait_timeout_says_what_and_the_values():
+    with pytest.raises(HilAssertion, match=r"waited from 0.00 s for 6th gear: not within 3 s; at 3.00 s: CurrentGear=1"):
+        with Rig().live(ScenarioBuilder("slow")) as live:
+            live.pedal(10)
+            live.run_until(lambda s: s["CurrentGear"] == 6, timeout_s=3, what="6th gear")
+    assert live.drive is not None and live.drive.t[-1] == pytest.approx(3.0, abs=0.011)  # kept for the artifacts
+    with pytest.raises(ValueError, match="live drives step the TCM"):
+        Rig(tcm_command="./my_tcm", interface="socketcan", channel="vcan0").live()
+
+
+def test_live_drive_artifacts_on_failure(pytester):
+    pytester.makepyfile(test_live="""
+        def test_live_fails(rig, scenario):
+            with rig.live(scenario) as live:
+                live.pedal(30)
+                live.run_until(lambda s: s["CurrentGear"] == 5, timeout_s=2, what="5th")
+    """)
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-artifacts=art")
+    res.assert_outcomes(failed=1)
+    assert "waited from 0.00 s for 5th" in res.stdout.str()
+    assert list((pytester.path / "art").glob("*/*/plot.png")) and list((pytester.path / "art").glob("*/*/scenario.toml"))

@@ -78,6 +78,23 @@ def test_kickdown_is_a_quick_power_on_downshift(rig, scenario):
     drive.expect_always(lambda s: s["engine_rpm"] < MAX_ENGINE_RPM, what="engine below 6800 rpm")
 
 
+def test_kickdown_from_fourth_when_it_gets_there(rig, scenario):
+    """A live drive: 30 % pedal until the TCM reports 4th on the bus, then floor it. The kick-down
+    (to 3rd or lower) is decided within 0.3 s and done within 0.8 s."""
+    with rig.live(scenario, max_s=60.0) as live:
+        live.pedal(30, ramp_s=0.3)
+        t4 = live.run_until(lambda s: s["CurrentGear"] == 4, timeout_s=40.0, what="4th gear",
+                            show=["CurrentGear", "v_kmh"])
+        live.run_for(1.0)
+        live.pedal(95, ramp_s=0.1)
+        live.run_for(3.0)
+    drive = live.drive
+    down = [s for s in drive.shifts if s["t_start_s"] > t4 + 1.0 and s["to_gear"] < s["from_gear"]]
+    assert down, f"no downshift after the kick-down at {t4 + 1.0:.2f} s: {drive.shifts}"
+    assert down[0]["from_gear"] == 4 and down[0]["t_start_s"] <= t4 + 1.0 + 0.3, down[0]
+    assert down[0]["duration_s"] <= 0.8, down[0]
+
+
 def test_brake_to_a_stop_downshifts_without_stall(rig, scenario):
     """From 4th, coast and brake to a stop: power-off downshifts, 1st at the stop, engine kept alive."""
     scenario.duration_s = 30.0
