@@ -228,7 +228,7 @@ class _LeadIn:
         self._crc = frame_crc
         db = _db()
         by_id = {m.frame_id: m for m in db.messages}
-        self.items: list[list] = []        # [message, cycle_s, next_s, counter]
+        self.items: list[list] = []        # [message, cycle_s, next_s, counter, first counter]
         seen = set()
         for p in plant_pos.tolist():
             fid = int(frames.can_id[p])
@@ -537,7 +537,6 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
     wall = time.perf_counter() - t_wall
     recorded = frames.select(tcm_pos)
     replayed = _frames_of(got, f"{path} (replayed)")
-    replayed.t = replayed.t.copy()
     if replayed_log:
         from .logs import write_frames
         write_frames(got, replayed_log)
