@@ -67,7 +67,7 @@ from tcm.node import TcmNode
 
 from .buses import BusError, NodeBus, bus_settings, describe
 from .faults import FaultInjector
-from .runner import TICK_S, TRACE_COLUMNS, RunResult, initial_status, trace_row
+from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
 from .scenario import Scenario
 
 __all__ = ["RtOptions", "Ticker", "RealtimeResult", "RealtimeError", "run_realtime", "serve_tcm",
@@ -1011,9 +1011,15 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     trace = {c: np.asarray(v) for c, v in rows.items()}
     sent = bus.sent + tcm_frames[0]
     received = plant.frames_received + tcm_frames[1]
-    errors = plant.receiver.errors_total + tcm_frames[2]
+    # by kind as the lockstep counts them: frames with unknown ids (a flood) are no contract error;
+    # an external TCM reports no kinds, only its total
+    by_kind = frame_error_counts(plant.receiver)
+    for kind, n in (tcm_rx_errors or {}).items():
+        by_kind[kind] = by_kind.get(kind, 0) + int(n)
+    foreign = sum(by_kind.get(k, 0) for k in FOREIGN_KINDS)
+    errors = plant.receiver.errors_total + tcm_frames[2] - foreign
     return RealtimeResult(scenario, trace, plant, inproc, sent, received, errors, wall, log, injector.events,
-                          realtime=rt)
+                          by_kind, realtime=rt)
 
 
 def shift_agreement(shifts, reference, tolerance: float = 0.10) -> list[str]:

@@ -315,3 +315,21 @@ def test_plant_restarts_under_a_running_tcm(tmp_path):
     assert b["realtime"]["startup_s"] >= 0.9        # waited for the TCM to leave limp-home (1 s of data)
     assert tcm["errors_total"] < 20                 # a new plant's counters restart: a jump per message at most
     assert math.isfinite(tcm["cpu_pct"])
+
+
+def test_realtime_flood_is_no_frame_error():
+    """As in lockstep: an unknown-id flood is counted by kind, not as errors of the contract."""
+    from hil.realtime import run_realtime
+    sc = parse_scenario(textwrap.dedent("""
+        name = "rt_flood"
+        duration_s = 2.0
+        app_pct = [[0.0, 0.0], [0.3, 30.0]]
+        [[faults]]
+        kind = "unknown_id_flood"
+        start_s = 0.5
+        end_s = 1.5
+        load_pct = 20.0
+    """))
+    r = run_realtime(sc)
+    assert r.frame_errors_by_kind["unknown_id"] > 400          # ~800 frames at 20 % for 1 s
+    assert r.frame_errors == sum(n for k, n in r.frame_errors_by_kind.items() if k != "unknown_id")
