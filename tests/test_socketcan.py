@@ -9,6 +9,7 @@ the behaviour is tested there, the real-time figures are not).
 - candump captures our plant's frames, cantools decodes the capture with our DBC: sensible values;
 - canplayer replays one of our recorded logs; our TCM shifts as it did in the recording;
 - cansend sends malformed frames; both nodes count them and run on;
+- replay-tcm plays a reference drive onto vcan0 into our TCM started as an external command;
 - closed loop, plant and TCM as two processes on vcan0 (the full Case 1 is marked slow: under UML
   the two nodes do not keep their deadlines, see the report in bench/realtime.py).
 """
@@ -334,3 +335,20 @@ def test_closed_loop_case1_on_vcan0_matches_lockstep(tmp_path):
     ref = run_summary(run_lockstep(load_scenario("case1")), load_params())
     s, r = _closed_loop(tmp_path, "case1")
     assert shift_agreement(s["shifts"], ref["shifts"]) == [], r.stdout
+
+
+def test_replay_tcm_into_our_tcm_process_on_vcan0(tmp_path):
+    """replay-tcm with an external TCM for real on SocketCAN: our TCM as the command, the reference
+    drive played onto vcan0, the TCM's frames compared. Under UML the nodes miss deadlines, so this
+    checks the behaviour (the shifts, one to one) and not the timing figures."""
+    js = tmp_path / "r.json"
+    ref = ROOT / "tests" / "data" / "reference" / "ref_launch_upshifts.log.gz"
+    r = subprocess.run([PY, "-m", "hil", "replay-tcm", str(ref), "--tcm-command",
+                        f"{PY} -m hil tcm --status-interval 0", *BUS, "--json", str(js), "--shift-tol-s", "0.1"],
+                       capture_output=True, text=True, timeout=180, cwd=ROOT, env=rt_env())
+    assert r.returncode in (0, 1), r.stderr[-2000:]
+    doc = json.loads(js.read_text())
+    assert doc["tcm"].startswith("external:")
+    assert [m["pair"] for m in doc["shift_matches"]] == ["1-2", "2-3"], doc["shift_matches"]
+    assert all(m["replayed_start_s"] is not None for m in doc["shift_matches"])
+    assert doc["replayed_tcm_frames"] >= 0.9 * doc["recorded_tcm_frames"]
