@@ -201,27 +201,26 @@ def spring_energy(x, p):
 
 
 @njit(cache=True)
-def _engine_torque_target(x, p, u, dt, tmap_w, tmap_t):
-    """ECM: driver demand APP * full load, idle governor, TCM torque request. Gross torque."""
-    w = x[X_WE]
-    if x[X_STALLED] > 0.0:
-        x[X_IDLE_ACTIVE] = 0.0
-        x[X_INTERV_ACTIVE] = 0.0
-        return 0.0, p[P_TAU_E]
+def _engine_torque_target(w, stalled, idle_i, p, u, dt, tmap_w, tmap_t):
+    """ECM: driver demand APP * full load, idle governor, TCM torque request. Gross torque.
+    Returns (target, 1 if the fast spark path acts else 0, idle integrator, idle active,
+    intervention active)."""
+    if stalled:
+        return 0.0, 0, idle_i, 0.0, 0.0
     t_full = interp(w, tmap_w, tmap_t)
     loss = p[P_CE] * w
     target = u[U_APP] * t_full
     if w > p[P_W_LIMIT]:                     # rev limiter: fuel cut fades the torque out
         cut = 1.0 - (w - p[P_W_LIMIT]) / p[P_W_LIMIT_BAND]
         target *= cut if cut > 0.0 else 0.0
-    tau = p[P_TAU_E]
+    fast = 0                                 # 0: the engine's own lag P_TAU_E, 1: spark (P_TAU_INT)
     interv = 0.0
     mode = u[U_TRQ_MODE]
     if mode == 1.0:                          # limit: at most the requested net crank torque
         lim = u[U_TRQ_NET] + loss
         if lim < target:
             target = lim if lim > 0.0 else 0.0
-            tau = p[P_TAU_INT]
+            fast = 1
             interv = 1.0
     elif mode == 2.0:                        # raise: at least the requested net crank torque
         rai = u[U_TRQ_NET] + loss
@@ -229,26 +228,25 @@ def _engine_torque_target(x, p, u, dt, tmap_w, tmap_t):
             rai = t_full
         if rai > target:
             target = rai
-            tau = p[P_TAU_INT]
+            fast = 1
             interv = 1.0
     # idle governor (PI on engine speed, integrator kept in [0, max], priority over a limit)
     err = p[P_W_IDLE] - w
-    x[X_IDLE_I] += p[P_KI_IDLE] * err * dt
-    if x[X_IDLE_I] < 0.0:
-        x[X_IDLE_I] = 0.0
-    elif x[X_IDLE_I] > p[P_TIDLE_MAX]:
-        x[X_IDLE_I] = p[P_TIDLE_MAX]
-    gov = p[P_KP_IDLE] * err + x[X_IDLE_I]
+    idle_i += p[P_KI_IDLE] * err * dt
+    if idle_i < 0.0:
+        idle_i = 0.0
+    elif idle_i > p[P_TIDLE_MAX]:
+        idle_i = p[P_TIDLE_MAX]
+    gov = p[P_KP_IDLE] * err + idle_i
     if gov > t_full:
         gov = t_full
-    x[X_IDLE_ACTIVE] = 0.0
+    idle_active = 0.0
     if gov > target:
         target = gov
-        tau = p[P_TAU_INT]                   # governor acts on spark as well as air
-        x[X_IDLE_ACTIVE] = 1.0
+        fast = 1                             # governor acts on spark as well as air
+        idle_active = 1.0
         interv = 0.0
-    x[X_INTERV_ACTIVE] = interv
-    return target, tau
+    return target, fast, idle_i, idle_active, interv
 
 
 @njit(cache=True)
@@ -273,6 +271,9 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     out[O_LOCK2_T] = -1.0
     out[O_UNLOCK2_T] = -1.0
     t_cool = u[U_AMBIENT] + p[P_HOUSING_OFF]
+    # first-order engine torque lag per step: dt/tau for the two time constants (1: within a step)
+    lag_e = dt / p[P_TAU_E] if p[P_TAU_E] > dt else 1.0
+    lag_int = dt / p[P_TAU_INT] if p[P_TAU_INT] > dt else 1.0
 
     for _ in range(n_steps):
         # --- actuators: clutch forces follow the set-points at limited rates
@@ -292,8 +293,15 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         # --- synchronizers (kinematic ratio ramps)
         r1_prev = x[X_R1]
         r2_prev = x[X_R2]
-        r1, rdot1 = _sync_update(x, p, 0, u[U_SYNC1], dt)
-        r2, rdot2 = _sync_update(x, p, 1, u[U_SYNC2], dt)
+        # (a synchronizer at rest on its target: nothing to do, without the call)
+        if x[X_SYN + S_DUR] > 0.0 or u[U_SYNC1] != x[X_SYN + S_ENG]:
+            r1, rdot1 = _sync_update(x, p, 0, u[U_SYNC1], dt)
+        else:
+            r1, rdot1 = r1_prev, 0.0
+        if x[X_SYN + 6 + S_DUR] > 0.0 or u[U_SYNC2] != x[X_SYN + 6 + S_ENG]:
+            r2, rdot2 = _sync_update(x, p, 1, u[U_SYNC2], dt)
+        else:
+            r2, rdot2 = r2_prev, 0.0
         if r1_prev == 0.0 and r1 != 0.0:   # dog into a free shaft: it takes the geared speed
             w_new = r1 * x[X_WD]
             x[X_E_JUMP] += 0.5 * p[P_JP1] * (x[X_WP1] ** 2 - w_new ** 2)
@@ -306,8 +314,9 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         x[X_R2] = r2
 
         # --- engine torque (first-order lag toward the ECM target)
-        t_target, tau = _engine_torque_target(x, p, u, dt, tmap_w, tmap_t)
-        x[X_TE] += (t_target - x[X_TE]) * (dt / tau if tau > dt else 1.0)
+        t_target, fast, x[X_IDLE_I], x[X_IDLE_ACTIVE], x[X_INTERV_ACTIVE] = _engine_torque_target(
+            x[X_WE], x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, tmap_w, tmap_t)
+        x[X_TE] += (t_target - x[X_TE]) * (lag_int if fast else lag_e)
         t_e = x[X_TE] if x[X_RUNNING] > 0.0 else 0.0
 
         # --- spring torques
