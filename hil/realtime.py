@@ -58,7 +58,7 @@ from typing import IO, Any, Callable, Sequence
 
 import numpy as np
 
-from dbc import load_database
+from dbc import Receiver, load_database
 from dbc.enums import Lever
 from plant.node import DriverInputs, PlantNode
 from plant.params import ParamSet, load_params
@@ -713,7 +713,6 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         wait_for_tcm = scenario is not None and tcm != "inprocess"
     live = _Live("plant", opts)
     db = load_database()
-    status_msg = db.get_message_by_name("TCM_Status")
     cycle_by_id = {m.frame_id: ((m.cycle_time or 0) / 1000.0, m.name, m.senders[0] if m.senders else "")
                    for m in db.messages}
     physics_step = _physics_step_s(params)
@@ -765,7 +764,8 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
     log: list = []
     arrivals: dict[int, list[float]] = {}
-    status = initial_status(scenario) if scenario else {}
+    status = no_status = initial_status(scenario) if scenario else {}
+    monitor = Receiver(db, messages=("TCM_Status",))
     events: list[dict[str, Any]] = []
     n_events = 0
     stopped_after = scenario.end_when_stopped_after_s if scenario else None
@@ -826,11 +826,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                       wake - ticker.release_time(k - skipped) if skipped else 0.0)
             # ---- the bus monitor: log, status, arrivals
             for m in tap.drain():
-                if m.arbitration_id == status_msg.frame_id:
-                    try:
-                        status.update(status_msg.decode(m.data, decode_choices=False))
-                    except Exception:       # a broken status frame leaves the last good one
-                        pass
+                monitor.feed(m, now)        # the rig reads TCM_Status as any receiver would
                 if running and m.timestamp >= scn_real0:
                     m.timestamp = m.timestamp - scn_real0
                     if iface != "socketcan":
@@ -875,6 +871,9 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                 live.event(f"{when} {e.kind}" + (f": {e.detail}" if e.detail else ""))
             # ---- trace
             if running:
+                # what the bus says now (timed out or E2E-invalid: unknown, as in the lockstep trace)
+                st = monitor.value("TCM_Status", now)
+                status = st if st is not None else no_status
                 row = trace_row(scn_t, plant, status, first=k == k_start)
                 for c, v in zip(TRACE_COLUMNS, row):
                     rows[c].append(v)

@@ -152,7 +152,7 @@ class LockstepSession:
         #: the last frame heard of every identifier (a live drive's view of the bus)
         self.last_frames: dict[int, can.Message] = {}
         self.sent = 0
-        self.status = initial_status(scenario)
+        self.status = self._no_status = initial_status(scenario)
         self.injector = FaultInjector(scenario.faults)
         self.n_ticks = int(round(scenario.duration_s / TICK_S))
         self.k = 0
@@ -185,10 +185,12 @@ class LockstepSession:
                 m.channel = None      # the virtual bus's channel name is ours, not the log's
             log.append(m)
             last[m.arbitration_id] = m
-            if monitor.feed(m, now) == "TCM_Status":
-                # only a frame with a good CRC and counter counts; a rejected one (or one held
-                # back while the message is E2E-invalid) leaves the last
-                self.status = monitor.value("TCM_Status", now) or self.status
+            monitor.feed(m, now)
+        # what the bus says now: only frames with a good CRC and counter count; while TCM_Status
+        # is not heard (timed out, E2E-invalid: a dead TCM) the TCM's columns show the values
+        # before the first frame -- gear 8, unknown -- and not the last status forever
+        st = monitor.value("TCM_Status", now)
+        self.status = st if st is not None else self._no_status
         row = trace_row(now, plant, self.status, first=not k)
         for c, v in zip(TRACE_COLUMNS, row):
             self.rows[c].append(v)

@@ -176,3 +176,25 @@ def test_lever_p_n_d(runs):
     assert not s["stalled"]
     assert float(np.min(tr["engine_rpm"])) >= 700.0
     assert np.all(at("gear", 27.2, 30.0) == 8) and np.max(at("v_kmh", 27.2, 30.0)) < 0.01
+
+
+def test_trace_shows_no_gear_while_the_tcm_status_is_not_heard():
+    """TCM_Status dropped for 1 s: after its 3-cycle timeout the trace's TCM columns show 'unknown'
+    (gear 8) instead of the last status, and the real status again with the first good frame."""
+    from hil.scenario import parse_scenario
+    sc = parse_scenario("""
+        name = "status_lost"
+        duration_s = 8.0
+        app_pct = [[0.0, 0.0], [0.5, 30.0]]
+        [[faults]]
+        message = "TCM_Status"
+        kind = "drop"
+        start_s = 6.0
+        end_s = 7.0
+    """)
+    tr = run_lockstep(sc).trace
+    t, gear = tr["t_s"], tr["gear"]
+    before, after = gear[(t >= 5.9) & (t < 6.0)], gear[(t >= 7.0) & (t < 7.1)]
+    assert set(before) | set(after) <= {1, 2, 3, 4, 5, 6}      # the TCM drives on (and may shift)
+    assert np.all(gear[(t >= 6.0) & (t <= 6.025)] == before[-1])   # last frame 5.99 s: valid 30 ms
+    assert np.all(gear[(t >= 6.025) & (t < 7.0)] == 8)
