@@ -53,8 +53,23 @@ def test_cli_quiet_on_a_closed_pipe_and_on_ctrl_c_at_start_up():
         pytest.skip("dct-hil is not installed as a console script here")
     r = subprocess.run(f"{exe} scenarios | head -1", shell=True, capture_output=True, text=True, timeout=60)
     assert r.stdout.startswith("case1") and r.stderr == ""
+    # a real Ctrl-C early in the start-up: never a traceback (a library's bare except may swallow
+    # it during its own import, then the command simply runs: 0)
     p = subprocess.Popen([exe, "params"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     time.sleep(0.2)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 130 and err.strip() == "dct-hil: interrupted"
+    assert "Traceback" not in err
+    assert (p.returncode, err.strip()) in ((130, "dct-hil: interrupted"), (0, ""))
+    # the guard itself, deterministically: the interrupt arrives while hil.cli is imported
+    code = (
+        "import sys, importlib.abc\n"
+        "class Boom(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path, target=None):\n"
+        "        if name == 'hil.cli':\n"
+        "            raise KeyboardInterrupt\n"
+        "sys.meta_path.insert(0, Boom())\n"
+        "from hil._entry import main\n"
+        "sys.exit(main())\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 130 and r.stderr.strip() == "dct-hil: interrupted"
