@@ -30,7 +30,7 @@ from .codec import (
     MessageStatus,
     Receiver,
 )
-from .crc import crc8_sae_j1850, data_id_bytes, frame_crc
+from .crc import crc8_sae_j1850, data_id_bytes, frame_crc, with_alive_counter
 from .database import (
     DBC_FILE,
     cycle_time_s,
@@ -58,5 +58,6 @@ __all__ = [
     "frame_crc",
     "load_database",
     "messages_received_by",
+    "with_alive_counter",
     "messages_sent_by",
 ]

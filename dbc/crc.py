@@ -26,6 +26,7 @@ __all__ = [
     "crc8_sae_j1850",
     "data_id_bytes",
     "frame_crc",
+    "with_alive_counter",
 ]
 
 CRC8_POLY = 0x1D
@@ -97,3 +98,17 @@ def frame_crc(frame_id: int, data: bytes) -> int:
     True
     """
     return _crc8_update(_crc_seed(frame_id), bytes(data[1:8])) ^ CRC8_XOR_OUT
+
+
+def with_alive_counter(frame_id: int, data: bytes, counter: int) -> bytearray:
+    """An 8-byte payload with its alive counter (bits 8..11) set to ``counter`` and the CRC in
+    byte 0 recomputed: the frame a healthy sender would have made with that counter.
+
+    >>> d = with_alive_counter(0x100, bytes(8), 5)
+    >>> d[1] & 0x0F, d[0] == frame_crc(0x100, d)
+    (5, True)
+    """
+    out = bytearray(data)
+    out[1] = (out[1] & 0xF0) | (counter & 0x0F)
+    out[0] = frame_crc(frame_id, out)
+    return out

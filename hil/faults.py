@@ -70,7 +70,7 @@ from typing import Any
 
 import can
 
-from dbc import frame_crc, load_database
+from dbc import frame_crc, load_database, with_alive_counter
 from dbc.database import e2e_signal_names
 from dbc.fastcodec import raw_limits
 
@@ -440,9 +440,7 @@ class _FreezeCounter(_Stage):
             return m
         if self.frozen is None:
             self.frozen = data[1] & 0x0F
-        data[1] = (data[1] & 0xF0) | self.frozen
-        data[0] = frame_crc(m.arbitration_id, bytes(data))
-        return _copy(m, data)
+        return _copy(m, with_alive_counter(m.arbitration_id, data, self.frozen))
 
 
 class _SkipCounter(_Stage):
@@ -455,10 +453,8 @@ class _SkipCounter(_Stage):
             return m
         if self.next is None:
             self.next = ((data[1] & 0x0F) + 1) & 0x0F     # the sender's previous frame had this - 2
-        data[1] = (data[1] & 0xF0) | self.next
-        self.next = (self.next + 2) & 0x0F
-        data[0] = frame_crc(m.arbitration_id, bytes(data))
-        return _copy(m, data)
+        counter, self.next = self.next, (self.next + 2) & 0x0F
+        return _copy(m, with_alive_counter(m.arbitration_id, data, counter))
 
 
 class _BadChecksum(_Stage):
