@@ -51,7 +51,7 @@ import numpy as np
 
 __all__ = [
     "FLAG_EXT", "FLAG_RTR", "FLAG_ERR", "FLAG_FD", "FLAG_BRS", "FLAG_ESI", "FLAG_RX",
-    "LogError", "Problem", "Frames", "read_frames", "write_frames", "frame_bits",
+    "LogError", "Problem", "Frames", "read_frames", "frames_from_messages", "write_frames", "frame_bits",
     "readable_suffixes", "writable_suffixes", "log_suffix", "DEFAULT_BITRATE",
 ]
 
@@ -765,6 +765,15 @@ def open_writer(path: str | pathlib.Path, **kwargs: Any) -> can.io.generic.Messa
         return can.Logger(path, **kwargs)
     except (OSError, ValueError) as e:
         raise LogError(f"{path}: cannot write: {getattr(e, 'strerror', None) or e}") from None
+
+
+def frames_from_messages(messages: Iterable[can.Message], label: str = "<messages>") -> Frames:
+    """python-can messages (a run's log, frames heard on a bus) as :class:`Frames`, checked as a
+    log's frames are (a bad one becomes a problem); ``label`` stands for the file name."""
+    b = _Builder(label, "frame")
+    for i, m in enumerate(messages, 1):
+        b.add_message(m, i)
+    return b.build()
 
 
 def write_frames(frames: Frames | Iterable[can.Message], path: str | pathlib.Path) -> int:

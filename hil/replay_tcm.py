@@ -49,7 +49,7 @@ from typing import Any, Callable, Sequence
 import can
 import numpy as np
 
-from .logs import Frames, LogError, _Builder, read_frames
+from .logs import FLAG_ERR, FLAG_EXT, FLAG_RTR, Frames, LogError, frames_from_messages, read_frames
 
 __all__ = ["ReplayTcmError", "Tolerances", "ShiftEvent", "ReplayReport", "split_log", "replay_ours",
            "replay_external", "compare", "status_shifts", "replay_tcm", "add_subparser", "cmd_replay_tcm"]
@@ -142,15 +142,8 @@ def split_log(frames: Frames, db=None) -> tuple[np.ndarray, np.ndarray]:
     Frames with an id not in the DBC (and error or remote frames) are plant-side: the TCM
     saw them on the bus too, so it hears them in the replay."""
     ids = np.fromiter(tcm_frame_ids(db), dtype=np.uint32)
-    is_tcm = np.isin(frames.can_id, ids) & ((frames.flags & 0x07) == 0)
+    is_tcm = np.isin(frames.can_id, ids) & ((frames.flags & (FLAG_EXT | FLAG_RTR | FLAG_ERR)) == 0)
     return np.flatnonzero(~is_tcm), np.flatnonzero(is_tcm)
-
-
-def _frames_of(messages: Sequence[can.Message], label: str) -> Frames:
-    b = _Builder(label, "frame")
-    for i, m in enumerate(messages, 1):
-        b.add_message(m, i)
-    return b.build()
 
 
 # --------------------------------------------------------------------------
@@ -224,8 +217,8 @@ class _LeadIn:
     one before the recording's first."""
 
     def __init__(self, frames: Frames, plant_pos: np.ndarray) -> None:
-        from dbc import frame_crc
-        self._crc = frame_crc
+        from dbc import with_alive_counter
+        self._with_counter = with_alive_counter
         db = _db()
         by_id = {m.frame_id: m for m in db.messages}
         self.items: list[list] = []        # [message, cycle_s, next_s, counter, first counter]
@@ -250,10 +243,8 @@ class _LeadIn:
             msg, cycle, nxt, counter, _ = it
             if t_s + 1e-9 < nxt:
                 continue
-            data = bytearray(msg.data)
-            data[1] = (data[1] & 0xF0) | counter
-            data[0] = self._crc(msg.arbitration_id, bytes(data))
-            bus.send(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(data)))
+            data = self._with_counter(msg.arbitration_id, msg.data, counter)
+            bus.send(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=data))
             it[2] = nxt + cycle if nxt + cycle > t_s else t_s + cycle
             it[3] = (counter + 1) & 0x0F
 
@@ -536,7 +527,7 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
         label = "ours (lockstep with the log)"
     wall = time.perf_counter() - t_wall
     recorded = frames.select(tcm_pos)
-    replayed = _frames_of(got, f"{path} (replayed)")
+    replayed = frames_from_messages(got, f"{path} (replayed)")
     if replayed_log:
         from .logs import write_frames
         write_frames(got, replayed_log)
