@@ -257,8 +257,8 @@ class Drive:
     def _bus_signals(self) -> dict[str, np.ndarray]:
         if self._bus is None:
             from .decode import decode_frames
-            from .replay_tcm import _frames_of
-            fr = _frames_of(self.log, f"<{self.scenario.name} CAN log>")
+            from .logs import frames_from_messages
+            fr = frames_from_messages(self.log, f"<{self.scenario.name} CAN log>")
             res = decode_frames(fr)
             self._bus = {}
             t = self.t
@@ -280,9 +280,7 @@ class Drive:
         bus = self._bus_signals()
         if name in bus:
             return bus[name]
-        import difflib
-        close = difflib.get_close_matches(name, list(self.trace) + list(bus), n=3)
-        raise KeyError(f"no signal {name!r} in the trace or the DBC" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+        raise _unknown_signal(name, list(self.trace) + list(bus))
 
     def at(self, name: str, t_s: float) -> float:
         """The value of a signal at ``t_s`` (the last 10 ms row at or before it)."""
@@ -426,6 +424,12 @@ class Drive:
         return written
 
 
+def _unknown_signal(name: str, known: list[str]) -> KeyError:
+    import difflib
+    close = difflib.get_close_matches(name, known, n=3)
+    return KeyError(f"no signal {name!r} in the trace or the DBC" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+
+
 def _names_in(pred: Callable) -> list[str]:
     """The names a predicate reads (``s["v_kmh"]``), from its source when it is available."""
     import inspect
@@ -487,9 +491,7 @@ class LiveDrive:
             self._dbc = {sig.name: msg for msg in db.messages for sig in msg.signals}
         msg = self._dbc.get(name)
         if msg is None:
-            import difflib
-            close = difflib.get_close_matches(name, list(rows) + list(self._dbc), n=3)
-            raise KeyError(f"no signal {name!r} in the trace or the DBC" + (f" (did you mean {', '.join(close)}?)" if close else ""))
+            raise _unknown_signal(name, list(rows) + list(self._dbc))
         frame = self._session.last_frames.get(msg.frame_id)
         if frame is None:
             return math.nan
@@ -611,21 +613,26 @@ class Rig:
         if self.tcm_command or self.realtime:
             raise ValueError("live drives step the TCM with the plant (lockstep, our TCM); an external or "
                              "real-time TCM gets the whole drive as a scenario: rig.run(scenario)")
+        builder = scenario or ScenarioBuilder("live")
+        params, cal = self._setup(calibration)
+        builder.duration_s = max_s
+        return LiveDrive(self, builder, params, cal, max_s)
+
+    def _setup(self, calibration: dict[str, str]):
+        """Plant parameters and TCM calibration of one drive: the rig's overrides, then the drive's
+        (``shift__torque_phase_s`` for ``shift.torque_phase_s``)."""
         from plant.params import load_params
         from tcm.calibration import load_calibration
-        builder = scenario or ScenarioBuilder("live")
         cal_over = dict(self.calibration)
         cal_over.update({k.replace("__", "."): str(v) for k, v in calibration.items()})
-        builder.duration_s = max_s
-        return LiveDrive(self, builder, load_params().with_overrides(dict(self.params)), load_calibration(cal_over), max_s)
+        if cal_over and self.tcm_command:
+            raise ValueError("calibration overrides change our TCM; an external TCM has its own calibration")
+        return load_params().with_overrides(dict(self.params)), load_calibration(cal_over)
 
     def run(self, scenario, **calibration: str) -> Drive:
         """Drive ``scenario`` (a :class:`ScenarioBuilder`, a ``Scenario``, a built-in name or a .toml
         path); keyword arguments are calibration overrides for this drive (``shift__torque_phase_s``
         for ``shift.torque_phase_s``)."""
-        from plant.params import load_params
-        from tcm.calibration import load_calibration
-
         from .cli import run_summary
         from .scenario import Scenario, load_scenario
         builder = scenario if isinstance(scenario, ScenarioBuilder) else None
@@ -635,12 +642,7 @@ class Rig:
             scn = scenario
         else:
             scn = load_scenario(str(scenario))
-        cal_over = dict(self.calibration)
-        cal_over.update({k.replace("__", "."): str(v) for k, v in calibration.items()})
-        if cal_over and self.tcm_command:
-            raise ValueError("calibration overrides change our TCM; an external TCM has its own calibration")
-        params = load_params().with_overrides(dict(self.params))
-        cal = load_calibration(cal_over)
+        params, cal = self._setup(calibration)
         if self.tcm_command or self.realtime:
             from .buses import bus_settings
             from .realtime import RtOptions, run_realtime
