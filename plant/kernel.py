@@ -136,6 +136,13 @@ def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
     return a, (tc1 - tk1) / jco, (tc2 - tk2) / jco, tc1, tc2
 
 
+@njit(cache=True, inline="always")
+def _sync_at_rest(x, h, target):
+    """Synchronizer of half h engaged on ``target`` with no ramp running: nothing to move."""
+    b = X_SYN + 6 * h
+    return x[b + S_DUR] <= 0.0 and target == x[b + S_ENG]
+
+
 @njit(cache=True)
 def _sync_update(x, p, h, target, dt):
     """Synchronizer of half h (0: P1/C1, 1: P2/C2): ramp the effective ratio toward target.
@@ -156,7 +163,7 @@ def _sync_update(x, p, h, target, dt):
         rdot = (x[b + S_RTO] - x[b + S_RFROM]) / x[b + S_DUR]
         return x[b + S_RFROM] + frac * (x[b + S_RTO] - x[b + S_RFROM]), rdot
     r_now = x[X_R1 + h]
-    if target == x[b + S_ENG] or f_act > p[P_SYNC_OPEN]:
+    if _sync_at_rest(x, h, target) or f_act > p[P_SYNC_OPEN]:
         return r_now, 0.0
     if target == 0.0:                           # dog out: the shaft is free from now on
         x[b + S_ENG] = 0.0
@@ -293,15 +300,9 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         # --- synchronizers (kinematic ratio ramps)
         r1_prev = x[X_R1]
         r2_prev = x[X_R2]
-        # (a synchronizer at rest on its target: nothing to do, without the call)
-        if x[X_SYN + S_DUR] > 0.0 or u[U_SYNC1] != x[X_SYN + S_ENG]:
-            r1, rdot1 = _sync_update(x, p, 0, u[U_SYNC1], dt)
-        else:
-            r1, rdot1 = r1_prev, 0.0
-        if x[X_SYN + 6 + S_DUR] > 0.0 or u[U_SYNC2] != x[X_SYN + 6 + S_ENG]:
-            r2, rdot2 = _sync_update(x, p, 1, u[U_SYNC2], dt)
-        else:
-            r2, rdot2 = r2_prev, 0.0
+        # a synchronizer at rest on its target: nothing to do, and no call (it costs ~25 ns)
+        r1, rdot1 = (r1_prev, 0.0) if _sync_at_rest(x, 0, u[U_SYNC1]) else _sync_update(x, p, 0, u[U_SYNC1], dt)
+        r2, rdot2 = (r2_prev, 0.0) if _sync_at_rest(x, 1, u[U_SYNC2]) else _sync_update(x, p, 1, u[U_SYNC2], dt)
         if r1_prev == 0.0 and r1 != 0.0:   # dog into a free shaft: it takes the geared speed
             w_new = r1 * x[X_WD]
             x[X_E_JUMP] += 0.5 * p[P_JP1] * (x[X_WP1] ** 2 - w_new ** 2)
