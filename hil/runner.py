@@ -96,7 +96,7 @@ def trace_row(now: float, plant: PlantNode, status: dict[str, Any], first: bool 
     """One row of TRACE_COLUMNS: time ``now``, the plant's state, the last TCM_Status heard."""
     pt = plant.powertrain
     d = plant.driver_now
-    x, out = pt.x, pt.out
+    x, out = pt.x.tolist(), pt.out.tolist()     # Python floats in one call each, not one per column
     return (now, 100 * d.app, 100 * d.brake, d.grade_rad, int(d.lever), int(status["CurrentGear"]),
             int(status["TargetGear"]), int(status["ShiftPhase"]),
             x[K.X_WE] * RPM_PER_RAD_S, abs(x[K.X_WP1]) * RPM_PER_RAD_S, abs(x[K.X_WP2]) * RPM_PER_RAD_S,

@@ -13,12 +13,12 @@ Built-in names: ``dct-hil scenarios``; any path to a .toml file works too.
 from __future__ import annotations
 
 import bisect
+import math
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
 
 from dbc.enums import Lever
 from plant.node import DriverInputs
@@ -77,7 +77,7 @@ class Scenario:
         down = any(ts <= t < ts + TIP_HOLD_S for ts, d in self.tips if d == "down")
         return DriverInputs(app=self._at("app", t) / 100.0, brake=self._at("brake", t) / 100.0,
                             lever=self.lever_at(t), tip_up=up, tip_down=down,
-                            grade_rad=self._at("grade", t), steering_rad=np.radians(self._at("steer", t)),
+                            grade_rad=self._at("grade", t), steering_rad=math.radians(self._at("steer", t)),
                             ambient_c=self.ambient_c)
 
 

@@ -220,8 +220,10 @@ class Powertrain:
         return float(self.x[K.X_TE] * (self.x[K.X_RUNNING] > 0) - self.p[K.P_CE] * self.x[K.X_WE])
 
     def driver_demand_net_nm(self) -> float:
-        w = self.x[K.X_WE]
-        return float(self.u[K.U_APP] * np.interp(w, self.map_w, self.map_t) - self.p[K.P_CE] * w)
+        """Net crank torque the pedal asks for now: APP x the full-load curve (the kernel's own
+        table lookup, as its engine torque target uses) minus the c_e losses."""
+        w = float(self.x[K.X_WE])
+        return float(self.u[K.U_APP] * K.interp(w, self.map_w, self.map_t) - self.p[K.P_CE] * w)
 
     @property
     def stalled(self) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from bisect import bisect_right
 from importlib import resources
 from types import SimpleNamespace
 from typing import Any, Mapping
@@ -31,6 +32,22 @@ class Calibration:
 
     def as_dict(self) -> dict[str, Any]:
         return dict(sorted(self.flat.items()))
+
+
+def interp(x: float, xp, fp) -> float:
+    """A 1-D calibration table at ``x``: ``numpy.interp`` for one scalar, the same arithmetic
+    (ends held, ``slope * (x - xp[j]) + fp[j]`` between), bit for bit, without numpy's per-call
+    array set-up -- the TCM looks up its tables every 10 ms cycle. ``xp`` increasing."""
+    n = len(xp)
+    if not x >= xp[0]:                 # below the table, or NaN (NaN in, NaN out, as numpy)
+        return float(fp[0]) if x < xp[0] else math.nan
+    if x >= xp[n - 1]:
+        return float(fp[n - 1])
+    j = bisect_right(xp, x) - 1
+    if x == xp[j]:
+        return float(fp[j])
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
 
 
 def _flatten(raw: Mapping[str, Any]) -> dict[str, Any]:
@@ -77,4 +94,6 @@ def load_calibration(overrides: Mapping[str, Any] | None = None, text: str | Non
     for name, value in flat.items():
         if isinstance(value, int) and not isinstance(value, bool):
             flat[name] = float(value)
+        if name.endswith("app_pct") and any(not b > a for a, b in zip(value, value[1:])):
+            raise CalibrationError(f"{name}: a table axis must be strictly increasing, got {value}")
     return Calibration(flat)

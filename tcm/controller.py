@@ -22,8 +22,6 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum, auto
 
-import dataclasses
-
 from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
 from . import laws, plausibility, thermal
@@ -233,7 +231,7 @@ class TcmController:
         plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal)
         sub = plausibility.substitute_speeds(s.plaus, inp, locked, self.cal)
         if sub:
-            inp = dataclasses.replace(inp, **sub)
+            inp = inp._replace(**sub)
         s.guard_out_rad_s = plausibility.guard_output_speed_rad_s(s.plaus, inp, self.cal)
         return inp
 

@@ -6,7 +6,7 @@ last valid values into SI quantities and says which groups are valid.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from dbc import Receiver
 from dbc.enums import SYNCHRONIZING, Lever
@@ -17,8 +17,10 @@ RX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever
                "HIL_ShaftSpeeds", "HIL_ActuatorFeedback")
 
 
-@dataclass(frozen=True)
-class TcmInputs:
+class TcmInputs(NamedTuple):
+    """What the TCM knows at one cycle, immutable. (A NamedTuple rather than a frozen dataclass:
+    built every 10 ms with 28 fields, it costs a tenth of the dataclass's per-field
+    ``object.__setattr__``; ``_replace`` makes a changed copy.)"""
     t_s: float
     omega_engine_rad_s: float = 0.0
     torque_engine_nm: float = 0.0          # net crank torque actual
@@ -56,7 +58,7 @@ class TcmInputs:
 
 def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> TcmInputs:
     """Build the inputs from the receiver; an invalid group keeps its last good values, flagged."""
-    prev = last or TcmInputs(t_s=now_s)
+    prev = last if last is not None else TcmInputs(t_s=now_s)
     kw = {}
     eng = rx.value("ECM_EngineData", now_s)
     if eng is not None:
@@ -92,10 +94,8 @@ def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> Tc
     if fb is not None:
         kw.update(force_c1_n=float(fb["ClutchForceC1Actual"]), force_c2_n=float(fb["ClutchForceC2Actual"]),
                   sync_p1=int(fb["SyncEngagedP1"]), sync_p2=int(fb["SyncEngagedP2"]))
-    values = {**prev.__dict__, **kw}
-    values.update(t_s=now_s, engine_valid=eng is not None, vehicle_valid=veh is not None,
-                  lever_valid=lever_ok, shafts_valid=sh is not None, feedback_valid=fb is not None)
-    return TcmInputs(**values)
+    return prev._replace(t_s=now_s, engine_valid=eng is not None, vehicle_valid=veh is not None,
+                         lever_valid=lever_ok, shafts_valid=sh is not None, feedback_valid=fb is not None, **kw)
 
 
 __all__ = ["TcmInputs", "read_inputs", "RX_MESSAGES", "SYNCHRONIZING", "RAD_S_PER_RPM"]

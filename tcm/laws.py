@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from .calibration import Calibration
+from .calibration import Calibration, interp
 
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
@@ -47,8 +45,7 @@ def clamp_force_n(torque_nm: float, cal: Calibration) -> float:
 
 def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
     """Constant engine speed of eq. 4.1 as a function of the pedal (table instead of fuzzy logic)."""
-    rpm = np.interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm)
-    return float(rpm) * RAD_S_PER_RPM
+    return interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm) * RAD_S_PER_RPM
 
 
 def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: float, dt_s: float,
@@ -101,7 +98,7 @@ def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibrat
 
 
 def inertia_time_s(app: float, cal: Calibration) -> float:
-    return float(np.interp(100.0 * app, cal.shift.inertia_app_pct, cal.shift.inertia_time_s))
+    return interp(100.0 * app, cal.shift.inertia_app_pct, cal.shift.inertia_time_s)
 
 
 def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: float, err_rad_s: float,

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from .calibration import Calibration
 from .inputs import TcmInputs
@@ -40,11 +41,18 @@ SENSORS = ("engine", "input1", "input2", "output", "vehicle")
 REVERSE = 7
 
 
-@dataclass(frozen=True)
-class Check:
+class Check(NamedTuple):
+    """One check's outcome. (A NamedTuple: immutable like a frozen dataclass, and built without
+    its per-field ``object.__setattr__`` -- the TCM builds up to four every 10 ms.)"""
     name: str
     sensors: frozenset[str]
     ok: bool
+
+
+#: (name, the two sensors) of each check; the input-shaft ones by shaft
+_INPUT_VS_OUTPUT = {h: (f"input{h}_vs_output", frozenset((f"input{h}", "output"))) for h in (1, 2)}
+_ENGINE_VS_INPUT = {h: ("engine_vs_input", frozenset(("engine", f"input{h}"))) for h in (1, 2)}
+_VEHICLE_VS_OUTPUT = ("vehicle_vs_output", frozenset(("vehicle", "output")))
 
 
 @dataclass
@@ -119,18 +127,18 @@ def speed_checks(inp: TcmInputs, locked_gear: int | None, cal: Calibration) -> l
             w_in, w_ref = inp.omega_in(h), w_out * r
             if max(w_in, w_ref) >= w_min:
                 ok = agree(w_in, w_ref, p.shaft_tol_rpm * RAD_S_PER_RPM, p.shaft_tol_frac)
-                out.append(Check(f"input{h}_vs_output", frozenset((f"input{h}", "output")), ok))
+                out.append(Check(*_INPUT_VS_OUTPUT[h], ok))
     if inp.engine_valid and locked_gear is not None:
         h = shaft_of(locked_gear)
         w_e, w_in = inp.omega_engine_rad_s, inp.omega_in(h)
         if max(w_e, w_in) >= w_min:
             ok = agree(w_e, w_in, p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac)
-            out.append(Check("engine_vs_input", frozenset(("engine", f"input{h}")), ok))
+            out.append(Check(*_ENGINE_VS_INPUT[h], ok))
     if inp.vehicle_valid:
         v, v_out = inp.v_vehicle_m_s, w_out * cal.vehicle.output_radius_m_per_rad
         if max(v, v_out) >= p.min_vehicle_kmh / 3.6:
             ok = agree(v, v_out, p.vehicle_tol_kmh / 3.6, p.vehicle_tol_frac)
-            out.append(Check("vehicle_vs_output", frozenset(("vehicle", "output")), ok))
+            out.append(Check(*_VEHICLE_VS_OUTPUT, ok))
     return out
 
 
@@ -152,10 +160,10 @@ def debounce_step(d: Debounce, blamed: bool, cleared: bool, implicated: bool, dt
     if not d.failed:
         if blamed:
             d.fail_s += dt
+            if d.fail_s >= debounce_s - 1e-9:     # confirmed only while blamed (a 0 s debounce too)
+                d.failed, d.heal_s = True, 0.0
         elif cleared:
             d.fail_s = max(0.0, d.fail_s - dt)
-        if d.fail_s >= debounce_s - 1e-9:
-            d.failed, d.heal_s = True, 0.0
         return
     if implicated:
         d.heal_s = 0.0
@@ -167,7 +175,9 @@ def debounce_step(d: Debounce, blamed: bool, cleared: bool, implicated: bool, dt
 
 def debounce_time_s(sensor: str, cal: Calibration) -> float:
     p = cal.plausibility
-    return {"engine": p.debounce_engine_s, "vehicle": p.debounce_vehicle_s}.get(sensor, p.debounce_shaft_s)
+    if sensor == "engine":
+        return p.debounce_engine_s
+    return p.debounce_vehicle_s if sensor == "vehicle" else p.debounce_shaft_s
 
 
 def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None, dt: float,
@@ -175,9 +185,11 @@ def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
     """Run the checks on the raw speeds and advance every sensor's debounce."""
     checks = speed_checks(inp, locked_gear, cal)
     culprit, cleared, implicated = blame(checks, st.failed_set())
+    heal_s = cal.plausibility.heal_s
     for name, d in st.sensors.items():
-        debounce_step(d, name == culprit, name in cleared, name in implicated, dt,
-                      debounce_time_s(name, cal), cal.plausibility.heal_s)
+        if d.failed or d.fail_s > 0.0 or name == culprit:   # else the step changes nothing
+            debounce_step(d, name == culprit, name in cleared, name in implicated, dt,
+                          debounce_time_s(name, cal), heal_s)
     return checks
 
 

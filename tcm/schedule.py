@@ -1,9 +1,9 @@
 """Shift schedule (thesis section 4.1) and preselection (table 4.1): pure functions of data."""
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from .calibration import Calibration
+from .calibration import Calibration, interp
 
 TOP_GEAR = 6
 
@@ -11,13 +11,13 @@ TOP_GEAR = 6
 def upshift_speed_m_s(cal: Calibration, gear: int, app: float, table=None) -> float:
     """Vehicle speed above which gear -> gear+1 is requested at this pedal (0..1)."""
     table = table or cal.schedule
-    return float(np.interp(100.0 * app, table.app_pct, table.up_kmh[gear - 1])) / 3.6
+    return interp(100.0 * app, table.app_pct, table.up_kmh[gear - 1]) / 3.6
 
 
 def downshift_speed_m_s(cal: Calibration, gear: int, app: float, table=None) -> float:
     """Vehicle speed below which gear -> gear-1 is requested at this pedal (0..1)."""
     table = table or cal.schedule
-    return float(np.interp(100.0 * app, table.app_pct, table.down_kmh[gear - 2])) / 3.6
+    return interp(100.0 * app, table.app_pct, table.down_kmh[gear - 2]) / 3.6
 
 
 def desired_gear(cal: Calibration, gear: int, app: float, v_m_s: float, table=None) -> int:
@@ -57,6 +57,6 @@ def preselect_while_driving(gear: int, cal: Calibration | None = None, omega_in_
     if cal is not None and gear < TOP_GEAR:
         ratios = cal.gearbox.overall_ratio
         w_lower = omega_in_rad_s * ratios[lower - 1] / ratios[gear - 1]
-        if w_lower * 60.0 / (2.0 * np.pi) > cal.gearbox.preselect_max_shaft_rpm:
+        if w_lower * 60.0 / (2.0 * math.pi) > cal.gearbox.preselect_max_shaft_rpm:
             return gear + 1
     return lower

@@ -292,7 +292,7 @@ def _in(name: str, sig: str, v: float) -> bool:
 def check_tcm(node: TcmNode, now_s: float, t0_s: float) -> None:
     inp, o = node.inputs, node.outputs
     assert inp is not None and inp.t_s == now_s          # read at this tick
-    for k, v in inp.__dict__.items():
+    for k, v in inp._asdict().items():
         if isinstance(v, float):
             assert math.isfinite(v), (k, v)
     assert _in("TCM_ClutchCmd", "ClutchForceC1Setpoint", o.force_c1_n), o

@@ -7,7 +7,6 @@ rule, the debounce and the guards.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -265,7 +264,7 @@ def test_guard_uses_the_highest_plausible_speed_and_refuses_the_overrev():
     assert c._start_gear(0.0, inp) == 2                # the schedule alone says 1st (v = 0)
     # a sensor confirmed bad no longer counts
     st.sensors["output"].failed = True
-    assert P.guard_output_speed_rad_s(st, dataclasses.replace(inp, omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)
+    assert P.guard_output_speed_rad_s(st, inp._replace(omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)
 
 
 def test_substitutes_come_from_the_redundant_sensors():
@@ -297,14 +296,14 @@ def test_limp_speed_limit_ramps_in_and_out():
     got = []
     for k in range(40):
         c.s.request = (P_NONE, 0.0)
-        c._limp_speed_limit(dataclasses.replace(inp, t_s=0.01 * k), 0.01)
+        c._limp_speed_limit(inp._replace(t_s=0.01 * k), 0.01)
         got.append(c.s.request[1])
     ramp = CAL.limp.speed_limit_ramp_nm_s * 0.01
     assert got[0] == pytest.approx(150.0 - ramp)
     assert all(a - b == pytest.approx(ramp) for a, b in zip(got[:30], got[1:30]))
     assert got[-1] == 0.0
     c.s.request = (P_NONE, 0.0)
-    c._limp_speed_limit(dataclasses.replace(inp, torque_demand_nm=0.0), 0.01)
+    c._limp_speed_limit(inp._replace(torque_demand_nm=0.0), 0.01)
     assert c.s.request == (P_NONE, 0.0) and c.s.limp_limit_nm is None
 
 
