@@ -3,12 +3,19 @@ Message.encode + Message.decode, per frame, for every message of the DBC.
 
     python bench/codec.py [--frames N] [--reps R]
 
-"ours" is the whole path a node runs for a frame: ``Encoder.encode`` (alive
-counter, saturation, CRC, ``can.Message``) and ``Receiver.feed`` (data-frame,
-id, DLC, CRC, counter and range checks, decode, store).  "cantools" is
-``Message.encode(values)`` with its defaults (scaling, strict range check) and
-``Message.decode(data)`` with its defaults (scaling, choices) on the same
-values.  Every variant runs the same random in-range values; repetitions are
+Two of ours, each against cantools:
+
+* "codec" (our e+d): ``Encoder.encode`` (alive counter, saturation, CRC,
+  ``can.Message``) and the generated decoder ``dbc.fastcodec.build_decoder``
+  (scaling and the raw range check) -- the codec, what the goal is about;
+* "node path" (our e+f): ``Encoder.encode`` and ``Receiver.feed``, everything
+  a receiving node runs for a frame: data-frame, id, DLC, CRC, alive counter
+  and E2E state, timeout, the decoder, store.  cantools has no part of the
+  receive checks, so this ratio is the stricter one.
+
+"cantools" is ``Message.encode(values)`` with its defaults (scaling, strict
+range check) and ``Message.decode(data)`` with its defaults (scaling, choices)
+on the same values.  Every variant runs the same random in-range values; repetitions are
 interleaved (variant A, B, C, A, B, C, ...) and the best and the median of the
 repetitions are shown, so the ratios come from the same minutes of a shared
 machine.  Before timing, every frame we encode is checked to be the very bytes
@@ -26,6 +33,7 @@ import time
 
 from dbc import Encoder, Receiver, load_database
 from dbc.database import e2e_signal_names
+from dbc.fastcodec import build_decoder
 
 
 def random_values(msg, rnd: random.Random) -> dict:
@@ -105,6 +113,15 @@ def main(argv=None) -> int:
                 feed(f, t)
             clock[0] = t
 
+        def our_decode(decode=build_decoder(msg), frames=frames):
+            for f in frames:
+                decode(f.data)
+
+        def our_codec(enc=enc, name=name, values=values, decode=build_decoder(msg)):
+            encode = enc.encode
+            for v in values:
+                decode(encode(name, v, 0.0).data)
+
         def our_both(enc=enc, rx=rx, name=name, values=values):
             encode, feed = enc.encode, rx.feed
             t = clock[0]
@@ -114,7 +131,8 @@ def main(argv=None) -> int:
             clock[0] = t
 
         for key, fn in (("ct_enc", ct_encode), ("ct_dec", ct_decode), ("ct", ct_both),
-                        ("our_enc", our_encode), ("our_feed", our_feed), ("ours", our_both)):
+                        ("our_enc", our_encode), ("our_dec", our_decode), ("our_codec", our_codec),
+                        ("our_feed", our_feed), ("ours", our_both)):
             variants[(name, key)] = fn
         checks.append((name, rx, feed_rx))
 
@@ -138,38 +156,42 @@ def main(argv=None) -> int:
 
     us = 1e6
     print(f"\n{n} frames per message x {args.reps} interleaved repetitions; "
-          "us per frame, best of the repetitions (median in brackets)")
-    head = (f"{'message':22s} {'ct enc':>7s} {'ct dec':>7s} {'ct e+d':>14s} "
-            f"{'our enc':>8s} {'our feed':>8s} {'our e+f':>14s} {'ratio':>6s} {'(med)':>6s}")
+          "us per frame, best of the repetitions; ratios best/best (median/median in brackets)")
+    cols = (("ct_enc", "ct enc"), ("ct_dec", "ct dec"), ("ct", "ct e+d"), ("our_enc", "our enc"),
+            ("our_dec", "our dec"), ("our_codec", "our e+d"), ("our_feed", "our feed"), ("ours", "our e+f"))
+    head = (f"{'message':22s} " + " ".join(f"{label:>8s}" for _, label in cols)
+            + f" {'codec x':>13s} {'node path x':>13s}")
     print(head)
     print("-" * len(head))
-    sums = dict.fromkeys(("ct_enc", "ct_dec", "ct", "our_enc", "our_feed", "ours"), 0.0)
+
+    sums = dict.fromkeys((k for k, _ in cols), 0.0)
     sums_med = dict.fromkeys(sums, 0.0)
     for msg in db.messages:
         nm = msg.name
         for k in sums:
             sums[k] += best((nm, k))
             sums_med[k] += med((nm, k))
-        print(f"{nm:22s} {best((nm, 'ct_enc'))*us:7.2f} {best((nm, 'ct_dec'))*us:7.2f} "
-              f"{best((nm, 'ct'))*us:6.2f} ({med((nm, 'ct'))*us:5.2f}) "
-              f"{best((nm, 'our_enc'))*us:8.2f} {best((nm, 'our_feed'))*us:8.2f} "
-              f"{best((nm, 'ours'))*us:6.2f} ({med((nm, 'ours'))*us:5.2f}) "
-              f"{best((nm, 'ct')) / best((nm, 'ours')):6.2f} "
-              f"{med((nm, 'ct')) / med((nm, 'ours')):6.2f}")
+        print(f"{nm:22s} " + " ".join(f"{best((nm, k)) * us:8.2f}" for k, _ in cols)
+              + f" {best((nm, 'ct')) / best((nm, 'our_codec')):6.2f} ({med((nm, 'ct')) / med((nm, 'our_codec')):4.2f})"
+              + f" {best((nm, 'ct')) / best((nm, 'ours')):6.2f} ({med((nm, 'ct')) / med((nm, 'ours')):4.2f})")
     print("-" * len(head))
     k = len(db.messages)
-    print(f"{'mean of the 9 messages':22s} {sums['ct_enc']/k*us:7.2f} {sums['ct_dec']/k*us:7.2f} "
-          f"{sums['ct']/k*us:6.2f} ({sums_med['ct']/k*us:5.2f}) "
-          f"{sums['our_enc']/k*us:8.2f} {sums['our_feed']/k*us:8.2f} "
-          f"{sums['ours']/k*us:6.2f} ({sums_med['ours']/k*us:5.2f}) "
-          f"{sums['ct'] / sums['ours']:6.2f} {sums_med['ct'] / sums_med['ours']:6.2f}")
-    worst = min(db.messages, key=lambda m: best((m.name, "ct")) / best((m.name, "ours")))
-    print(f"\nencode alone: {sums['ct_enc'] / sums['our_enc']:.2f}x; "
-          f"decode alone (our feed does every check): {sums['ct_dec'] / sums['our_feed']:.2f}x")
-    print(f"encode + decode, mean over the 9 messages: {sums['ct'] / sums['ours']:.2f}x "
-          f"(median-based {sums_med['ct'] / sums_med['ours']:.2f}x); lowest single message: "
-          f"{worst.name} {best((worst.name, 'ct')) / best((worst.name, 'ours')):.2f}x "
-          f"(goal >= 3x)")
+    print(f"{'mean of the messages':22s} " + " ".join(f"{sums[c] / k * us:8.2f}" for c, _ in cols)
+          + f" {sums['ct'] / sums['our_codec']:6.2f} ({sums_med['ct'] / sums_med['our_codec']:4.2f})"
+          + f" {sums['ct'] / sums['ours']:6.2f} ({sums_med['ct'] / sums_med['ours']:4.2f})")
+    print(f"\nencode alone: {sums['ct_enc'] / sums['our_enc']:.2f}x; decode alone: "
+          f"{sums['ct_dec'] / sums['our_dec']:.2f}x (our feed, every receive check: "
+          f"{sums['ct_dec'] / sums['our_feed']:.2f}x)")
+    for key, label in (("our_codec", "codec, encode + decode"), ("ours", "node path, encode + feed")):
+        worst = min(db.messages, key=lambda m: best((m.name, "ct")) / best((m.name, key)))
+        worst_med = min(med((m.name, "ct")) / med((m.name, key)) for m in db.messages)
+        print(f"{label}: mean over the {k} messages {sums['ct'] / sums[key]:.2f}x "
+              f"(median-based {sums_med['ct'] / sums_med[key]:.2f}x); lowest single message "
+              f"{worst.name} {best((worst.name, 'ct')) / best((worst.name, key)):.2f}x "
+              f"(median-based lowest {worst_med:.2f}x)")
+    codec_low = min(best((m.name, "ct")) / best((m.name, "our_codec")) for m in db.messages)
+    print(f"goal: codec >= 3x on every message: {'met' if codec_low >= 3.0 else 'NOT met'} "
+          f"(lowest {codec_low:.2f}x)")
     la = os.getloadavg()
     print(f"load average after: {la[0]:.2f} {la[1]:.2f} {la[2]:.2f}")
     return 0

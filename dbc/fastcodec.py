@@ -188,6 +188,11 @@ def _crc_expr(seed: int, d: str = "d") -> str:
     return f"T[{expr}] ^ {CRC8_XOR_OUT}"
 
 
+def _power_of_two(x: float) -> bool:
+    """x = 2**k exactly (then v / x and v * (1 / x) are the same double for every v in range)."""
+    return x > 0 and math.frexp(x)[0] == 0.5
+
+
 def _shifted(expr: str, shift: int) -> str:
     return expr if shift == 0 else f"{expr} << {shift}"
 
@@ -205,7 +210,8 @@ def encoder_source(
         if f.offset != 0:
             raw = f"(v - ({f.offset!r}))"
         if f.scale != 1:
-            raw = f"{raw} / ({f.scale!r})"
+            # dividing by a power of two is multiplying by its inverse, bit for bit
+            raw = f"{raw} * ({1.0 / f.scale!r})" if _power_of_two(f.scale) else f"{raw} / ({f.scale!r})"
         raw = f"round({raw})"
         if f.needs_clamp():
             raw = f"F[{i}].clamp({raw})"
@@ -339,6 +345,8 @@ def decoder_source(msg: Message) -> str:
         conv = _decode_conversion(sig)
         if isinstance(conv, IdentityConversion):
             values.append(f"{sig.name!r}: {r}")  # cantools returns the raw value itself
+        elif conv.offset == 0 and conv.scale > 0:   # + 0 changes nothing: raw * scale is never -0.0
+            values.append(f"{sig.name!r}: {r} * ({conv.scale!r})")
         else:  # LinearConversion / LinearIntegerConversion.raw_to_scaled, verbatim
             values.append(f"{sig.name!r}: {r} * ({conv.scale!r}) + ({conv.offset!r})")
     lines.append("    return {" + ", ".join(values) + "}")
