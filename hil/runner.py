@@ -43,6 +43,8 @@ TRACE_COLUMNS = (
     "fault_shafts", "fault_feedback", "refuse_reason", "clutch_temp_est_c1_c", "clutch_temp_est_c2_c",
     "commands_lost", "clutch_temp_warning", "clutch_temp_critical",
 )
+#: position of each column in a trace row
+COLUMN_INDEX = {c: i for i, c in enumerate(TRACE_COLUMNS)}
 STATUS_COLUMNS = (("drive_mode", "DriveMode"), ("limp_home", "LimpHome"), ("fault_engine", "FaultEngineData"),
                   ("fault_vehicle", "FaultVehicleSpeed"), ("fault_shafts", "FaultShaftSpeeds"),
                   ("fault_feedback", "FaultActuatorFeedback"), ("refuse_reason", "RefuseReason"),
@@ -147,7 +149,8 @@ class LockstepSession:
         self.tcm = TcmNode(cal)
         channel = f"dct-hil-lockstep-{next(_channel_ids)}"
         self._buses = _lockstep_buses(channel, bus)
-        self.rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
+        #: one tuple of TRACE_COLUMNS per tick run (columns are made once, in :meth:`result`)
+        self.rows: list[tuple] = []
         self.log: list[can.Message] = []
         #: the last frame heard of every identifier (a live drive's view of the bus)
         self.last_frames: dict[int, can.Message] = {}
@@ -191,9 +194,7 @@ class LockstepSession:
         # before the first frame -- gear 8, unknown -- and not the last status forever
         st = monitor.value("TCM_Status", now)
         self.status = st if st is not None else self._no_status
-        row = trace_row(now, plant, self.status, first=not k)
-        for c, v in zip(TRACE_COLUMNS, row):
-            self.rows[c].append(v)
+        self.rows.append(trace_row(now, plant, self.status, first=not k))
         self.k = k + 1
         stopped_after = self.scenario.end_when_stopped_after_s
         if self.k > self.n_ticks or (stopped_after is not None and now > stopped_after
@@ -207,7 +208,8 @@ class LockstepSession:
             b.shutdown()
 
     def result(self) -> RunResult:
-        trace = {c: np.asarray(v) for c, v in self.rows.items()}
+        columns = zip(*self.rows) if self.rows else ((),) * len(TRACE_COLUMNS)
+        trace = {c: np.asarray(v) for c, v in zip(TRACE_COLUMNS, columns)}
         plant, tcm = self.plant, self.tcm
         by_kind = frame_error_counts(plant.receiver, tcm.receiver)
         errors = sum(n for k, n in by_kind.items() if k not in FOREIGN_KINDS)

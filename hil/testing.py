@@ -461,7 +461,8 @@ class LiveDrive:
     :class:`Drive` with every expectation), also when the block ends early or by an exception."""
 
     def __init__(self, rig: Rig, builder: ScenarioBuilder, params, cal, max_s: float) -> None:
-        from .runner import LockstepSession
+        from .runner import COLUMN_INDEX, LockstepSession
+        self._columns = COLUMN_INDEX
         self._rig = rig
         self.builder = builder
         self._scn = builder.build()
@@ -483,15 +484,16 @@ class LiveDrive:
     def value(self, name: str) -> float:
         """A trace column of the last tick, or a DBC signal of the last frame heard (NaN before)."""
         rows = self._session.rows
-        if name in rows:
-            return float(rows[name][-1]) if rows[name] else math.nan
+        i = self._columns.get(name)
+        if i is not None:
+            return float(rows[-1][i]) if rows else math.nan
         if self._dbc is None:
             from dbc import load_database
             db = load_database()
             self._dbc = {sig.name: msg for msg in db.messages for sig in msg.signals}
         msg = self._dbc.get(name)
         if msg is None:
-            raise _unknown_signal(name, list(rows) + list(self._dbc))
+            raise _unknown_signal(name, list(self._columns) + list(self._dbc))
         frame = self._session.last_frames.get(msg.frame_id)
         if frame is None:
             return math.nan
@@ -512,7 +514,7 @@ class LiveDrive:
         end = self.t_s + timeout_s
         start = self.t_s
         while True:
-            if self._session.rows["t_s"]:
+            if self._session.rows:
                 with np.errstate(invalid="ignore"):
                     if bool(pred(self.s)):
                         return self.t_s
@@ -532,7 +534,7 @@ class LiveDrive:
 
     # ---- the driver, from now on
     def _change(self, fn: str, *args: Any, **kw: Any) -> LiveDrive:
-        getattr(self.builder, fn)(round(self.t_s + 0.01, 9) if self._session.rows["t_s"] else 0.0, *args, **kw)
+        getattr(self.builder, fn)(round(self.t_s + 0.01, 9) if self._session.rows else 0.0, *args, **kw)
         self._scn = self.builder.build()
         return self
 
