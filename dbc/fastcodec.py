@@ -116,7 +116,9 @@ def _code(name: str, source: str) -> CodeType:
 
 def _compile(name: str, source: str, namespace: dict[str, Any]) -> Callable:
     exec(_code(name, source), namespace)  # noqa: S102 - our own template
-    fn = namespace[name]
+    # taken out of its own globals: a function in the namespace it closes over is a reference
+    # cycle (with every field object the namespace holds) that only the cyclic collector frees
+    fn = namespace.pop(name)
     fn.source = source
     return fn
 

@@ -306,14 +306,16 @@ class FaultEvent:
 class FaultLog(list):
     """``FaultInjector.events``: the begin/end events, with the injector's :meth:`summary`."""
 
-    def __init__(self, injector: "FaultInjector | None" = None, frozen_summary: list | None = None):
+    def __init__(self, stages: "list[_Stage] | None" = None, frozen_summary: list | None = None):
         super().__init__()
-        self._injector = injector
+        # the injector's stages, not the injector: the injector holds this log, and a reference
+        # back would make the pair a cycle that only the cyclic collector frees
+        self._stages = stages
         self._frozen = frozen_summary
 
     def summary(self) -> list[dict[str, Any]]:
-        if self._injector is not None:
-            return self._injector.summary()
+        if self._stages is not None:
+            return _summary(self._stages)
         return list(self._frozen or [])
 
     def __reduce__(self):           # pickles as the events and a snapshot of the summary
@@ -592,7 +594,7 @@ class FaultInjector:
         self._stages: list[_Stage] = [_STAGES[f.kind](f, db) for f in self.faults]
         self._holds = any(s.holds for s in self._stages)
         self._parent: dict[int, int] = {}       # ids seen in one call are one sender (union-find)
-        self.events: FaultLog = FaultLog(self)
+        self.events: FaultLog = FaultLog(self._stages)
 
     # totals over all faults (the attributes of the three-kind injector, kept)
     @property
@@ -657,15 +659,20 @@ class FaultInjector:
 
     def summary(self) -> list[dict[str, Any]]:
         """Per fault, in order: what it is and what it did to the frames."""
-        out = []
-        for st in self._stages:
-            f = st.fault
-            out.append({
-                "message": f.label, "signal": f.signal, "kind": f.kind, "params": f.params(),
-                "start_s": f.start_s, "end_s": None if math.isinf(f.end_s) else f.end_s,
-                "frames_affected": st.dropped + st.delayed + st.altered + st.added,
-                "frames_dropped": st.dropped, "frames_delayed": st.delayed,
-                "frames_altered": st.altered, "frames_added": st.added,
-                "first_affected_s": None if st.first_s is None else round(st.first_s, 6),
-            })
-        return out
+        return _summary(self._stages)
+
+
+def _summary(stages: "list[_Stage]") -> list[dict[str, Any]]:
+    """Per fault, in order: what it is and what it did to the frames."""
+    out = []
+    for st in stages:
+        f = st.fault
+        out.append({
+            "message": f.label, "signal": f.signal, "kind": f.kind, "params": f.params(),
+            "start_s": f.start_s, "end_s": None if math.isinf(f.end_s) else f.end_s,
+            "frames_affected": st.dropped + st.delayed + st.altered + st.added,
+            "frames_dropped": st.dropped, "frames_delayed": st.delayed,
+            "frames_altered": st.altered, "frames_added": st.added,
+            "first_affected_s": None if st.first_s is None else round(st.first_s, 6),
+        })
+    return out

@@ -9,6 +9,7 @@ CAN log and the trace, as a bus monitor would. Timestamps are the simulated time
 """
 from __future__ import annotations
 
+import gc
 import itertools
 import time
 from dataclasses import dataclass, field
@@ -161,6 +162,14 @@ class LockstepSession:
         self.k = 0
         self.finished = False
         self.wall_s = 0.0
+        # The heap that exists now (numba, cantools, scipy, a sweep's earlier results: ~170k
+        # objects) leaves the collector's view while the drive runs: a run keeps ~40k objects
+        # alive (its CAN log, the trace), which set off a full collection every two or three runs,
+        # 70-90 ms each over the whole heap. Frozen, a full collection scans only the drive's own
+        # objects. Given back in close(); only if nobody else froze the heap.
+        self._froze_heap = gc.get_freeze_count() == 0
+        if self._froze_heap:
+            gc.freeze()
 
     @property
     def t_s(self) -> float:
@@ -206,6 +215,9 @@ class LockstepSession:
     def close(self) -> None:
         for b in self._buses:
             b.shutdown()
+        if self._froze_heap:
+            self._froze_heap = False
+            gc.unfreeze()
 
     def result(self) -> RunResult:
         columns = zip(*self.rows) if self.rows else ((),) * len(TRACE_COLUMNS)
