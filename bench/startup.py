@@ -31,21 +31,26 @@ GOAL_WARM_S = 1.5
 CLI_CHILD = r"""
 import os, runpy, sys, time
 import can.interfaces.virtual as virtual
+import hil.lockstep_bus as lockstep
 import plant.physics
 state = {"advanced": False, "first": None}
-_send, _advance = virtual.VirtualBus.send, plant.physics.Powertrain.advance
+_advance = plant.physics.Powertrain.advance
 def advance(self, duration_s):
     _advance(self, duration_s)
     state["advanced"] = True
-def send(self, msg, timeout=None):
-    now = time.time()
-    if state["first"] is None:
-        state["first"] = now
-    if state["advanced"]:
-        print(f"MARK {state['first']!r} {now!r}", flush=True)
-        os._exit(0)
-    return _send(self, msg, timeout)
-virtual.VirtualBus.send = send
+def timed(_send):
+    def send(self, msg, timeout=None):
+        now = time.time()
+        if state["first"] is None:
+            state["first"] = now
+        if state["advanced"]:
+            print(f"MARK {state['first']!r} {now!r}", flush=True)
+            os._exit(0)
+        return _send(self, msg, timeout)
+    return send
+# the run's buses: the lockstep bus by default, python-can's virtual one with --bus virtual
+virtual.VirtualBus.send = timed(virtual.VirtualBus.send)
+lockstep.LockstepBus.send = timed(lockstep.LockstepBus.send)
 plant.physics.Powertrain.advance = advance
 sys.argv = ["hil", "run", "case1", "--out", sys.argv[1]]
 runpy.run_module("hil", run_name="__main__", alter_sys=True)

@@ -75,9 +75,17 @@ N_INPUT = 11
 N_OUT = 14
 
 
+@njit(cache=True, inline="always")
+def _lerp(x, xs, ys, lo):
+    """Between xs[lo] <= x < xs[lo + 1]."""
+    hi = lo + 1
+    f = (x - xs[lo]) / (xs[hi] - xs[lo])
+    return ys[lo] + f * (ys[hi] - ys[lo])
+
+
 @njit(cache=True)
 def interp(x, xs, ys):
-    """Linear interpolation with constant extrapolation (np.interp semantics)."""
+    """Linear interpolation with constant extrapolation (np.interp semantics); xs increasing."""
     n = xs.shape[0]
     if x <= xs[0]:
         return ys[0]
@@ -91,11 +99,27 @@ def interp(x, xs, ys):
             lo = mid
         else:
             hi = mid
-    f = (x - xs[lo]) / (xs[hi] - xs[lo])
-    return ys[lo] + f * (ys[hi] - ys[lo])
+    return _lerp(x, xs, ys, lo)
 
 
 @njit(cache=True)
+def interp_near(x, xs, ys, j):
+    """:func:`interp`, bit for bit, with the search started at interval ``j`` (the one found last
+    time: the engine speed moves a fraction of an interval per step, so this is one or two
+    comparisons instead of a bisection). Returns (value, the interval found)."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0], 0
+    if x >= xs[n - 1]:
+        return ys[n - 1], n - 2
+    while j > 0 and xs[j] > x:
+        j -= 1
+    while j < n - 2 and xs[j + 1] <= x:
+        j += 1
+    return _lerp(x, xs, ys, j), j
+
+
+@njit(cache=True, inline="always")
 def mu_dyn(p, slip_rad_s):
     """Dynamic friction coefficient of eq. 3.27 at slip speed |slip| (S of eq. 3.28 in m/s)."""
     s = abs(slip_rad_s) * p[P_RM]
@@ -103,7 +127,7 @@ def mu_dyn(p, slip_rad_s):
             + p[P_MU_A] * s + p[P_MU_B] * s * s + p[P_MU_C3] * s * s * s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _sign(v):
     if v > 0.0:
         return 1.0
@@ -112,7 +136,7 @@ def _sign(v):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
     """Accelerations of engine and clutch output sides, and the clutch torques.
 
@@ -207,14 +231,13 @@ def spring_energy(x, p):
     return 0.5 * (p[P_K1] * (x[X_PHI1] ** 2 + x[X_PHI2] ** 2) + p[P_K3] * x[X_PHI3] ** 2)
 
 
-@njit(cache=True)
-def _engine_torque_target(w, stalled, idle_i, p, u, dt, tmap_w, tmap_t):
+@njit(cache=True, inline="always")
+def _engine_torque_target(w, stalled, idle_i, p, u, dt, t_full):
     """ECM: driver demand APP * full load, idle governor, TCM torque request. Gross torque.
-    Returns (target, 1 if the fast spark path acts else 0, idle integrator, idle active,
-    intervention active)."""
+    ``t_full``: the full-load torque at ``w``. Returns (target, 1 if the fast spark path acts
+    else 0, idle integrator, idle active, intervention active)."""
     if stalled:
         return 0.0, 0, idle_i, 0.0, 0.0
-    t_full = interp(w, tmap_w, tmap_t)
     loss = p[P_CE] * w
     target = u[U_APP] * t_full
     if w > p[P_W_LIMIT]:                     # rev limiter: fuel cut fades the torque out
@@ -281,6 +304,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     # first-order engine torque lag per step: dt/tau for the two time constants (1: within a step)
     lag_e = dt / p[P_TAU_E] if p[P_TAU_E] > dt else 1.0
     lag_int = dt / p[P_TAU_INT] if p[P_TAU_INT] > dt else 1.0
+    j_map = 0                          # interval of the full-load curve the engine speed was in
 
     for _ in range(n_steps):
         # --- actuators: clutch forces follow the set-points at limited rates
@@ -315,8 +339,9 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         x[X_R2] = r2
 
         # --- engine torque (first-order lag toward the ECM target)
+        t_full, j_map = interp_near(x[X_WE], tmap_w, tmap_t, j_map)
         t_target, fast, x[X_IDLE_I], x[X_IDLE_ACTIVE], x[X_INTERV_ACTIVE] = _engine_torque_target(
-            x[X_WE], x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, tmap_w, tmap_t)
+            x[X_WE], x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, t_full)
         x[X_TE] += (t_target - x[X_TE]) * (lag_int if fast else lag_e)
         t_e = x[X_TE] if x[X_RUNNING] > 0.0 else 0.0
 

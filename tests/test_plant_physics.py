@@ -449,6 +449,29 @@ def test_numba_and_pure_python_kernels_agree():
     assert_states_close(o_nb, o_py, 1e-9)
 
 
+def test_interp_near_is_interp_bit_for_bit_from_any_start():
+    """The kernel looks up the full-load curve from the interval it found the step before
+    (interp_near); it must give interp's very bits wherever it starts, at knots and beyond the ends."""
+    pt = Powertrain()
+    xs, ys = pt.map_w, pt.map_t
+    rnd = np.random.default_rng(7)
+    probes = np.concatenate([rnd.uniform(xs[0] - 50.0, xs[-1] + 50.0, 3000), xs,
+                             np.nextafter(xs, -np.inf), np.nextafter(xs, np.inf)])
+    j = 0
+    for w in probes:
+        want = K.interp(w, xs, ys)
+        for start in (j, 0, len(xs) - 2, int(rnd.integers(0, len(xs) - 1))):
+            got, j_found = K.interp_near(w, xs, ys, start)
+            assert got == want and np.float64(got).tobytes() == np.float64(want).tobytes(), (w, start)
+            assert 0 <= j_found <= len(xs) - 2
+        j = j_found
+    # a slow sweep as the engine makes it: the interval found is the one the value lies in
+    j = 0
+    for w in np.linspace(xs[0] + 1e-9, xs[-1] - 1e-9, 500):
+        _, j = K.interp_near(w, xs, ys, j)
+        assert xs[j] <= w < xs[j + 1]
+
+
 # =================================================================================================
 # g. stick-slip invariants
 # =================================================================================================
