@@ -94,6 +94,7 @@ def load_calibration(overrides: Mapping[str, Any] | None = None, text: str | Non
     for name, value in flat.items():
         if isinstance(value, int) and not isinstance(value, bool):
             flat[name] = float(value)
-        if name.endswith("app_pct") and any(not b > a for a, b in zip(value, value[1:])):
+        axis = name.endswith("app_pct") and isinstance(value, list)
+        if axis and any(not b > a for a, b in zip(value, value[1:])):
             raise CalibrationError(f"{name}: a table axis must be strictly increasing, got {value}")
     return Calibration(flat)
