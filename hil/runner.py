@@ -137,7 +137,8 @@ def _lockstep_buses(channel: str, interface: str) -> list[can.BusABC]:
 class LockstepSession:
     """The lockstep loop one 10 ms tick at a time. :func:`run_lockstep` drives it to the end;
     ``hil.testing``'s live drives step it and change the driver between ticks (``driver``: any
-    callable t -> DriverInputs, the scenario by default)."""
+    callable t -> DriverInputs, the scenario by default). :meth:`close` it when done (it gives
+    the garbage collector back the heap it froze); :func:`run_lockstep` and live drives do."""
 
     def __init__(self, scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
                  bus: str = "lockstep", driver=None) -> None:

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-
 from dbc.enums import Lever
 from plant.node import DriverInputs
 
