@@ -397,7 +397,9 @@ class TcmController:
         """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
         s, cal = self.s, self.cal
         g = s.gear
-        other = preselect_while_driving(g)
+        # rolling (re-engaging after a TCM restart or a stall guard), the next lower gear may spin
+        # its free shaft past preselect_max_shaft_rpm: the same guard as in DRIVE
+        other = preselect_while_driving(g, cal, self._guard_shaft_speed(g))
         self._set_force(other, 0.0)
         self._select(g)
         self._select(other)

@@ -216,3 +216,27 @@ end_s = 11.0
     assert np.all(window(tr, "gear", 5.9, 8.9) > 0)          # 0.3 s gap: still driving
     assert np.all(window(tr, "gear", 9.6, 11.0) == 0)         # 2 s loss: neutral after the hold time
     assert np.any(window(tr, "gear", 12.0, 14.0) > 0)         # lever back: drives again
+
+
+def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
+    """Our TCM reset at 136 km/h in 4th (a new TcmNode mid-drive, as a watchdog reset would give):
+    it re-engages the gear that fits the speed, and the gear it preselects on the free shaft is one
+    that keeps the shaft below gearbox.preselect_max_shaft_rpm -- the next lower one, 3rd, would
+    spin P1 to ~7200 rpm; the next higher one is taken. No hard jolt while it takes hold."""
+    from hil.runner import LockstepSession
+    from tcm.node import TcmNode
+
+    session = LockstepSession(load_scenario("case1"))
+    try:
+        while session.step():
+            if abs(session.t_s - 20.0) < 1e-9:
+                session.tcm = TcmNode(session.tcm.controller.cal)
+        tr = session.result().trace
+    finally:
+        session.close()
+    after = tr["t_s"] > 20.0
+    assert np.all(window(tr, "gear", 19.5, 20.0) == 4) and tr["v_kmh"][after][0] > 130.0
+    # 4th turns P2; P1 is the free shaft while the TCM takes hold
+    assert np.max(window(tr, "input1_rpm", 20.0, 22.0)) <= CAL.gearbox.preselect_max_shaft_rpm
+    assert np.all(window(tr, "gear", 20.5, 25.0) == 4)                 # driving on in the gear that fits
+    assert np.min(window(tr, "accel_m_s2", 20.0, 21.0)) > -0.5          # re-engaged without a jolt
