@@ -205,7 +205,11 @@ def _check_realtime_summary(s, reference, processes):
 
 def _check_outputs(out: Path, lockstep_rows: int):
     trace = out / "trace.csv"
-    assert len(trace.read_text().splitlines()) == lockstep_rows + 1
+    # one row per scenario tick the plant ran: a tick it skipped (a stalled VM: counted in the
+    # summary, tolerated by _check_realtime_summary) has no row
+    skipped = json.loads((out / "summary.json").read_text())["realtime"]["ticks"]["plant"]["skipped_ticks"]
+    assert skipped <= 3
+    assert len(trace.read_text().splitlines()) == lockstep_rows - skipped + 1
     frames = read_frames(out / "can.log")
     ids = set(np.unique(frames.can_id).tolist())
     assert {0x080, 0x090, 0x0A0, 0x0B0, 0x100, 0x120, 0x140, 0x1A0, 0x300} <= ids
