@@ -147,6 +147,7 @@ class LockstepSession:
         cal = cal or load_calibration()
         db = load_database()
         self._monitor = Receiver(db, messages=("TCM_Status",))   # the rig reads the TCM as any receiver would
+        self._status_id = db.get_message_by_name("TCM_Status").frame_id
         self.plant = PlantNode(self.params, driver or scenario, ambient_c=scenario.ambient_c)
         self.tcm = TcmNode(cal)
         channel = f"dct-hil-lockstep-{next(_channel_ids)}"
@@ -192,13 +193,14 @@ class LockstepSession:
         for m in injector.apply(tcm.step(now, drain(tcm_bus)), now):
             tcm_bus.send(m)
             self.sent += 1
-        monitor, log, last = self._monitor, self.log, self.last_frames
+        monitor, log, last, status_id = self._monitor, self.log, self.last_frames, self._status_id
         for m in drain(tap):
             if m.channel is not None:
                 m.channel = None      # the virtual bus's channel name is ours, not the log's
             log.append(m)
             last[m.arbitration_id] = m
-            monitor.feed(m, now)
+            if m.arbitration_id == status_id:     # its acceptance filter: the rest is not its business
+                monitor.feed(m, now)
         # what the bus says now: only frames with a good CRC and counter count; while TCM_Status
         # is not heard (timed out, E2E-invalid: a dead TCM) the TCM's columns show the values
         # before the first frame -- gear 8, unknown -- and not the last status forever
