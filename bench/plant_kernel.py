@@ -5,8 +5,9 @@
 1. Case 1 replay: the inputs the plant really got in ``hil.runner.run_lockstep(case1)`` (recorded
    by wrapping ``Powertrain.advance`` in this process; plant/ is not edited), replayed into
    ``kernel.advance`` one 10 ms tick (100 steps) per call as the rig calls it; the replay must end
-   in the lockstep's final state bit for bit.  Plus constant Case-1-like inputs (APP 0.8, 1st gear,
-   C1 locked) in one call of 40 s.
+   in the lockstep's final state bit for bit.  The same replay with the loop over the ticks
+   compiled as well (the kernel alone, without the ~0.5 us of entering numba from Python each
+   tick), and constant Case-1-like inputs (APP 0.8, 1st gear, C1 locked) in one call of 40 s.
 2. The same equations under scipy: the bench writes the right-hand side of the kernel's ODE for
    two stretches where it is smooth -- 10 s in 1st gear with C1 locked (4 DoF: engine + C1,
    C2 output side, differential, wheel; plus the three spring angles and the engine torque lag)
@@ -109,6 +110,21 @@ def replay(first, log, upto=None, x=None):
     for u, n in log[:upto]:
         adv(x, p, u, n, out, w, t)
     return x
+
+
+@njit(cache=False)
+def _replay_compiled(x, p, inputs, steps, out, w, t):
+    """The same replay with the loop over ticks compiled too: the kernel alone, without the
+    per-call cost of entering numba from Python (~0.5 us a tick)."""
+    for i in range(inputs.shape[0]):
+        K.advance(x, p, inputs[i], steps[i], out, w, t)
+    return x
+
+
+def replay_compiled(first, log):
+    inputs = np.array([u for u, _ in log])
+    steps = np.array([n for _, n in log], dtype=np.int64)
+    return _replay_compiled(first["x"].copy(), first["p"], inputs, steps, K.new_out(), first["w"], first["t"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -337,6 +353,7 @@ def main(argv=None) -> int:
     sim_s = sum(n for _, n in log) * first["p"][K.P_DT]
     x = replay(first, log)
     exact = np.array_equal(x, x_final)
+    exact_compiled = np.array_equal(replay_compiled(first, log), x_final)   # and compiles it
     pt = Powertrain()
     pt.u[K.U_APP] = 0.8
     pt.x[K.X_LOCK1] = 1.0
@@ -347,21 +364,26 @@ def main(argv=None) -> int:
         xc = pt.x.copy()
         K.advance(xc, pt.p, pt.u, n_const, K.new_out(), pt.map_w, pt.map_t)
 
-    t = interleaved({"replay": lambda: replay(first, log), "constant": constant}, args.reps)
+    t = interleaved({"replay": lambda: replay(first, log), "compiled": lambda: replay_compiled(first, log),
+                     "constant": constant}, args.reps)
     print(f"\n1. kernel.advance, real-time factor at the {first['p'][K.P_DT] * 1e3:.1f} ms step "
           f"(best of {args.reps}, median in brackets)")
     print(f"   {'run':58s} {'sim s':>6s} {'wall ms':>8s} {'x real time':>18s}")
     for key, label, s in (
         ("replay", f"Case 1 replay, {len(log)} calls of {TICK_STEPS} steps (as the rig)", sim_s),
+        ("compiled", "Case 1 replay, the loop over ticks compiled (kernel alone)", sim_s),
         ("constant", "APP 0.8, 1st gear, C1 locked, one call of 40 s", 40.0),
     ):
         b, m = min(t[key]), statistics.median(t[key])
         print(f"   {label:58s} {s:6.1f} {b * 1e3:8.1f} {s / b:9.0f} ({s / m:6.0f})")
-    rtf = sim_s / min(t["replay"])
-    print(f"   replay ends in the lockstep's final state bit for bit: {exact}")
-    print(f"   per step: {min(t['replay']) / (sim_s / first['p'][K.P_DT]) * 1e9:.0f} ns; "
-          f"goal >= {GOAL_RTF:.0f}x real time: {'met' if rtf >= GOAL_RTF else 'NOT met'} "
-          f"({rtf:.0f}x, {rtf / GOAL_RTF:.2f} of the goal)")
+    print(f"   replay ends in the lockstep's final state bit for bit: {exact} (loop compiled: {exact_compiled})")
+    n_steps = sim_s / first["p"][K.P_DT]
+    for key, label in (("compiled", "the kernel alone"), ("replay", "as the rig calls it")):
+        rtf = sim_s / min(t[key])
+        print(f"   {label}: {min(t[key]) / n_steps * 1e9:.0f} ns/step, {rtf:.0f}x real time; "
+              f"goal >= {GOAL_RTF:.0f}x: {'met' if rtf >= GOAL_RTF else 'NOT met'} ({rtf / GOAL_RTF:.2f} of the goal)")
+    print(f"   entering numba from Python, per 10 ms tick: "
+          f"{(min(t['replay']) - min(t['compiled'])) / len(log) * 1e6:.2f} us")
 
     # ---- 2. against scipy -----------------------------------------------------------------
     stretches = [
