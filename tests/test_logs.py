@@ -214,10 +214,9 @@ def test_per_frame_layout_carries_last_values(ref):
     assert np.array_equal(tab["EngineSpeed"], ecm.phys["EngineSpeed"][k])
 
 
-def test_decode_throughput(ref):
-    """Decode step alone (after reading) on ~1e6 frames; the figure is printed.
-
-    Also shown by `dct-hil decode FILE --stats`."""
+def test_decode_a_million_frames(ref):
+    """A log of ~1e6 frames decodes whole, every frame. The speed is a figure for
+    bench/decode.py (against cantools, same run) and `dct-hil decode FILE --stats`, not a test."""
     fr = ref.frames
     big = fr.select(np.tile(np.arange(len(fr)), int(np.ceil(1_000_000 / len(fr)))))
     decode_frames(big.select(np.arange(1000)))            # warm-up
@@ -226,8 +225,7 @@ def test_decode_throughput(ref):
     dt = time.perf_counter() - t
     rate = len(big) / dt
     print(f"\ndecode throughput: {len(big)} frames in {dt:.3f} s = {rate:,.0f} frames/s")
-    assert res.n_decoded == len(big)
-    assert rate > 3e5          # typically ~4e6 on a 2-core VM; loose so that a busy CI passes
+    assert res.n_decoded == len(big) and res.n_rejected == 0
 
 
 def test_unknown_signal_and_e2e_default(ref):
