@@ -448,7 +448,7 @@ def test_record_replay_timing_on_virtual_buses(ref, tmp_path, capsys):
               f"p95 {1e3 * np.percentile(e, 95):.3f} ms, max {1e3 * e.max():.3f} ms")
         # behaviour, not a figure (bench/record.py measures the timing): the frames keep their
         # spacing -- a replay that sent the window at once would be ~1 s / speed off, one that
-        # drifted would fail the span below -- with room for a shared CI machine's scheduling
+        # drifted would fail the slope below -- with room for a shared CI machine's scheduling
         assert np.percentile(e, 95) < 0.01, (np.percentile(e, 95), err)
         assert e.max() < 0.1, (e.max(), err)
         # the window plays at --speed: recorded time against log time has slope 1 (a fit, so one
