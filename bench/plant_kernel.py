@@ -15,7 +15,8 @@
    solve_ivp LSODA and RK45 (and odeint, LSODA without solve_ivp's Python stepping loop).  The
    error of every method is the largest speed error at the 10 ms sample points against a fine
    reference (DOP853, rtol 1e-12, cross-checked with Radau); each scipy method gets the loosest
-   rtol (scanned in steps of sqrt(10)) whose error is no larger than the kernel's, and is then
+   rtol (scanned in steps of sqrt(10), then bisected in log rtol to within a factor 1.075) whose
+   error is no larger than the kernel's, and is then
    timed against the kernel, interleaved.  The right-hand side is numba-compiled so scipy pays as
    little as possible per evaluation.  Running the kernel at half its step must halve its error
    (first order): that checks the ODE written here is the kernel's.  One more row restarts
@@ -46,6 +47,7 @@ from plant.physics import Powertrain
 TICK_STEPS = 100       # steps per 10 ms frame at the 0.1 ms step
 GOAL_RTF = 2000.0
 GOAL_VS_LSODA = 5.0
+REFINE_STEPS = 4       # bisections of the rtol bracket: to within a factor 10**(0.5 / 16) = 1.075
 
 
 def load() -> str:
@@ -308,6 +310,17 @@ def compare_stretch(st: Stretch, reps: int, quick: bool) -> dict:
             y, nfev = run(r)
             e = max_err(y, ref)
             if e <= e_ker:
+                # refine between this rtol and the failing looser one: bisection in log rtol, so
+                # that scipy is not held to a tolerance much tighter than equal error needs
+                if looser is not None:
+                    for _ in range(REFINE_STEPS):
+                        mid = float(np.sqrt(r * looser[0]))
+                        y_m, nfev_m = run(mid)
+                        e_m = max_err(y_m, ref)
+                        if e_m <= e_ker:
+                            r, e, nfev = mid, e_m, nfev_m
+                        else:
+                            looser = (mid, e_m)
                 chosen[label] = dict(rtol=r, err=e, nfev=nfev, run=run, looser=looser)
                 break
             looser = (r, e)
@@ -413,11 +426,11 @@ def main(argv=None) -> int:
               f"({statistics.median(res['times']['kernel']) * 1e3:7.2f}) {'1.0x':>13s}")
         for label, c in res["chosen"].items():
             tm = min(res["times"][label])
-            print(f"   {label:20s} {c['rtol']:8.0e} {c['err']:9.2e} {c['nfev']:8d} {tm * 1e3:9.2f} "
+            print(f"   {label:20s} {c['rtol']:8.1e} {c['err']:9.2e} {c['nfev']:8d} {tm * 1e3:9.2f} "
                   f"({statistics.median(res['times'][label]) * 1e3:7.2f}) {tm / tk:12.1f}x"
                   + (f"  {c['note']}" if "note" in c else ""))
             if c["looser"] is not None:
-                print(f"   {'':20s} (rtol {c['looser'][0]:.0e} gives {c['looser'][1]:.2e}: "
+                print(f"   {'':20s} (rtol {c['looser'][0]:.1e} gives {c['looser'][1]:.2e}: "
                       "above the kernel's error)")
             if label == "solve_ivp LSODA":
                 vs_lsoda.append(tm / tk)
