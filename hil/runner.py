@@ -42,7 +42,7 @@ TRACE_COLUMNS = (
     "sync_p1", "sync_p2", "clutch_temp_c1_c", "clutch_temp_c2_c", "friction_energy_c1_j",
     "friction_energy_c2_j", "distance_m", "drive_mode", "limp_home", "fault_engine", "fault_vehicle",
     "fault_shafts", "fault_feedback", "refuse_reason", "clutch_temp_est_c1_c", "clutch_temp_est_c2_c",
-    "commands_lost", "clutch_temp_warning", "clutch_temp_critical",
+    "commands_lost", "clutch_temp_warning", "clutch_temp_critical", "fault_lever",
 )
 #: position of each column in a trace row
 COLUMN_INDEX = {c: i for i, c in enumerate(TRACE_COLUMNS)}
@@ -50,7 +50,8 @@ STATUS_COLUMNS = (("drive_mode", "DriveMode"), ("limp_home", "LimpHome"), ("faul
                   ("fault_vehicle", "FaultVehicleSpeed"), ("fault_shafts", "FaultShaftSpeeds"),
                   ("fault_feedback", "FaultActuatorFeedback"), ("refuse_reason", "RefuseReason"),
                   ("clutch_temp_est_c1_c", "ClutchTempEstC1"), ("clutch_temp_est_c2_c", "ClutchTempEstC2"))
-STATUS_TAIL = (("clutch_temp_warning", "FaultClutchTempWarning"), ("clutch_temp_critical", "FaultClutchTempCritical"))
+STATUS_TAIL = (("clutch_temp_warning", "FaultClutchTempWarning"), ("clutch_temp_critical", "FaultClutchTempCritical"),
+               ("fault_lever", "FaultLever"))
 
 
 #: receiver error kinds that are not faults of the contract's own frames: an id the DBC does not
@@ -91,7 +92,7 @@ def initial_status(scenario: Scenario) -> dict[str, Any]:
     """TCM_Status signals the trace shows before the first status frame is heard."""
     return {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0, "DriveMode": 0, "LimpHome": 0,
             "FaultEngineData": 0, "FaultVehicleSpeed": 0, "FaultShaftSpeeds": 0, "FaultActuatorFeedback": 0,
-            "RefuseReason": 0, "FaultClutchTempWarning": 0, "FaultClutchTempCritical": 0,
+            "RefuseReason": 0, "FaultClutchTempWarning": 0, "FaultClutchTempCritical": 0, "FaultLever": 0,
             "ClutchTempEstC1": scenario.ambient_c, "ClutchTempEstC2": scenario.ambient_c}
 
 
@@ -246,7 +247,8 @@ def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibr
 def write_trace_csv(trace: dict[str, np.ndarray], path: Path) -> None:
     ints = {"lever", "gear", "target_gear", "shift_phase", "locked_c1", "locked_c2", "sync_p1", "sync_p2",
             "drive_mode", "limp_home", "fault_engine", "fault_vehicle", "fault_shafts", "fault_feedback",
-            "refuse_reason", "commands_lost", "clutch_temp_warning", "clutch_temp_critical"}
+            "refuse_reason", "commands_lost", "clutch_temp_warning", "clutch_temp_critical",
+            "fault_lever"}
     cols = list(trace)
     n = len(trace[cols[0]])
     with open(path, "w", encoding="utf-8", newline="") as f:

@@ -84,7 +84,7 @@ def test_cli_run_dir_from_csv(run_dir, tmp_path, capsys):
     d, trace = run_dir
     out = tmp_path / "run.mf4"
     assert main(["mdf", str(d), "--with-log", "-o", str(out)]) == 0
-    assert "45 columns" in capsys.readouterr().err
+    assert f"{len(TRACE_COLUMNS)} columns" in capsys.readouterr().err
     from_csv = read_trace_csv(d / "trace.csv")
     db = load_database()
     with MDF(out) as mdf:

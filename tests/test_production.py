@@ -216,6 +216,11 @@ end_s = 11.0
     assert np.all(window(tr, "gear", 5.9, 8.9) > 0)          # 0.3 s gap: still driving
     assert np.all(window(tr, "gear", 9.6, 11.0) == 0)         # 2 s loss: neutral after the hold time
     assert np.any(window(tr, "gear", 12.0, 14.0) > 0)         # lever back: drives again
+    # TCM_Status.FaultLever, in the trace: set while the lever message is lost, clear otherwise
+    assert np.all(window(tr, "fault_lever", 1.0, 5.99) == 0)
+    assert np.any(window(tr, "fault_lever", 6.0, 6.4) == 1) and np.all(window(tr, "fault_lever", 6.6, 8.9) == 0)
+    assert np.all(window(tr, "fault_lever", 9.3, 11.0) == 1)
+    assert np.all(window(tr, "fault_lever", 11.5, 14.0) == 0)
 
 
 def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
