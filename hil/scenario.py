@@ -12,7 +12,6 @@ Built-in names: ``dct-hil scenarios``; any path to a .toml file works too.
 """
 from __future__ import annotations
 
-import bisect
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from pathlib import Path
 
 from dbc.enums import Lever
 from plant.node import DriverInputs
+from tcm.calibration import interp
 
 from .faults import Fault, FaultError, parse_faults
 
@@ -52,17 +52,10 @@ class Scenario:
                                    ("grade", self.grade_rad), ("steer", self.steering_deg))}
 
     def _at(self, key: str, t: float) -> float:
-        """Piecewise-linear value at t, held before the first and after the last point (as
-        np.interp, which costs ten times more for one scalar; a step is two points at one time)."""
+        """Piecewise-linear value at t, held before the first and after the last point (a step is
+        two points at one time): the TCM's scalar table lookup, np.interp's bits for one scalar."""
         ts, vs = self._prof[key]
-        i = bisect.bisect_right(ts, t)
-        if i == 0:
-            return vs[0]
-        if i == len(ts):
-            return vs[-1]
-        t0, t1 = ts[i - 1], ts[i]
-        slope = (vs[i] - vs[i - 1]) / (t1 - t0)
-        return slope * (t - t0) + vs[i - 1]          # numpy's order of operations: the same bits
+        return interp(t, ts, vs)
 
     def lever_at(self, t: float) -> Lever:
         cur = self.lever[0][1]

@@ -37,7 +37,8 @@ class Calibration:
 def interp(x: float, xp, fp) -> float:
     """A 1-D calibration table at ``x``: ``numpy.interp`` for one scalar, the same arithmetic
     (ends held, ``slope * (x - xp[j]) + fp[j]`` between), bit for bit, without numpy's per-call
-    array set-up -- the TCM looks up its tables every 10 ms cycle. ``xp`` increasing."""
+    array set-up -- the TCM looks up its tables every 10 ms cycle. ``xp`` non-decreasing: a
+    repeated x is a step, the value after it counts from there on (the rig's scenario profiles)."""
     n = len(xp)
     if not x >= xp[0]:                 # below the table, or NaN (NaN in, NaN out, as numpy)
         return float(fp[0]) if x < xp[0] else math.nan

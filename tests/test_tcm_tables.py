@@ -49,3 +49,15 @@ def test_a_table_axis_that_is_not_increasing_is_refused(axis):
     xp[1] = xp[0]
     with pytest.raises(CalibrationError, match=axis.replace(".", r"\.")):
         load_calibration({axis: xp})
+
+
+def test_interp_steps_where_an_x_repeats():
+    """A repeated x is a step (the rig's scenario profiles use interp too): before it the old
+    value, from it on the new one -- and still numpy.interp's bits everywhere."""
+    xp, fp = [0.0, 2.0, 5.0, 5.0, 8.0, 8.0, 10.0], [0.0, 30.0, 30.0, 80.0, 80.0, 10.0, 0.0]
+    assert interp(math.nextafter(5.0, 0.0), xp, fp) == 30.0 and interp(5.0, xp, fp) == 80.0
+    assert interp(8.0, xp, fp) == 10.0 and interp(9.0, xp, fp) == 5.0
+    rnd = random.Random(5)
+    xs = [rnd.uniform(-1.0, 11.0) for _ in range(5000)] + xp
+    ref = np.interp(np.array(xs), np.array(xp), np.array(fp))
+    assert np.array([interp(x, xp, fp) for x in xs]).tobytes() == ref.tobytes()
