@@ -64,6 +64,12 @@ sys.path.insert(0, str(ROOT))
 from hil.buses import DEFAULT_UDP_GROUP, BusError, check_multicast_local, netns_argv, netns_available  # noqa: E402
 from hil.logs import read_frames  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "tests"))
+from bg_process import Bg  # noqa: E402  (the tests' background process, stderr to a file)
+
+#: the recorders' and the sender's environment: their status lines reach the file at once
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
 IN_NETNS = "DCT_HIL_BENCH_RECORD_NETNS"
 FRAME_ID = 0x123
 XOR = 0xA5A5A5A5
@@ -160,41 +166,6 @@ def socket_drops(pid: int) -> int | None:
         return total if found else None
     except (OSError, IndexError, ValueError, StopIteration):
         return None
-
-
-class Proc:
-    def __init__(self, name: str, argv: list[str], tmp: Path) -> None:
-        self.name = name
-        self.err_path = tmp / f"{name}.err"
-        self._err = open(self.err_path, "w")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._err,
-                                  cwd=ROOT, env=env)
-
-    def text(self) -> str:
-        return self.err_path.read_text(errors="replace")
-
-    def wait_for(self, pattern: str, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if re.search(pattern, self.text()):
-                return
-            if self.p.poll() is not None:
-                break
-            time.sleep(0.05)
-        raise SystemExit(f"{self.name}: no {pattern!r} within {timeout} s:\n{self.text()}")
-
-    def finish(self, sig: int | None, timeout: float) -> int:
-        if sig is not None and self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            rc = self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            rc = self.p.wait()
-            print(f"{self.name}: did not stop within {timeout} s: killed", file=sys.stderr)
-        self._err.close()
-        return rc
 
 
 class LoadSampler(threading.Thread):
@@ -302,10 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     for fmt in formats:
         out = tmp / f"recorded.{fmt}"
         out.unlink(missing_ok=True)
-        recs[fmt] = (Proc(f"record-{fmt}", [py, "-m", "hil", "record", "-i", "udp_multicast", "-c", args.group,
-                                             "-o", str(out),
-                                             *([] if args.rcvbuf is None else ["--rcvbuf", str(args.rcvbuf)])],
-                            tmp), out)
+        recs[fmt] = (Bg([py, "-m", "hil", "record", "-i", "udp_multicast", "-c", args.group, "-o", str(out),
+                         *([] if args.rcvbuf is None else ["--rcvbuf", str(args.rcvbuf)])],
+                        tmp, f"record-{fmt}", env=ENV), out)
     t_rec0 = {}
     for fmt, (p, _) in recs.items():
         p.wait_for(r"record: recording", 60)
@@ -316,38 +286,39 @@ def main(argv: list[str] | None = None) -> int:
     lateness = None
     if args.sender == "replay":
         fifo = ["chrt", "-f", str(args.fifo)] if args.fifo else []
-        snd = Proc("replay", [*fifo, py, "-m", "hil", "replay", str(src), "-i", "udp_multicast", "-c", args.group,
-                              "-q"], tmp)
+        snd = Bg([*fifo, py, "-m", "hil", "replay", str(src), "-i", "udp_multicast", "-c", args.group, "-q"],
+                 tmp, "replay", env=ENV)
         snd.wait_for(r"frames over", 120)          # printed just before the first frame
-        cpu0 = {fmt: cpu_seconds(p.p.pid) for fmt, (p, _) in recs.items()}
+        cpu0 = {fmt: cpu_seconds(p.proc.pid) for fmt, (p, _) in recs.items()}
         t_send0 = time.monotonic()
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        rc_send = snd.p.wait()
+        rc_send = snd.wait()
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)     # only the sender was reaped in between
         snd_cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
-        snd._err.close()
         text = snd.text()
         m = re.search(r"replay: (\d+ frames sent.*)", text)
         replay_report = m.group(1) if m else text.strip()
         if rc_send != 0:
             print(f"replay exited {rc_send}:\n{text}", file=sys.stderr)
     else:
-        cpu0 = {fmt: cpu_seconds(p.p.pid) for fmt, (p, _) in recs.items()}
+        cpu0 = {fmt: cpu_seconds(p.proc.pid) for fmt, (p, _) in recs.items()}
         t_send0 = time.monotonic()
         lateness = python_sender(args.group, n, args.rate)
         rc_send = 0
         snd_cpu = None
     t_send1 = time.monotonic()
-    cpu1 = {fmt: cpu_seconds(p.p.pid) for fmt, (p, _) in recs.items()}
+    cpu1 = {fmt: cpu_seconds(p.proc.pid) for fmt, (p, _) in recs.items()}
     time.sleep(1.0)                                   # the last datagrams reach the recorders
     rcv1 = udp_rcvbuf_errors()
-    sock_drops = {fmt: socket_drops(p.p.pid) for fmt, (p, _) in recs.items()}
+    sock_drops = {fmt: socket_drops(p.proc.pid) for fmt, (p, _) in recs.items()}
     send_window = t_send1 - t_send0
     rows = {}
     for fmt, (p, out) in recs.items():
         sig = SIGNAL_OF.get(fmt, signal.SIGTERM)
         t_sig = time.monotonic()
-        rc = p.finish(sig, 60)
+        rc = p.stop(sig, 60)
+        if p.killed:
+            print(f"{p.name}: did not stop within 60 s: killed", file=sys.stderr)
         stop_s = time.monotonic() - t_sig
         text = p.text()
         final = re.search(r"record: (\d+) frames in ([\d.]+) s \(\d+ frames/s, mean bus load ([\d.]+) %\).*"

@@ -36,7 +36,8 @@ import pytest
 from hil.buses import DEFAULT_UDP_GROUP, netns_argv
 from hil.logs import read_frames
 from test_realtime import needs_netns           # the same skip logic as the other udp_multicast tests
-from test_socketcan import REASON as SOCKETCAN_SKIP, Bg
+from bg_process import Bg
+from test_socketcan import REASON as SOCKETCAN_SKIP, rt_env
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -292,8 +293,9 @@ def test_record_vcan0_cangen_4000_frames_per_s_agrees_with_candump(tmp_path):
     cd_path = tmp_path / "candump.log"
     stalled = None
     with open(cd_path, "w") as cd_out:
-        dump = Bg(CANDUMP, tmp_path, "candump", stdout=cd_out)
-        rec = Bg([PY, "-m", "hil", "record", "-i", "socketcan", "-c", IFACE, "-o", out], tmp_path, "record")
+        dump = Bg(CANDUMP, tmp_path, "candump", stdout=cd_out, env=rt_env())
+        rec = Bg([PY, "-m", "hil", "record", "-i", "socketcan", "-c", IFACE, "-o", out], tmp_path, "record",
+                 env=rt_env())
         try:
             rec.wait_for(r"record: recording", 120)
             time.sleep(0.5)

@@ -37,6 +37,11 @@ from hil.runner import run_lockstep, write_can_log
 from hil.scenario import load_scenario, parse_scenario
 from plant.params import load_params
 
+try:
+    from bg_process import Bg
+except ImportError:  # tests/ imported as a package
+    from tests.bg_process import Bg
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 IFACE = "vcan0"
@@ -80,40 +85,6 @@ def realtime_prefix(priority: int) -> list[str]:
     return []
 
 
-class Bg:
-    """A background process with its stderr in a file; ``wait_for`` a line in it."""
-
-    def __init__(self, argv, tmp: Path, name: str, stdout=None):
-        self.err_path = tmp / f"{name}.err"
-        self.err = open(self.err_path, "w")
-        self.proc = subprocess.Popen([str(a) for a in argv], stdout=stdout or subprocess.DEVNULL, stderr=self.err,
-                                     stdin=subprocess.DEVNULL, cwd=ROOT, env=rt_env())
-
-    def text(self) -> str:
-        return self.err_path.read_text(errors="replace")
-
-    def wait_for(self, pattern: str, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if re.search(pattern, self.text()):
-                return
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.1)
-        raise AssertionError(f"no {pattern!r} within {timeout} s; stderr:\n{self.text()}")
-
-    def stop(self, sig=signal.SIGTERM, timeout: float = 30) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            rc = self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            rc = self.proc.wait()
-        self.err.close()
-        return rc
-
-
 #: the receivers time a message out after 3 cycles (30 ms): a node that fell further behind its
 #: schedule than this lost data because the machine stalled it, not because of what it received
 STALL_MS = 20.0
@@ -132,7 +103,7 @@ def candump(tmp: Path, name: str, *filters: str) -> tuple[Bg, Path]:
     path = tmp / f"{name}.log"
     spec = IFACE + ("," + ",".join(filters) if filters else "")
     out = open(path, "w")
-    bg = Bg(["candump", "-L", spec], tmp, name, stdout=out)
+    bg = Bg(["candump", "-L", spec], tmp, name, stdout=out, env=rt_env())
     time.sleep(0.5)
     return bg, path
 
@@ -218,7 +189,7 @@ def test_canplayer_replay_of_a_recording_makes_our_tcm_shift_as_recorded(tmp_pat
                 dst.write(" ".join(parts[:3]) + "\n")
     expected = [(t, c, g) for t, c, g in _gear_changes(read_frames(recording), 0.0) if c in range(1, 7)]
     tcm = Bg([PY, "-m", "hil", "tcm", *BUS, "--status-interval", "0", "--stats-out", tmp_path / "tcm.json"],
-             tmp_path, "tcm")
+             tmp_path, "tcm", env=rt_env())
     try:
         tcm.wait_for(r"tcm: on socketcan vcan0", 120)
         dump, cap = candump(tmp_path, "capture", "100:7FF", "1A0:7FF")
@@ -253,9 +224,9 @@ def test_canplayer_replay_of_a_recording_makes_our_tcm_shift_as_recorded(tmp_pat
 
 def test_malformed_frames_from_cansend_are_counted_and_survived(tmp_path):
     plant = Bg([PY, "-m", "hil", "plant", *BUS, "--duration", "300", "--status-interval", "0",
-                "--stats-out", tmp_path / "plant.json"], tmp_path, "plant")
+                "--stats-out", tmp_path / "plant.json"], tmp_path, "plant", env=rt_env())
     tcm = Bg([PY, "-m", "hil", "tcm", *BUS, "--duration", "300", "--status-interval", "0",
-              "--stats-out", tmp_path / "tcm.json"], tmp_path, "tcm")
+              "--stats-out", tmp_path / "tcm.json"], tmp_path, "tcm", env=rt_env())
     rc_p = rc_t = None
     try:
         plant.wait_for(r"TCM heard", 120)
