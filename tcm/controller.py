@@ -247,6 +247,11 @@ class TcmController:
         """Input-shaft speed of ``gear`` from the guard's output speed (highest plausible)."""
         return plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
 
+    def _preselect_beside(self, gear: int) -> int:
+        """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin
+        that shaft past preselect_max_shaft_rpm at the guard's output speed."""
+        return preselect_while_driving(gear, self.cal, self._guard_shaft_speed(gear))
+
     def _start_gear(self, app: float, inp: TcmInputs) -> int:
         """Gear to engage while rolling: by the schedule, but never one that over-revs."""
         g = start_gear(self.cal, app, inp.v_vehicle_m_s)
@@ -389,7 +394,7 @@ class TcmController:
         if max(s.force_n) == 0.0:
             # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
             g = self._start_gear(0.0, inp)
-            other = preselect_while_driving(g, self.cal, self._guard_shaft_speed(g))
+            other = self._preselect_beside(g)
             s.sync[shaft_of(g) - 1] = g
             s.sync[shaft_of(other) - 1] = other
 
@@ -397,9 +402,7 @@ class TcmController:
         """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
         s, cal = self.s, self.cal
         g = s.gear
-        # rolling (re-engaging after a TCM restart or a stall guard), the next lower gear may spin
-        # its free shaft past preselect_max_shaft_rpm: the same guard as in DRIVE
-        other = preselect_while_driving(g, cal, self._guard_shaft_speed(g))
+        other = self._preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
         self._set_force(other, 0.0)
         self._select(g)
         self._select(other)
@@ -489,7 +492,7 @@ class TcmController:
                 self._enter(Phase.STANDSTILL)
             return
         self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
-        other = preselect_while_driving(g, cal, self._guard_shaft_speed(g))
+        other = self._preselect_beside(g)
         want = self._wanted_gear(inp)
         if 1 <= g < 6 and want > g:
             other = g + 1             # the schedule already wants the next gear: preselect it now
