@@ -95,6 +95,11 @@ def load_calibration(overrides: Mapping[str, Any] | None = None, text: str | Non
     for name, value in flat.items():
         if isinstance(value, int) and not isinstance(value, bool):
             flat[name] = float(value)
+        if name.endswith("_gear"):                   # a forward gear number
+            v = flat[name]
+            if not (isinstance(v, float) and v.is_integer() and 1 <= v <= 6):
+                raise CalibrationError(f"{name}: a forward gear 1..6, got {v!r}")
+            flat[name] = int(v)
         axis = name.endswith("app_pct") and isinstance(value, list)
         if axis and any(not b > a for a, b in zip(value, value[1:])):
             raise CalibrationError(f"{name}: a table axis must be strictly increasing, got {value}")

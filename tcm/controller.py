@@ -101,6 +101,7 @@ class TcmState:
     reverse: bool = False
     manual_target: int = 0             # gear a tip asked for (0: none pending)
     limp: bool = False
+    degraded: bool = False             # a cause of limp-home is present now (limp stays for recover_s after)
     engine_valid_s: float = 0.0
     temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
     overheated: bool = False
@@ -238,6 +239,18 @@ class TcmController:
     def _engine_speed_ok(self, inp: TcmInputs) -> bool:
         return inp.engine_valid and not self.s.plaus.failed("engine")
 
+    def _slip_known(self, inp: TcmInputs, gear: int) -> bool:
+        """The slip of ``gear``'s clutch is known: the engine speed is measured and plausible, and
+        the gear's input shaft is measured or follows from the output speed through the engaged
+        gear (the ABS speed when the shaft-speed frame is lost). Then a launch can be controlled,
+        in limp-home too."""
+        if not self._engine_speed_ok(inp) or not 1 <= gear <= 7:
+            return False
+        h = shaft_of(gear)
+        if inp.shafts_valid and not self.s.plaus.failed(f"input{h}"):
+            return True
+        return self.s.plaus.output_known and inp.feedback_valid and inp.sync(h) == gear
+
     def _overrevs(self, gear: int) -> bool:
         """Over-rev guard: the engine would run above downshift_max_engine_rpm in ``gear``."""
         w = plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
@@ -255,6 +268,8 @@ class TcmController:
     def _start_gear(self, app: float, inp: TcmInputs) -> int:
         """Gear to engage while rolling: by the schedule, but never one that over-revs."""
         g = start_gear(self.cal, app, inp.v_vehicle_m_s)
+        if self.s.degraded and not self.s.reverse:
+            g = max(g, self.cal.limp.launch_gear)    # limp-home holds the gear it starts in
         while g < 6 and self._overrevs(g):
             g += 1
         return g
@@ -293,7 +308,8 @@ class TcmController:
             if not inp.feedback_valid:
                 force = s.force_n[h]
             # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
-            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if s.plaus.engine_known and inp.shafts_valid else 0.0
+            known = s.plaus.engine_known and (inp.shafts_valid or s.plaus.output_known)
+            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if known else 0.0
             s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal)
         hottest = max(s.temp_c)
         if hottest > cal.thermal.critical_c:
@@ -312,12 +328,16 @@ class TcmController:
         # control, so limp-home; one bad shaft sensor has one, two have not
         ok = self._engine_speed_ok(inp) and inp.shafts_valid and len(bad & {"input1", "input2", "output"}) < 2
         s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
+        if s.degraded != (not ok) and s.phase is Phase.STANDSTILL and not s.reverse:
+            s.degraded = not ok
+            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
+        s.degraded = not ok
         if not ok:
             if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
-                if s.phase is Phase.LAUNCH:
-                    self._enter(Phase.STANDSTILL)
-                else:
+                if s.phase is not Phase.LAUNCH:
                     self._abort()
+                elif not self._slip_known(inp, s.gear):
+                    self._enter(Phase.STANDSTILL)        # else the launch goes on (substitutes)
             s.limp = True
         elif s.limp and s.engine_valid_s >= cal.limp.recover_s:
             s.limp = False
@@ -328,8 +348,10 @@ class TcmController:
         s, cal = self.s, self.cal
         if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not s.plaus.engine_known:
             return False
-        if inp.app * 100.0 > cal.launch.app_min_pct or \
-                inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
+        # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
+        # the speed alone decides, else the last pedal seen would hold the clutch into a stall
+        pedal = inp.engine_valid and inp.app * 100.0 > cal.launch.app_min_pct
+        if pedal or inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
             return False
         s.force_n = [0.0, 0.0]
         s.gear = self._start_gear(0.0, inp)
@@ -412,7 +434,8 @@ class TcmController:
         pedal = inp.app * 100.0 > cal.launch.app_min_pct
         if pedal and s.overheated:
             self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
-        if pedal and inp.engine_valid and inp.engine_running and not s.limp and not s.overheated:
+        if pedal and inp.engine_valid and inp.engine_running and not s.overheated \
+                and (not s.limp or self._slip_known(inp, g)):
             s.w_ref = inp.omega_engine_rad_s
             s.slip_ref = 0.0
             self._enter(Phase.LAUNCH)
@@ -430,7 +453,7 @@ class TcmController:
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
         g = s.gear
-        if inp.app * 100.0 <= cal.launch.app_min_pct or not self._engine_speed_ok(inp):
+        if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
         slip = self._slip(inp, g)

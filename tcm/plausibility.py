@@ -38,6 +38,7 @@ from .schedule import shaft_of
 
 RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 SENSORS = ("engine", "input1", "input2", "output", "vehicle")
+SHAFT_SENSORS = frozenset(("input1", "input2", "output"))   # the three speeds of HIL_ShaftSpeeds
 REVERSE = 7
 
 
@@ -68,6 +69,8 @@ class PlausibilityState:
     input_sub_rad_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # last substitutes
     output_sign: float = 1.0
     engine_known: bool = True          # the engine speed in use is measured or substituted
+    output_known: bool = True          # the output speed in use is measured or substituted (the
+                                       # engaged input shafts then are too: output x ratio)
 
     def failed(self, sensor: str) -> bool:
         return self.sensors[sensor].failed
@@ -207,15 +210,18 @@ def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | 
     - engine (implausible, or its message lost): the input shaft of the locked clutch;
     - vehicle speed (implausible, or its message lost): output shaft x r.
 
-    Returns only the fields it replaces (names of :class:`TcmInputs`); ``st.engine_known`` says
-    whether the engine speed then in use is measured or substituted.
+    A lost HIL_ShaftSpeeds frame counts as all three shaft sensors failed: the output speed then
+    comes from the ABS vehicle speed and the engaged input shafts from it.
+
+    Returns only the fields it replaces (names of :class:`TcmInputs`); ``st.engine_known`` and
+    ``st.output_known`` say whether the engine and output speeds then in use are measured or
+    substituted (an input shaft with a gear engaged follows the output).
     """
-    bad = st.failed_set()
+    failed = st.failed_set()
+    bad = failed if inp.shafts_valid else failed | SHAFT_SENSORS
     sub: dict[str, float] = {}
-    if not inp.shafts_valid:
-        st.engine_known = inp.engine_valid and "engine" not in bad
-        return sub
     w_out = inp.omega_out_rad_s
+    st.output_known = "output" not in bad
     if "output" in bad:
         w_new = None
         for h in (1, 2):
@@ -229,6 +235,7 @@ def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | 
         if w_new is not None:
             w_out = w_new
             sub["omega_out_rad_s"] = w_out
+            st.output_known = True
     elif abs(w_out) > 1.0:
         st.output_sign = 1.0 if w_out > 0 else -1.0
     w_e = inp.omega_engine_rad_s
@@ -237,7 +244,7 @@ def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | 
         if f"input{h}" not in bad:
             continue
         r = input_per_output(inp.sync(h), cal) if inp.feedback_valid else None
-        if r is not None:
+        if r is not None and st.output_known:
             st.input_sub_rad_s[h - 1] = abs(w_out) * r
         elif locked_gear is not None and shaft_of(locked_gear) == h and engine_ok:
             st.input_sub_rad_s[h - 1] = w_e
@@ -247,7 +254,7 @@ def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | 
         h = shaft_of(locked_gear)
         sub["omega_engine_rad_s"] = sub.get(f"omega_in{h}_rad_s", inp.omega_in(h))
         st.engine_known = True
-    if "vehicle" in bad or not inp.vehicle_valid:
+    if ("vehicle" in bad or not inp.vehicle_valid) and st.output_known:
         sub["v_vehicle_m_s"] = abs(w_out) * cal.vehicle.output_radius_m_per_rad
     return sub
 

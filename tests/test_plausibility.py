@@ -286,6 +286,30 @@ def test_substitutes_come_from_the_redundant_sensors():
     assert "omega_engine_rad_s" not in P.substitute_speeds(st2, inp, None, CAL) and not st2.engine_known
 
 
+def test_a_lost_shaft_speed_frame_is_substituted_from_abs_through_the_engaged_gears():
+    """HIL_ShaftSpeeds lost: the output speed comes from the ABS speed (the sign of the last good
+    reading), the engaged input shafts from it; without the ABS speed too, nothing is known."""
+    v = 8.0
+    w_out = v / CAL.vehicle.output_radius_m_per_rad
+    inp = TcmInputs(t_s=1.0, omega_engine_rad_s=200.0, omega_in1_rad_s=123.0, omega_in2_rad_s=456.0,
+                    omega_out_rad_s=-77.0, v_vehicle_m_s=v, sync_p1=3, sync_p2=0, shafts_valid=False,
+                    feedback_valid=True, engine_valid=True, vehicle_valid=True)
+    st = P.PlausibilityState()
+    sub = P.substitute_speeds(st, inp, None, CAL)
+    assert sub["omega_out_rad_s"] == pytest.approx(w_out) and st.output_known       # last good sign: +
+    assert sub["omega_in1_rad_s"] == pytest.approx(w_out * P.input_per_output(3, CAL))
+    assert sub["omega_in2_rad_s"] == 0.0             # P2 in neutral: no speed to give, none needed
+    assert "v_vehicle_m_s" not in sub and st.engine_known
+    st.output_sign = -1.0                            # it was rolling backwards when the frame went
+    assert P.substitute_speeds(st, inp, None, CAL)["omega_out_rad_s"] == pytest.approx(-w_out)
+    lost = P.PlausibilityState()
+    sub = P.substitute_speeds(lost, inp._replace(vehicle_valid=False), None, CAL)
+    assert not lost.output_known and "omega_out_rad_s" not in sub and "v_vehicle_m_s" not in sub
+    # the same frame healthy: nothing replaced
+    ok = P.PlausibilityState()
+    assert P.substitute_speeds(ok, inp._replace(shafts_valid=True), None, CAL) == {} and ok.output_known
+
+
 def test_limp_speed_limit_ramps_in_and_out():
     """The limit starts from the engine's torque and moves at the ramp rate; released once the
     driver asks for less than it."""

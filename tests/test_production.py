@@ -158,6 +158,69 @@ def test_lost_engine_data_limp_home_in_time(run, kind):
     assert not s["stalled"]
 
 
+# the drive of the built-in scenario lost_shaft_speeds, with a lost frame of one's choosing
+STOP_AND_GO = """duration_s = 30.0
+app_pct = [[0.0, 0.0], [0.5, 40.0], [9.0, 40.0], [9.3, 0.0], [17.0, 0.0], [17.3, 40.0]]
+brake_pct = [[0.0, 0.0], [9.5, 0.0], [9.8, 50.0], [16.8, 50.0], [17.0, 0.0]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "{message}"
+kind = "drop"
+start_s = 6.0
+"""
+
+
+def test_lost_shaft_speeds_limp_home_stops_and_drives_off_again(run):
+    """Limp-home must get the car home: with the shaft-speed frame lost for good, the TCM holds
+    its gear, brakes to a stop with the clutches open, and launches again in limp.launch_gear on
+    the ABS speed through the engaged gear (the engine speed is still measured, so the launch
+    slip is known). Its clutch-heat estimate keeps track, which shows the slip it used was right."""
+    r, s = run("lost_shaft_speeds")        # the built-in scenario: STOP_AND_GO with this fault
+    f = s["faults"][0]
+    assert f["reaction"] == "limp_home" and f["reaction_after_s"] <= 0.1, f
+    tr = r.trace
+    assert np.all(window(tr, "drive_mode", 6.1, 30.0) == 6)                # LimpHome all the way
+    assert np.all(window(tr, "v_kmh", 14.0, 17.0) < 0.1)                   # stopped
+    assert np.all(window(tr, "shift_phase", 17.4, 18.0) == 5)              # launching again (LAUNCH)
+    assert np.all(window(tr, "gear", 14.0, 30.0) == CAL.limp.launch_gear)
+    assert window(tr, "v_kmh", 29.0, 30.0)[-1] > 35.0
+    assert window(tr, "locked_c2", 25.0, 30.0).all()                       # launch over: 2nd locked
+    assert not s["stalled"]
+    gap = np.abs(tr["clutch_temp_est_c2_c"] - tr["clutch_temp_c2_c"])
+    assert np.max(gap) < 5.0, np.max(gap)
+
+
+def test_limp_home_over_before_the_launch_launches_in_first(run):
+    """Shaft speeds lost for 1 s at rest: limp-home readies its launch gear, and once the frames
+    are back for recover_s it goes back to 1st, launches there and shifts 1-2 as usual."""
+    r, s = run("shafts-gap-at-rest", """duration_s = 9.0
+app_pct = [[0.0, 0.0], [4.0, 0.0], [4.2, 40.0]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "HIL_ShaftSpeeds"
+kind = "drop"
+start_s = 1.0
+end_s = 2.0
+""")
+    tr = r.trace
+    assert np.all(window(tr, "limp_home", 1.1, 2.0) == 1)
+    assert np.all(window(tr, "gear", 1.2, 2.0) == CAL.limp.launch_gear)
+    assert np.all(window(tr, "limp_home", 3.1, 9.0) == 0)                  # recover_s after the gap
+    assert np.all(window(tr, "gear", 3.2, 4.5) == 1)
+    assert [(x["from_gear"], x["to_gear"]) for x in s["shifts"]][:1] == [(1, 2)], s["shifts"]
+
+
+def test_lost_engine_data_at_a_stop_never_launches_blind(run):
+    """Engine speed lost: the launch slip is unknown (no locked clutch to substitute the engine
+    from), so the car stays at rest with its clutches open instead of slipping a clutch blind."""
+    r, s = run("engine-stop-and-go", STOP_AND_GO.format(message="ECM_EngineData"))
+    tr = r.trace
+    assert np.all(window(tr, "drive_mode", 6.1, 30.0) == 6)
+    assert np.all(window(tr, "force_c1_set_n", 17.0, 30.0) == 0.0)
+    assert np.all(window(tr, "force_c2_set_n", 17.0, 30.0) == 0.0)
+    assert np.all(window(tr, "v_kmh", 17.0, 30.0) < 0.5) and not s["stalled"]
+
+
 def test_lost_vehicle_speed_uses_output_shaft(run):
     r, s = _fault_run(run, "drop", "ABS_VehicleData", start=2.0)
     f = s["faults"][0]

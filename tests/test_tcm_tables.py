@@ -61,3 +61,14 @@ def test_interp_steps_where_an_x_repeats():
     xs = [rnd.uniform(-1.0, 11.0) for _ in range(5000)] + xp
     ref = np.interp(np.array(xs), np.array(xp), np.array(fp))
     assert np.array([interp(x, xp, fp) for x in xs]).tobytes() == ref.tobytes()
+
+
+@pytest.mark.parametrize("value", [2.5, 0, 7, "two"])
+def test_a_gear_in_the_calibration_is_a_forward_gear(value):
+    with pytest.raises(CalibrationError, match=r"limp\.launch_gear"):
+        load_calibration({"limp.launch_gear": value})
+
+
+def test_a_gear_override_is_an_int():
+    g = load_calibration({"limp.launch_gear": "1"}).limp.launch_gear
+    assert g == 1 and type(g) is int
