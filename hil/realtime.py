@@ -920,7 +920,9 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         e["t_s"] = round(e.pop("t_plant_s") - t0_plant, 3)
     for e in startup_events:
         events.append({"t_s": round(e.t_s - t0_plant, 3), "node": "plant", "kind": e.kind, "detail": e.detail})
-    scn_hi = (len(rows["t_s"]) - 1) * TICK_S if rows["t_s"] else math.inf
+    # the scenario time of the last row: with ticks skipped there are fewer rows than ticks, and
+    # a window of (rows - 1) ticks would cut the last ones off every figure below
+    scn_hi = rows["t_s"][-1] if rows["t_s"] else math.inf
     tx_scn = tx.window(wall_start, wall_start + scn_hi) if scenario else tx
     # the TCM's own measurements, in the plant's scenario window (both on CLOCK_REALTIME)
     tcm_tick_summary = None

@@ -337,3 +337,30 @@ def test_realtime_flood_is_no_frame_error():
     r = run_realtime(sc)
     assert r.frame_errors_by_kind["unknown_id"] > 400          # ~800 frames at 20 % for 1 s
     assert r.frame_errors == sum(n for k, n in r.frame_errors_by_kind.items() if k != "unknown_id")
+
+
+def test_skipped_ticks_are_counted_to_the_end_of_the_scenario(monkeypatch):
+    """A stall makes the plant skip ticks; the summary's window is the scenario's whole span
+    (to the last row's time, not rows x period), so every tick either ran or counts as skipped.
+    The stall is made here (the plant sleeps 80 ms once): a real one, not a number put in."""
+    import time as _time
+
+    from hil.realtime import TICK_S, run_realtime
+    from plant.node import PlantNode
+    orig = PlantNode.step
+    stalled = []
+
+    def step(self, now_s, frames):
+        if not stalled and now_s >= 1.0:          # plant time (the scenario starts a little later)
+            stalled.append(now_s)
+            _time.sleep(0.08)
+        return orig(self, now_s, frames)
+
+    monkeypatch.setattr(PlantNode, "step", step)
+    sc = parse_scenario('name = "rt_stall"\nduration_s = 2.0\napp_pct = [[0.0, 0.0], [0.3, 30.0]]\n')
+    r = run_realtime(sc)
+    t = r.realtime["ticks"]["plant"]
+    rows = len(r.trace["t_s"])
+    assert stalled and t["skipped_ticks"] >= 6, t
+    assert t["ticks"] == rows, (rows, t)           # the window holds every tick that ran
+    assert t["ticks"] + t["skipped_ticks"] == round(sc.duration_s / TICK_S) + 1, t
