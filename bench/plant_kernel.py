@@ -16,8 +16,8 @@
    error of every method is the largest speed error at the 10 ms sample points against a fine
    reference (DOP853, rtol 1e-12, cross-checked with Radau); each scipy method gets the loosest
    rtol (scanned in steps of sqrt(10), then bisected in log rtol to within a factor 1.075) whose
-   error is no larger than the kernel's, and is then
-   timed against the kernel, interleaved.  The right-hand side is numba-compiled so scipy pays as
+   error is no larger than the kernel's, and is then timed against the kernel, interleaved (the
+   kernel's 10 ms sampling loop compiled, as scipy samples t_eval inside its own loop).  The right-hand side is numba-compiled so scipy pays as
    little as possible per evaluation.  Running the kernel at half its step must halve its error
    (first order): that checks the ODE written here is the kernel's.  One more row restarts
    LSODA every 10 ms, which is what the rig would need (the TCM's commands change every tick).
@@ -202,6 +202,17 @@ def rhs_slip(t, y, p, mw, mt, app, r1, r2, f1):
     return dy
 
 
+@njit(cache=False)
+def _sample(x, p, u, steps, n_samples, out, mw, mt, idx):
+    """``n_samples`` calls of the kernel, x[idx] after each."""
+    res = np.empty((n_samples, idx.shape[0]))
+    for k in range(n_samples):
+        K.advance(x, p, u, steps, out, mw, mt)
+        for j in range(idx.shape[0]):
+            res[k, j] = x[idx[j]]
+    return res
+
+
 class Stretch:
     """One smooth stretch: kernel set-up, ODE, sampling grid."""
 
@@ -241,24 +252,25 @@ class Stretch:
             self.rhs = rhs_slip
         self.y0 = np.array(self.y0, dtype=float)
 
-    def kernel(self, refine: int = 1) -> np.ndarray:
-        """Kernel sampled every 10 ms: speeds (n_samples, n_speeds); checks the stretch stays
-        smooth.  ``refine``: run at step / refine (a consistency check of the ODE above)."""
-        x, u, out = self.x0.copy(), self.u, K.new_out()
-        p, mw, mt, idx = self.p, self.mw, self.mt, self.kernel_idx
-        steps = TICK_STEPS
+    def kernel(self, refine: int = 1, check: bool = True) -> np.ndarray:
+        """Kernel sampled every 10 ms: speeds (n_samples, n_speeds), the sampling loop compiled
+        (as scipy samples t_eval inside its own loop; no Python per sample in the timing), then
+        a check that the stretch stayed smooth.  ``refine``: run at step / refine (a consistency
+        check of the ODE above)."""
+        p, steps = self.p, TICK_STEPS
         if refine != 1:
             p = p.copy()
             p[K.P_DT] /= refine
             steps *= refine
-        res = np.empty((self.n_samples, len(idx)))
-        for k in range(self.n_samples):
-            K.advance(x, p, u, steps, out, mw, mt)
-            res[k] = x[idx]
-            if (x[K.X_LOCK1] > 0) != self.locked or x[K.X_IDLE_ACTIVE] > 0 \
-                    or x[K.X_WE] > p[K.P_W_LIMIT]:
-                raise AssertionError(f"{self.name}: the stretch left its smooth regime at sample {k}")
-        return res
+        idx = np.array(self.kernel_idx + [K.X_LOCK1, K.X_IDLE_ACTIVE], dtype=np.int64)
+        res = _sample(self.x0.copy(), p, self.u, steps, self.n_samples, K.new_out(), self.mw, self.mt, idx)
+        if check:
+            n = len(self.kernel_idx)
+            bad = ((res[:, n] > 0) != self.locked) | (res[:, n + 1] > 0) | (res[:, 0] > p[K.P_W_LIMIT])
+            if bad.any():
+                raise AssertionError(f"{self.name}: the stretch left its smooth regime at sample "
+                                     f"{int(np.argmax(bad))}")
+        return res[:, :len(self.kernel_idx)]
 
     def fun(self):
         rhs, args = self.rhs, self.args
@@ -327,7 +339,7 @@ def compare_stretch(st: Stretch, reps: int, quick: bool) -> dict:
         else:
             chosen[label] = dict(rtol=rtols[-1], err=e, nfev=nfev, run=run, looser=looser,
                                  note="never reached the kernel's error")
-    fns = {"kernel": st.kernel}
+    fns = {"kernel": lambda: st.kernel(check=False)}
     for label, c in chosen.items():
         fns[label] = (lambda run=c["run"], r=c["rtol"]: run(r))
     times = interleaved(fns, max(3, reps // 2) if quick else reps)

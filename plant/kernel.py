@@ -31,6 +31,15 @@ import math
 import numpy as np
 from numba import njit
 
+#: Compile options of every kernel function. The kernel allocates nothing (it works in the arrays
+#: it is given), so it needs no reference counting, and it is compiled without numba's runtime
+#: (NRT; numba would refuse an allocation here at compile time). With NRT, the incref/decref pairs
+#: that the helpers' array arguments bring, split across branches, survive numba's refcount pruning
+#: (numba issues #2345, #2350, where the maintainers give ``_nrt=False`` as the way out): an atomic
+#: call pair in the loop, measured at ~30 % of a step. Same bits either way
+#: (tests/test_plant_physics.py).
+JIT = {"cache": True, "_nrt": False}
+
 # ---- state vector x -------------------------------------------------------------------------
 X_WE, X_WCO1, X_WCO2, X_WP1, X_WP2, X_WD, X_WW = 0, 1, 2, 3, 4, 5, 6
 X_PHI1, X_PHI2, X_PHI3 = 7, 8, 9
@@ -75,7 +84,7 @@ N_INPUT = 11
 N_OUT = 14
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def _lerp(x, xs, ys, lo):
     """Between xs[lo] <= x < xs[lo + 1]."""
     hi = lo + 1
@@ -83,7 +92,7 @@ def _lerp(x, xs, ys, lo):
     return ys[lo] + f * (ys[hi] - ys[lo])
 
 
-@njit(cache=True)
+@njit(**JIT)
 def interp(x, xs, ys):
     """Linear interpolation with constant extrapolation (np.interp semantics); xs increasing."""
     n = xs.shape[0]
@@ -102,7 +111,7 @@ def interp(x, xs, ys):
     return _lerp(x, xs, ys, lo)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def interp_near(x, xs, ys, j):
     """:func:`interp`, bit for bit, with the search started at interval ``j`` (the one found last
     time: the engine speed moves a fraction of an interval per step, so this is one or two
@@ -119,7 +128,7 @@ def interp_near(x, xs, ys, j):
     return _lerp(x, xs, ys, j), j
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def mu_dyn(p, slip_rad_s):
     """Dynamic friction coefficient of eq. 3.27 at slip speed |slip| (S of eq. 3.28 in m/s)."""
     s = abs(slip_rad_s) * p[P_RM]
@@ -127,7 +136,7 @@ def mu_dyn(p, slip_rad_s):
             + p[P_MU_A] * s + p[P_MU_B] * s * s + p[P_MU_C3] * s * s * s)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def _sign(v):
     if v > 0.0:
         return 1.0
@@ -136,7 +145,7 @@ def _sign(v):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
     """Accelerations of engine and clutch output sides, and the clutch torques.
 
@@ -160,14 +169,14 @@ def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
     return a, (tc1 - tk1) / jco, (tc2 - tk2) / jco, tc1, tc2
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def _sync_at_rest(x, h, target):
     """Synchronizer of half h engaged on ``target`` with no ramp running: nothing to move."""
     b = X_SYN + 6 * h
     return x[b + S_DUR] <= 0.0 and target == x[b + S_ENG]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _sync_update(x, p, h, target, dt):
     """Synchronizer of half h (0: P1/C1, 1: P2/C2): ramp the effective ratio toward target.
 
@@ -210,7 +219,7 @@ def _sync_update(x, p, h, target, dt):
     return r_from + (r_to - r_from) * dt / dur, (r_to - r_from) / dur
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _kinetic(x, p):
     jp1 = p[P_JP1]
     jp2 = p[P_JP2]
@@ -219,19 +228,19 @@ def _kinetic(x, p):
                   + p[P_MEFF] * x[X_WW] ** 2)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def kinetic_energy(x, p):
     """Kinetic energy of every inertia [J]."""
     return _kinetic(x, p)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def spring_energy(x, p):
     """Potential energy in the three spring elements [J]."""
     return 0.5 * (p[P_K1] * (x[X_PHI1] ** 2 + x[X_PHI2] ** 2) + p[P_K3] * x[X_PHI3] ** 2)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def _engine_torque_target(w, stalled, idle_i, p, u, dt, t_full):
     """ECM: driver demand APP * full load, idle governor, TCM torque request. Gross torque.
     ``t_full``: the full-load torque at ``w``. Returns (target, 1 if the fast spark path acts
@@ -279,7 +288,7 @@ def _engine_torque_target(w, stalled, idle_i, p, u, dt, t_full):
     return target, fast, idle_i, idle_active, interv
 
 
-@njit(cache=True)
+@njit(**JIT)
 def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     """Integrate n_steps fixed steps in place. Inputs u are held constant (zero-order hold)."""
     dt = p[P_DT]

@@ -449,6 +449,27 @@ def test_numba_and_pure_python_kernels_agree():
     assert_states_close(o_nb, o_py, 1e-9)
 
 
+def test_kernel_without_numba_runtime_gives_the_bits_of_the_default_compile():
+    """The kernel is compiled without numba's reference counting (plant.kernel.JIT, ~30 % of a
+    step). The same source compiled with numba's defaults gives the very same bits, through
+    slip, lock-up, a force change and a synchronizer ramp (the Case 1 replay in
+    bench/plant_kernel.py checks 40 s of it)."""
+    from numba import njit
+    assert K.advance.targetoptions.get("_nrt") is False
+    adv_nrt = njit(K.advance.py_func)
+    pt = Powertrain(gear_p1=1, gear_p2=2)
+    pt.set_inputs(Inputs(app=0.35, force_c1_set_n=1800.0, sync_p2=4))
+    x_a, x_b = pt.x.copy(), pt.x.copy()
+    o_a, o_b = K.new_out(), K.new_out()
+    for k in range(300):
+        if k == 200:
+            pt.set_inputs(Inputs(app=0.35, force_c1_set_n=2500.0, sync_p2=6))
+        K.advance(x_a, pt.p, pt.u, 100, o_a, pt.map_w, pt.map_t)
+        adv_nrt(x_b, pt.p, pt.u, 100, o_b, pt.map_w, pt.map_t)
+        assert x_a.tobytes() == x_b.tobytes() and o_a.tobytes() == o_b.tobytes(), k
+    assert x_a[K.X_LOCK1] == 1.0 and x_a[K.X_R2] == pt.p[K.P_RATIO + 6]      # it did lock and shift
+
+
 def test_interp_near_is_interp_bit_for_bit_from_any_start():
     """The kernel looks up the full-load curve from the interval it found the step before
     (interp_near); it must give interp's very bits wherever it starts, at knots and beyond the ends."""
