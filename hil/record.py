@@ -193,7 +193,12 @@ class _ErrorCatcher(can.Listener):
 
 
 class StopSignals:
-    """Turns SIGINT and SIGTERM into an event while active (main thread only; else no-op)."""
+    """Turns SIGINT and SIGTERM into an event while active (main thread only; else no-op).
+
+    The handler runs in the main thread and sets the event, which takes the event's lock: the main
+    thread must therefore never block in ``event.wait()`` (a signal landing while ``wait`` holds
+    that lock deadlocks the handler; seen as a recorder that never stopped after SIGSTOP, SIGCONT,
+    SIGTERM). Poll ``is_set()`` (:func:`wait_polling`)."""
 
     def __init__(self, event: threading.Event) -> None:
         self.event = event
@@ -258,6 +263,18 @@ def _status(rec: Recorder, last: tuple[float, int, int], out: IO[str], final: bo
     return now, frames, bits
 
 
+def wait_polling(stop: threading.Event, timeout: float, slice_s: float = 0.02) -> bool:
+    """``stop.wait(timeout)`` without taking the event's lock, for an event a signal handler
+    sets (:class:`StopSignals`): sleeps in slices and polls ``is_set()``. True once it is set."""
+    end = time.monotonic() + timeout
+    while not stop.is_set():
+        left = end - time.monotonic()
+        if left <= 0.0:
+            return False
+        time.sleep(min(left, slice_s))
+    return True
+
+
 def record(rec: Recorder, duration: float | None, stop: threading.Event,
            status: IO[str] | None = sys.stderr, interval: float = 0.5) -> str:
     """Record until ``duration`` passes or ``stop`` is set; why it stopped. Always stops ``rec``."""
@@ -270,7 +287,7 @@ def record(rec: Recorder, duration: float | None, stop: threading.Event,
             timeout = interval
             if deadline is not None:
                 timeout = min(timeout, max(0.0, deadline - time.monotonic()))
-            if stop.wait(timeout):
+            if wait_polling(stop, timeout):
                 reason = "stop"
                 break
             if rec._listener_error is not None:

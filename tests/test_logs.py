@@ -546,6 +546,63 @@ def test_record_subprocess_stops_cleanly_on_sigterm(tmp_path):
     assert list(can.BLFReader(str(out))) == []
 
 
+class _NoWaitEvent(threading.Event):
+    def wait(self, timeout=None):
+        raise AssertionError("the main thread blocked in Event.wait on the event a signal handler sets")
+
+
+def test_record_loop_never_blocks_in_event_wait():
+    """StopSignals' handler runs in the main thread and takes the event's lock; a main thread
+    inside Event.wait can hold that lock when the signal lands, and then the handler deadlocks.
+    The record loop polls instead (hil.record.wait_polling)."""
+    from hil.record import StopSignals, record
+
+    class Rec:
+        _listener_error = None
+        stopped = False
+
+        def start(self):
+            self.t_start = time.monotonic()
+
+        def stop(self):
+            self.stopped = True
+
+    stop, rec = _NoWaitEvent(), Rec()
+    with StopSignals(stop) as sigs:
+        timer = threading.Timer(0.15, lambda: os.kill(os.getpid(), signal.SIGTERM))
+        timer.start()
+        try:
+            assert record(rec, 5.0, stop, None, interval=0.5) == "stop"
+        finally:
+            timer.cancel()
+            timer.join()              # a SIGTERM after the handler is gone would end pytest
+    assert sigs.received == "SIGTERM" and rec.stopped
+
+
+def test_record_stops_on_sigterm_right_after_sigcont(tmp_path):
+    """SIGSTOP long enough for the loop's wait to time out, then SIGCONT and SIGTERM at once: the
+    signal lands as the main thread wakes up. It used to hang for good about one time in five."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    for k in range(3):
+        out = tmp_path / f"stop{k}.log"
+        proc = subprocess.Popen([sys.executable, "-m", "hil", "record", "--interface", "virtual",
+                                 "--channel", f"sigcont-{k}", "-o", str(out), "-q"],
+                                cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, env=env)
+        try:
+            assert "recording" in proc.stderr.readline().decode()
+            time.sleep(0.2)
+            proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.8)
+            proc.send_signal(signal.SIGCONT)
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        assert proc.returncode == 0 and "stopped by SIGTERM" in err.decode(), (k, proc.returncode, err)
+
+
 # --------------------------------------------------------------------------
 # plot
 # --------------------------------------------------------------------------
