@@ -120,6 +120,9 @@ class TcmController:
         self.cal = cal or load_calibration()
         self.s = TcmState()
         self._t_last: float | None = None
+        #: until the first cycle with every input valid: a TCM (re)started on a moving car may
+        #: take over a clutch that is locked (:meth:`_resume`)
+        self._fresh = True
 
     # ------------------------------------------------------------------------------------------
     def update(self, inp: TcmInputs) -> TcmOutputs:
@@ -145,6 +148,10 @@ class TcmController:
             else inp.v_vehicle_m_s
         mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)
         self._refuse(refused, inp.t_s)
+        if self._fresh and inp.engine_valid and inp.shafts_valid and inp.feedback_valid and inp.lever_valid:
+            self._fresh = False
+            if mode in FORWARD:
+                self._resume(inp)
         step = tip_edges(s.driver, inp.tip_up, inp.tip_down)
         if mode not in (*FORWARD, DriveMode.R):
             if s.phase is not Phase.NEUTRAL:
@@ -359,6 +366,25 @@ class TcmController:
         s.kind = ShiftType.NONE
         self._enter(Phase.STANDSTILL)
         return True
+
+    def _resume(self, inp: TcmInputs) -> None:
+        """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
+        feedback shows a clutch clamped on an engaged forward gear, the engine turning with that
+        shaft, takes over there -- DRIVE in that gear, the clutch held at its actual force -- instead
+        of opening it and launching again (a flare of a few hundred rpm and a dip in the pull)."""
+        s, cal = self.s, self.cal
+        for h in (1, 2):
+            g = inp.sync(h)
+            force = inp.force_c1_n if h == 1 else inp.force_c2_n
+            slip = inp.omega_engine_rad_s - inp.omega_in(h)
+            if 1 <= g <= 6 and shaft_of(g) == h and force >= cal.clutch.clamp_force_min_n \
+                    and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+                s.gear = s.target = g
+                s.reverse = False
+                s.force_n[h - 1] = force
+                s.sync = [inp.sync_p1, inp.sync_p2]
+                self._enter(Phase.DRIVE)
+                return
 
     # ---- helpers -----------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:

@@ -288,9 +288,11 @@ end_s = 11.0
 
 def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
     """Our TCM reset at 136 km/h in 4th (a new TcmNode mid-drive, as a watchdog reset would give):
-    it re-engages the gear that fits the speed, and the gear it preselects on the free shaft is one
-    that keeps the shaft below gearbox.preselect_max_shaft_rpm -- the next lower one, 3rd, would
-    spin P1 to ~7200 rpm; the next higher one is taken. No hard jolt while it takes hold."""
+    it takes over the locked clutch from the actuator feedback (warm start: no flare, no dip in
+    the pull; a relaunch used to flare the engine ~330 rpm and drop the pull by 1.1 m/s^2), and
+    the gear it preselects on the free shaft is one that keeps the shaft below
+    gearbox.preselect_max_shaft_rpm -- the next lower one, 3rd, would spin P1 to ~7200 rpm; the
+    next higher one is taken."""
     from hil.runner import LockstepSession
     from tcm.node import TcmNode
 
@@ -306,5 +308,35 @@ def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
     assert np.all(window(tr, "gear", 19.5, 20.0) == 4) and tr["v_kmh"][after][0] > 130.0
     # 4th turns P2; P1 is the free shaft while the TCM takes hold
     assert np.max(window(tr, "input1_rpm", 20.0, 22.0)) <= CAL.gearbox.preselect_max_shaft_rpm
-    assert np.all(window(tr, "gear", 20.5, 25.0) == 4)                 # driving on in the gear that fits
-    assert np.min(window(tr, "accel_m_s2", 20.0, 21.0)) > -0.5          # re-engaged without a jolt
+    assert np.all(window(tr, "gear", 20.0, 25.0) == 4)                 # driving on in its gear
+    assert np.all(window(tr, "locked_c2", 19.5, 22.0) == 1)              # C2 never let go
+    flare = window(tr, "engine_rpm", 20.0, 22.0) - window(tr, "input2_rpm", 20.0, 22.0)
+    assert np.max(np.abs(flare)) < 5.0, np.max(np.abs(flare))
+    pull = window(tr, "accel_m_s2", 19.8, 20.0).mean()
+    assert np.min(window(tr, "accel_m_s2", 20.0, 21.0)) > pull - 0.1     # no dip in the pull
+
+
+@pytest.mark.parametrize("slip_rpm, force_n, resumes", [(0.0, 2500.0, True), (300.0, 2500.0, False),
+                                                        (0.0, 100.0, False)])
+def test_warm_start_takes_over_only_a_clutch_that_is_locked(slip_rpm, force_n, resumes):
+    """A fresh TCM resumes DRIVE from the feedback only when a clutch is clamped (at least the
+    minimum clamp force) on an engaged gear with the engine turning with that shaft; a slipping
+    or open clutch gets the normal start (STANDSTILL, then a launch or the gear that fits)."""
+    from dbc.enums import Lever
+    from tcm.controller import Phase, TcmController
+    from tcm.inputs import TcmInputs
+    from tcm.plausibility import input_per_output
+    w_out = 40.0
+    w_in2 = w_out * input_per_output(4, CAL)
+    inp = TcmInputs(t_s=5.0, omega_engine_rad_s=w_in2 + slip_rpm * 2 * np.pi / 60, torque_engine_nm=80.0,
+                    torque_demand_nm=80.0, app=0.3, v_vehicle_m_s=w_out * CAL.vehicle.output_radius_m_per_rad,
+                    lever=Lever.D, omega_in1_rad_s=w_out * input_per_output(5, CAL), omega_in2_rad_s=w_in2,
+                    omega_out_rad_s=w_out, force_c2_n=force_n, sync_p1=5, sync_p2=4, engine_valid=True,
+                    vehicle_valid=True, lever_valid=True, shafts_valid=True, feedback_valid=True)
+    c = TcmController(CAL)
+    out = c.update(inp)
+    if resumes:            # driving in 4th (its schedule may already ask for another gear)
+        assert c.s.gear == 4 and c.s.phase not in (Phase.NEUTRAL, Phase.STANDSTILL, Phase.LAUNCH)
+        assert abs(out.force_c2_n - force_n) <= CAL.clutch.clamp_ramp_n_s * 0.01 + 1e-9
+    else:
+        assert c.s.phase is Phase.STANDSTILL and out.force_c2_n == 0.0
