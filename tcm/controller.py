@@ -113,6 +113,7 @@ class TcmState:
     guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
     held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
     limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
+    actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
 
 
 class TcmController:
@@ -133,6 +134,7 @@ class TcmController:
         s.t_shift_s += dt
         s.t_since_shift_s += dt
         inp = self._plausibility(inp, dt)
+        self._watch_actuators(inp, dt)
         self._estimate_shaft_accel(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
@@ -367,6 +369,18 @@ class TcmController:
         self._enter(Phase.STANDSTILL)
         return True
 
+    def _watch_actuators(self, inp: TcmInputs, dt: float) -> None:
+        """Time each clutch's actual force (feedback) has stayed well below what the TCM commanded
+        (its commands lost on the way, the actuator without power)."""
+        s = self.s
+        for h in (0, 1):
+            actual = inp.force_c1_n if h == 0 else inp.force_c2_n
+            lagging = inp.feedback_valid and actual < 0.5 * s.force_n[h] - 100.0
+            s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
+
+    def _not_following(self, gear: int) -> bool:
+        return self.s.actuator_lag_s[shaft_of(gear) - 1] >= self.cal.clutch.actuator_lost_s - 1e-9
+
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
         feedback shows a clutch clamped on an engaged forward gear, the engine turning with that
@@ -482,6 +496,14 @@ class TcmController:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
+        if self._not_following(g):
+            # the clutch does not follow (commands lost, actuator without power): the engine flares
+            # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
+            # is brought down along the reference when the actuator is back, not by a wound-up PI
+            # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
+            s.w_ref = inp.omega_engine_rad_s
+            s.slip_ref = 0.0
+            s.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
         warm = self._warm()

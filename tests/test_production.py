@@ -340,3 +340,25 @@ def test_warm_start_takes_over_only_a_clutch_that_is_locked(slip_rpm, force_n, r
         assert abs(out.force_c2_n - force_n) <= CAL.clutch.clamp_ramp_n_s * 0.01 + 1e-9
     else:
         assert c.s.phase is Phase.STANDSTILL and out.force_c2_n == 0.0
+
+
+def test_actuator_loss_during_a_hill_launch_re_engages_without_a_slam(run):
+    """TCM_ClutchCmd lost for 0.5 s mid-launch on 0.15 rad: the plant opens the clutch and the
+    engine flares. The TCM sees its clutch not following (feedback far below the command) and
+    keeps its launch reference on the engine meanwhile, so when the actuator is back the engine
+    is brought down along the reference. A wound-up PI used to slam the clutch shut: 10.2 m/s^2."""
+    r, s = run("hill-launch-actuator-loss", """duration_s = 8.0
+app_pct = [[0.0, 0.0], [0.5, 55.0]]
+grade_rad = [[0.0, 0.15]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "TCM_ClutchCmd"
+kind = "drop"
+start_s = 1.5
+end_s = 2.0
+""")
+    tr = r.trace
+    assert np.all(window(tr, "commands_lost", 1.6, 2.0) == 1)
+    assert np.max(window(tr, "engine_rpm", 1.6, 2.1)) > 3500.0             # it did flare
+    assert np.max(window(tr, "accel_m_s2", 2.0, 5.0)) < 5.0
+    assert tr["v_kmh"][-1] > 20.0 and not s["stalled"]
