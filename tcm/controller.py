@@ -176,6 +176,7 @@ class TcmController:
         s.driver.mode = mode
         self._torque_cut(inp, dt)
         self._limp_speed_limit(inp, dt)
+        self._actuator_torque_limit(inp)
         return self._outputs(inp, mode)
 
     def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
@@ -377,6 +378,15 @@ class TcmController:
             actual = inp.force_c1_n if h == 0 else inp.force_c2_n
             lagging = inp.feedback_valid and actual < 0.5 * s.force_n[h] - 100.0
             s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
+
+    def _actuator_torque_limit(self, inp: TcmInputs) -> None:
+        """While the clutch of the gear that should carry the drive does not follow, ask the engine
+        for no more than clutch.actuator_lost_torque_nm: it would flare to the fuel cut against an
+        open clutch, and the clutch would have that much more to pull down when it is back."""
+        s = self.s
+        if s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and 1 <= s.gear <= 7 \
+                and self._not_following(s.gear) and s.request[0] is TorqueRequestMode.NONE:
+            s.request = (TorqueRequestMode.LIMIT, self.cal.clutch.actuator_lost_torque_nm)
 
     def _not_following(self, gear: int) -> bool:
         return self.s.actuator_lag_s[shaft_of(gear) - 1] >= self.cal.clutch.actuator_lost_s - 1e-9
