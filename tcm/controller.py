@@ -372,12 +372,21 @@ class TcmController:
 
     def _watch_actuators(self, inp: TcmInputs, dt: float) -> None:
         """Time each clutch's actual force (feedback) has stayed well below what the TCM commanded
-        (its commands lost on the way, the actuator without power)."""
+        (its commands lost on the way, the actuator without power). Once it counts as not
+        following, it does until the feedback meets the command again: a small command that the
+        open clutch happens to be near must not end it."""
         s = self.s
         for h in (0, 1):
             actual = inp.force_c1_n if h == 0 else inp.force_c2_n
-            lagging = inp.feedback_valid and actual < 0.5 * s.force_n[h] - 100.0
-            s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
+            cmd = s.force_n[h]
+            if not inp.feedback_valid:
+                s.actuator_lag_s[h] = 0.0
+            elif self._not_following_h(h):
+                meets = abs(actual - cmd) <= 100.0 + 0.2 * cmd
+                s.actuator_lag_s[h] = 0.0 if meets else s.actuator_lag_s[h] + dt
+            else:
+                lagging = actual < 0.5 * cmd - 100.0
+                s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
 
     def _actuator_torque_limit(self, inp: TcmInputs) -> None:
         """While the clutch of the gear that should carry the drive does not follow, ask the engine
@@ -389,7 +398,10 @@ class TcmController:
             s.request = (TorqueRequestMode.LIMIT, self.cal.clutch.actuator_lost_torque_nm)
 
     def _not_following(self, gear: int) -> bool:
-        return self.s.actuator_lag_s[shaft_of(gear) - 1] >= self.cal.clutch.actuator_lost_s - 1e-9
+        return self._not_following_h(shaft_of(gear) - 1)
+
+    def _not_following_h(self, h: int) -> bool:
+        return self.s.actuator_lag_s[h] >= self.cal.clutch.actuator_lost_s - 1e-9
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
