@@ -389,12 +389,18 @@ class TcmController:
                 s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
 
     def _actuator_torque_limit(self, inp: TcmInputs) -> None:
-        """While the clutch of the gear that should carry the drive does not follow, ask the engine
-        for no more than clutch.actuator_lost_torque_nm: it would flare to the fuel cut against an
-        open clutch, and the clutch would have that much more to pull down when it is back."""
+        """While the clutch of the gear that should carry the drive does not follow, or while the
+        car waits in a gear with its engine speed unknown (engine frame lost: no launch can be
+        controlled), ask the engine for no more than clutch.actuator_lost_torque_nm: it would
+        flare to the fuel cut against an open clutch, and the clutch would have that much more
+        to pull down once it can act again. (The TCM's requests still reach the ECM when only
+        the ECM's frames to the TCM are lost.)"""
         s = self.s
-        if s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and 1 <= s.gear <= 7 \
-                and self._not_following(s.gear) and s.request[0] is TorqueRequestMode.NONE:
+        if s.request[0] is not TorqueRequestMode.NONE or not 1 <= s.gear <= 7:
+            return
+        driving = s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and self._not_following(s.gear)
+        waiting_blind = s.phase is Phase.STANDSTILL and not s.plaus.engine_known
+        if driving or waiting_blind:
             s.request = (TorqueRequestMode.LIMIT, self.cal.clutch.actuator_lost_torque_nm)
 
     def _not_following(self, gear: int) -> bool:

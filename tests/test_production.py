@@ -212,13 +212,16 @@ end_s = 2.0
 
 def test_lost_engine_data_at_a_stop_never_launches_blind(run):
     """Engine speed lost: the launch slip is unknown (no locked clutch to substitute the engine
-    from), so the car stays at rest with its clutches open instead of slipping a clutch blind."""
+    from), so the car stays at rest with its clutches open instead of slipping a clutch blind,
+    and the TCM asks the engine for no net torque meanwhile: with the pedal down it used to
+    free-rev to the fuel cut (6790 rpm) against the open clutches."""
     r, s = run("engine-stop-and-go", STOP_AND_GO.format(message="ECM_EngineData"))
     tr = r.trace
     assert np.all(window(tr, "drive_mode", 6.1, 30.0) == 6)
     assert np.all(window(tr, "force_c1_set_n", 17.0, 30.0) == 0.0)
     assert np.all(window(tr, "force_c2_set_n", 17.0, 30.0) == 0.0)
     assert np.all(window(tr, "v_kmh", 17.0, 30.0) < 0.5) and not s["stalled"]
+    assert np.max(window(tr, "engine_rpm", 17.0, 30.0)) < 1200.0              # held near idle
 
 
 def test_lost_vehicle_speed_uses_output_shaft(run):
