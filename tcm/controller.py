@@ -219,7 +219,7 @@ class TcmController:
         s = self.s
         if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
             return False
-        force = inp.force_c1_n if shaft_of(s.gear) == 1 else inp.force_c2_n
+        force = inp.force(shaft_of(s.gear))
         return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal)
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
@@ -314,7 +314,7 @@ class TcmController:
         for h in (0, 1):
             if math.isnan(s.temp_c[h]):
                 s.temp_c[h] = inp.ambient_c + cal.thermal.housing_offset_k
-            force = inp.force_c1_n if h == 0 else inp.force_c2_n
+            force = inp.force(h + 1)
             if not inp.feedback_valid:
                 force = s.force_n[h]
             # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
@@ -377,7 +377,7 @@ class TcmController:
         open clutch happens to be near must not end it."""
         s = self.s
         for h in (0, 1):
-            actual = inp.force_c1_n if h == 0 else inp.force_c2_n
+            actual = inp.force(h + 1)
             cmd = s.force_n[h]
             if not inp.feedback_valid:
                 s.actuator_lag_s[h] = 0.0
@@ -417,7 +417,7 @@ class TcmController:
         s, cal = self.s, self.cal
         for h in (1, 2):
             g = inp.sync(h)
-            force = inp.force_c1_n if h == 1 else inp.force_c2_n
+            force = inp.force(h)
             slip = inp.omega_engine_rad_s - inp.omega_in(h)
             if 1 <= g <= 6 and shaft_of(g) == h and force >= cal.clutch.clamp_force_min_n \
                     and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:

@@ -55,6 +55,10 @@ class TcmInputs(NamedTuple):
     def sync(self, shaft: int) -> int:
         return self.sync_p1 if shaft == 1 else self.sync_p2
 
+    def force(self, shaft: int) -> float:
+        """Actual normal force of the clutch on ``shaft`` (1: C1, 2: C2), from the feedback."""
+        return self.force_c1_n if shaft == 1 else self.force_c2_n
+
 
 def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> TcmInputs:
     """Build the inputs from the receiver; an invalid group keeps its last good values, flagged."""
