@@ -338,10 +338,10 @@ class TcmController:
         # control, so limp-home; one bad shaft sensor has one, two have not
         ok = self._engine_speed_ok(inp) and inp.shafts_valid and len(bad & {"input1", "input2", "output"}) < 2
         s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
-        if s.degraded != (not ok) and s.phase is Phase.STANDSTILL and not s.reverse:
-            s.degraded = not ok
-            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
+        changed = s.degraded == ok
         s.degraded = not ok
+        if changed and s.phase is Phase.STANDSTILL and not s.reverse:
+            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
         if not ok:
             if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
                 if s.phase is not Phase.LAUNCH:
