@@ -16,6 +16,10 @@ of its drives writes ``trace.csv``, ``can.log``, ``summary.json``, ``scenario.to
 ``--junitxml``, ``hil-artifacts`` next to the XML, else ``hil-artifacts`` in the rootdir. The
 directory is recorded as the ``hil_artifacts`` property of the test case in the JUnit XML and
 named in the failure report.
+
+Real time: when a failing test's real-time drive lost real time (a node held off the CPU past the
+receive timeouts, ``realtime.descheduled`` of its summary), the report gets a ``dct-hil real
+time`` section saying so: such a failure may be the machine's, not the TCM's.
 """
 from __future__ import annotations
 
@@ -96,6 +100,29 @@ def rig(request, record_property):
     rep = reports.get("call")
     if rep is not None and rep.failed:
         rep.sections.append(("dct-hil artifacts", f"trace, CAN log, plot and scenario of {len(r.drives)} drive(s): {out}"))
+        lost = realtime_lost(r.drives)
+        if lost:
+            rep.sections.append(("dct-hil real time", lost))
+
+
+def realtime_lost(drives) -> str | None:
+    """What to tell the user when a real-time drive's rig lost real time (a node off the CPU long
+    enough that receivers may have timed out: ``realtime.descheduled`` of the summary), else None."""
+    eps = []
+    for d in drives:
+        rt = d.summary.get("realtime") or {}
+        eps += [(d.scenario.name, e) for e in (rt.get("descheduled") or {}).get("episodes", [])]
+    if not eps:
+        return None
+    name, worst = max(eps, key=lambda x: x[1]["desched_ms"])
+    return (f"{RT_LOST} {len(eps)} time(s) (worst: {worst['node']} off the CPU {worst['desched_ms']} ms at "
+            f"t={worst['t_s']:.2f} s of {name}): frames missed their slots and receivers may have timed out, "
+            "so this failure may be the machine's, not the TCM's. Rerun on a quieter machine (see the "
+            "drive's summary.json, realtime.descheduled).")
+
+
+#: how :func:`realtime_lost` starts (what a wrapper looks for in pytest's output)
+RT_LOST = "the rig lost real time"
 
 
 @pytest.fixture

@@ -75,6 +75,10 @@ __all__ = ["RtOptions", "Ticker", "RealtimeResult", "RealtimeError", "run_realti
            "shift_agreement", "GcPacer"]
 
 LATE_FRAME_S = 0.001
+#: a node off the CPU for longer than this misses enough slots that its receivers' 3-cycle
+#: timeouts (30 ms for the 10 ms messages) may fire: the run is then no longer comparable with
+#: lockstep (``descheduled`` in the summary says so)
+DESCHED_BREAKS_S = 0.02
 #: a sender silent for longer than this (or 20 cycles) is "absent", not losing frames
 ABSENT_GAP_S = 0.5
 HIST_EDGES_MS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, math.inf)
@@ -143,6 +147,34 @@ def clock_pair() -> tuple[float, float]:
     return best[1], best[2]
 
 
+#: a frame timestamp further than this outside the tick it was drained in is not a clock reading
+#: we can use (a fault stage's own stamp, a sender's clock): the frame counts as arrived at the tick
+ARRIVAL_SANE_S = 1.0
+
+
+def arrival_times(frames: Sequence[Any], real_of_node_s: float, prev_s: float, now_s: float,
+                  drained_s: float | None = None) -> list[float]:
+    """Each drained frame's arrival on the node's clock (``node = realtime - real_of_node_s``).
+
+    A frame's ``timestamp`` is its kernel receive time (socketcan, udp_multicast) or its send time
+    (virtual), on the realtime clock. Fed with it, a receiver judges a message's timeout by when its
+    frames reached the bus, not by when this node got round to draining them: a node that was
+    descheduled for 100 ms finds the frames that arrived meanwhile and times nothing out (as an
+    ECU's receive interrupt stamps a frame whatever its task is doing). A sender that was silent
+    still times out. Clamped into ``[prev_s, max(now_s, drained_s)]`` (``prev_s`` the node's last
+    tick, ``drained_s`` the node time the drain ended: a node stopped in the middle of its drain
+    reads frames that arrived after its tick's time); a stamp more than :data:`ARRIVAL_SANE_S`
+    outside it counts as ``now_s``."""
+    hi = now_s if drained_s is None or drained_s < now_s else drained_s
+    out = []
+    for m in frames:
+        t = m.timestamp - real_of_node_s
+        if not (prev_s - ARRIVAL_SANE_S <= t <= hi + ARRIVAL_SANE_S):     # also NaN
+            t = now_s
+        out.append(min(hi, max(prev_s, t)))
+    return out
+
+
 class Ticker:
     """Absolute deadlines ``t0 + k * period``; a tick starts ``lead`` before its release time."""
 
@@ -174,13 +206,18 @@ class Ticker:
         k = self.k
         now = self.clock()
         latest = math.floor((now - self.t0) / self.period_s)    # the last tick whose release passed
+        if latest <= k:
+            self.sleep_until(self.release_time(k) - self.lead_s)
+            # a sleep that ended more than a period late (the process was stopped or descheduled
+            # in it) is judged like a late start: else this tick would run with the time of its
+            # release while frames that arrived long after it wait in the bus
+            now = self.clock()
+            latest = math.floor((now - self.t0) / self.period_s)
         skipped = 0
         if latest > k:                      # more than a whole period late: skip, do not burst
             skipped = latest - k
             self.max_behind_s = max(self.max_behind_s, now - self.release_time(k))
             k = latest
-        else:
-            self.sleep_until(self.release_time(k) - self.lead_s)
         self.skipped += skipped
         self.k = k + 1
         return k, skipped
@@ -420,29 +457,60 @@ class TxLog:
 
 class TickLog:
     """Per tick: release time, wake latency, step time, overrun (ready after the release time),
-    ticks skipped before it and how far behind its schedule the loop was then."""
+    ticks skipped before it, how far behind its schedule the loop was then, and how much of its
+    lateness was spent off the CPU (``desched``).
 
-    FIELDS = ("t", "wake_late", "step", "over", "skipped", "behind")
+    ``desched``: the tick's lateness (step done after its first missed release time) minus the CPU
+    time the thread used since the previous tick (``time.thread_time``). A step that is slow on
+    the CPU is late with CPU to show for it (desched 0: our code); a process that was not running
+    (descheduled by a busy or stalled machine, stopped, a timer that fired late) is late without
+    (desched ~ the lateness: the machine, not our code). A lower bound: the spin and the step
+    count as CPU even when they were not what made the tick late.
+    """
 
-    def __init__(self) -> None:
+    FIELDS = ("t", "wake_late", "step", "over", "skipped", "behind", "late", "desched")
+
+    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time, clock: Callable[[], float] = _clock) -> None:
         self.t: list[float] = []
         self.wake_late: list[float] = []
         self.step: list[float] = []
         self.over: list[float] = []
         self.skipped_: list[int] = []
         self.behind: list[float] = []
+        self.desched: list[float] = []
+        self.late: list[float] = []
+        self.cpu_clock = cpu_clock
+        self.clock = clock
+        self._cpu_last: float | None = None
+        self._end_last: float | None = None
 
     @property
     def skipped(self) -> int:
         return sum(self.skipped_)
 
     def add(self, release: float, wake_late: float, step: float, over: float, skipped: int, behind: float) -> None:
+        """Called when the tick's frames are out (its CPU time and end are read here)."""
+        cpu, end = self.cpu_clock(), self.clock()
+        used = 0.0 if self._cpu_last is None else cpu - self._cpu_last
+        ready = release + over
+        first = ready - step - behind if skipped else release      # the first release it missed
+        # lateness that built up since the previous tick ended (a stall that made the previous
+        # tick late is that tick's, not counted again in the ticks it skipped)
+        late = ready - (first if self._end_last is None else max(first, self._end_last))
+        self._cpu_last, self._end_last = cpu, end
         self.t.append(release)
         self.wake_late.append(wake_late)
         self.step.append(step)
         self.over.append(over)
         self.skipped_.append(skipped)
         self.behind.append(behind)
+        self.late.append(late)
+        self.desched.append(max(0.0, late - used))
+
+    def episodes(self, min_s: float, t_offset: float = 0.0) -> list[dict[str, float]]:
+        """Ticks that were late by more than ``min_s`` off the CPU: {t_s, desched_ms, late_ms}."""
+        return [{"t_s": round(t + t_offset, 3), "desched_ms": round(d * 1e3, 1), "late_ms": round(lt * 1e3, 1)}
+                for t, d, lt in zip(self.t, self.desched, self.late) if d > min_s]
 
     def summary(self, physics_step_s: float, lo: float = -math.inf, hi: float = math.inf) -> dict[str, Any]:
         t = np.asarray(self.t)
@@ -450,17 +518,20 @@ class TickLog:
         over = np.asarray(self.over)[sel]
         pos = over[over > 0]
         behind = np.asarray(self.behind)[sel]
+        desched = np.asarray(self.desched)[sel]
         return {"ticks": int(sel.sum()), "overruns": int(pos.size),
                 "overruns_over_physics_step": int((over > physics_step_s).sum()),
                 "overrun_max_ms": round(float(pos.max()) * 1e3, 4) if pos.size else 0.0,
                 "skipped_ticks": int(np.asarray(self.skipped_, dtype=int)[sel].sum()) if sel.any() else 0,
                 "max_behind_ms": round(float(behind.max()) * 1e3, 3) if behind.size else 0.0,
+                "descheduled_max_ms": round(float(desched.max()) * 1e3, 3) if desched.size else 0.0,
+                "descheduled_over_timeout": int((desched > DESCHED_BREAKS_S).sum()),
                 "wake_latency_ms": error_stats(np.asarray(self.wake_late)[sel]),
                 "step_ms": error_stats(np.asarray(self.step)[sel])}
 
     def to_json(self, t_offset: float = 0.0) -> dict[str, list]:
         return {"t": [round(x + t_offset, 6) for x in self.t],
-                **{f: [round(x, 7) for x in getattr(self, f)] for f in ("wake_late", "step", "over", "behind")},
+                **{f: [round(x, 7) for x in getattr(self, f)] for f in ("wake_late", "step", "over", "behind", "late", "desched")},
                 "skipped": self.skipped_}
 
     @classmethod
@@ -469,6 +540,8 @@ class TickLog:
         tl.t = [x + t_offset for x in doc["t"]]
         for f in ("wake_late", "step", "over", "behind"):
             setattr(tl, f, list(doc[f]))
+        tl.desched = list(doc.get("desched", [0.0] * len(tl.t)))
+        tl.late = list(doc.get("late", [0.0] * len(tl.t)))
         tl.skipped_ = list(doc["skipped"])
         return tl
 
@@ -550,6 +623,7 @@ def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptio
     plant_ok = None
     ever_ok = False
     limp = None
+    prev = None
     try:
         while not stop.is_set():
             k, skipped = ticker.wait_tick()
@@ -558,7 +632,10 @@ def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptio
             now = k * TICK_S
             if duration_s is not None and now > duration_s:
                 break
-            frames = tcm.step(now, bus.drain())
+            drained = bus.drain()
+            frames = tcm.step(now, drained, arrival_times(drained, real_t0, now if prev is None else prev, now,
+                                                          _clock() - ticker.t0))
+            prev = now
             ready = _clock()
             if ready < release:
                 ticker.wait_until(release)
@@ -567,6 +644,9 @@ def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptio
                     tx.add(m.arbitration_id, release, _clock())
             ticks.add(release, wake - (release - ticker.lead_s), ready - wake, ready - release, skipped,
                       wake - ticker.release_time(k - skipped) if skipped else 0.0)
+            if ticks.desched[-1] > DESCHED_BREAKS_S:
+                live.event(f"t={now:.2f} s descheduled: {ticks.desched[-1] * 1e3:.0f} ms late off the CPU "
+                           "(the machine, not the step): frames missed their slots")
             inp = tcm.inputs
             if inp is not None:
                 ok = bool(inp.engine_valid and inp.shafts_valid)
@@ -785,6 +865,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     k_start = None
     scn_real0 = None
     wall_start = None
+    prev: float | None = None
     try:
         while True:
             if stop.is_set():
@@ -802,10 +883,12 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                 scn_real0 = release + real_of
                 wall_start = release
             frames_in = bus.drain()
+            drained = _clock() - ticker.t0
             if running and injector.faults and inproc is None:
                 # a TCM in another process: its messages' faults hit them on arrival at the plant
                 frames_in = injector.apply(frames_in, scn_t)
-            out = plant.step(now, frames_in)
+            prev = now if prev is None else prev
+            out = plant.step(now, frames_in, arrival_times(frames_in, real_of + ticker.t0, prev, now, drained))
             if running and injector.faults:
                 out = injector.apply(out, scn_t)
             ready = _clock()
@@ -816,14 +899,19 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                 if bus.send(m):
                     tx.add(m.arbitration_id, release, _clock())
             if inproc is not None:
-                tout = inproc.step(now, tcm_bus.drain())
+                tin = tcm_bus.drain()
+                tout = inproc.step(now, tin, arrival_times(tin, real_of + ticker.t0, prev, now, _clock() - ticker.t0))
                 if running and injector.faults:
                     tout = injector.apply(tout, scn_t)
                 for m in tout:
                     if tcm_bus.send(m):
                         tcm_tx.add(m.arbitration_id, release, _clock())
+            prev = now
             ticks.add(release, wake - (release - ticker.lead_s), ready - wake, over, skipped,
                       wake - ticker.release_time(k - skipped) if skipped else 0.0)
+            if ticks.desched[-1] > DESCHED_BREAKS_S:
+                live.event(f"t={now:.2f} s descheduled: {ticks.desched[-1] * 1e3:.0f} ms late off the CPU "
+                           "(the machine, not the step): frames missed their slots")
             # ---- the bus monitor: log, status, arrivals
             for m in tap.drain():
                 monitor.feed(m, now)        # the rig reads TCM_Status as any receiver would
@@ -926,6 +1014,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     tx_scn = tx.window(wall_start, wall_start + scn_hi) if scenario else tx
     # the TCM's own measurements, in the plant's scenario window (both on CLOCK_REALTIME)
     tcm_tick_summary = None
+    tcm_ticklog: TickLog | None = None
     tcm_cpu = None
     tcm_frames = (0, 0, 0)
     tcm_rx_errors = None
@@ -935,7 +1024,8 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         tcm_rx_errors = dict(inproc.receiver.errors)
     elif child_stats is not None:
         tcm_tx_scn = TxLog.from_json(child_stats["tx"], t_offset=-scn_real0).window(0.0, scn_hi)
-        tcm_tick_summary = TickLog.from_json(child_stats["tick_log"], t_offset=-scn_real0).summary(1e-4, 0.0, scn_hi)
+        tcm_ticklog = TickLog.from_json(child_stats["tick_log"], t_offset=-scn_real0)
+        tcm_tick_summary = tcm_ticklog.summary(1e-4, 0.0, scn_hi)
         tcm_cpu = child_stats["cpu_pct"]
         tcm_frames = (child_stats["frames_sent"], child_stats["frames_received"], child_stats["errors_total"])
         tcm_rx_errors = child_stats["receiver_errors"]
@@ -974,6 +1064,13 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     plant_ticks = ticks.summary(physics_step, wall_start, wall_start + scn_hi) if scenario else \
         ticks.summary(physics_step)
     late = sum(d["late"] or 0 for d in per_message.values())
+    lo_w, hi_w = (0.0, scn_hi) if scenario else (-math.inf, math.inf)
+    desched = [{"node": "plant", **e} for e in ticks.episodes(DESCHED_BREAKS_S, -wall_start)
+               if lo_w - 1e-9 <= e["t_s"] <= hi_w + 1e-9]
+    if tcm_ticklog is not None:
+        desched += [{"node": "tcm", **e} for e in tcm_ticklog.episodes(DESCHED_BREAKS_S)
+                    if lo_w - 1e-9 <= e["t_s"] <= hi_w + 1e-9]
+    desched.sort(key=lambda e: e["t_s"])
     rt = {
         "interface": cfg["interface"], "channel": str(cfg["channel"]),
         "processes": 1 if inproc is not None or tcm is None else 2,
@@ -989,6 +1086,12 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         "skipped_ticks": plant_ticks["skipped_ticks"] + (tcm_tick_summary["skipped_ticks"] if tcm_tick_summary else 0),
         "late_frames": late,
         "lost_frames": lost_bus + send_errors,
+        # ticks a node was late by more than DESCHED_BREAKS_S off the CPU (the machine, not our
+        # code): receivers may have timed out, so the run is not comparable with lockstep after it
+        "descheduled": {"limit_ms": DESCHED_BREAKS_S * 1e3,
+                        "max_ms": max([plant_ticks["descheduled_max_ms"]]
+                                      + ([tcm_tick_summary["descheduled_max_ms"]] if tcm_tick_summary else [])),
+                        "episodes": desched},
         "send_errors": send_errors,
         "cpu_pct": {"plant": cpu_plant, **({"tcm": tcm_cpu} if tcm_cpu is not None else {})},
         "ticks": {"plant": plant_ticks, **({"tcm": tcm_tick_summary} if tcm_tick_summary else {})},
@@ -1061,6 +1164,13 @@ def format_realtime(rt: dict[str, Any]) -> str:
                      f"{'-' if d['late'] is None else d['late']:>5} {'-' if lost is None else lost:>5}  {d['measured_by']}")
     for e in rt["events"]:
         lines.append(f" event t={e['t_s']:.2f} s {e['node']}: {e['kind']}" + (f" ({e['detail']})" if e["detail"] else ""))
+    eps = rt["descheduled"]["episodes"]
+    if eps:
+        worst = max(eps, key=lambda e: e["desched_ms"])
+        lines.append(f" warning: the machine held a node off the CPU {len(eps)} time(s) for more than "
+                     f"{rt['descheduled']['limit_ms']:.0f} ms (worst: {worst['node']} {worst['desched_ms']} ms at "
+                     f"t={worst['t_s']:.2f} s): its frames missed their slots and receivers may have timed out; "
+                     "from there on the run is not a measure of the TCM")
     for who, n in rt["sched"].items():
         for note in n:
             if "not" in note:

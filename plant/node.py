@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Sequence
 
 import can
 
@@ -96,11 +96,16 @@ class PlantNode:
         self._accel_m_s2 = 0.0
 
     # ----------------------------------------------------------------------------------------
-    def step(self, now_s: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
-        for f in frames:
+    def step(self, now_s: float, frames: Iterable[can.Message] = (),
+             rx_times_s: Sequence[float] | None = None) -> list[can.Message]:
+        """Feed ``frames``, advance the physics to ``now_s``, return the frames due. ``rx_times_s``:
+        each frame's arrival on this node's clock (the real-time rig); without it, ``now_s``."""
+        times = rx_times_s
+        for i, f in enumerate(frames):
             self.frames_received += 1
-            if self.ford is None or not self.ford.feed(f, now_s):
-                self.receiver.feed(f, now_s)
+            t = now_s if times is None else times[i]
+            if self.ford is None or not self.ford.feed(f, t):
+                self.receiver.feed(f, t)
         t_last = self.t_last_s
         if t_last is None or now_s > t_last:
             self._apply_commands(now_s)

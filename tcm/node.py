@@ -6,7 +6,7 @@ the frames.
 """
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import can
 
@@ -55,10 +55,19 @@ class TcmNode:
         self.outputs: TcmOutputs | None = None
         self.frames_received = 0
 
-    def step(self, now_s: float, frames: Iterable[can.Message] = ()) -> list[can.Message]:
-        for f in frames:
-            self.frames_received += 1
-            self.receiver.feed(f, now_s)
+    def step(self, now_s: float, frames: Iterable[can.Message] = (),
+             rx_times_s: Sequence[float] | None = None) -> list[can.Message]:
+        """Feed ``frames``, then run the control when it is due. ``rx_times_s``: each frame's
+        arrival on this node's clock (the real-time rig, :func:`hil.realtime.arrival_times`);
+        without it a frame counts as arrived at ``now_s`` (lockstep)."""
+        if rx_times_s is None:
+            for f in frames:
+                self.frames_received += 1
+                self.receiver.feed(f, now_s)
+        else:
+            for f, t in zip(frames, rx_times_s, strict=True):
+                self.frames_received += 1
+                self.receiver.feed(f, t)
         now_ms = int(round(now_s * 1000))
         if now_ms < self._next_ms:
             return []

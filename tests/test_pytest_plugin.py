@@ -11,6 +11,7 @@ from importlib.metadata import entry_points
 import numpy as np
 import pytest
 
+from hil.pytest_plugin import RT_LOST
 from hil.scenario import load_scenario
 from hil.testing import HilAssertion, Rig, ScenarioBuilder, ShiftLimits
 
@@ -187,9 +188,18 @@ def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
     """The suite run as a TCM engineer runs it against theirs: our TCM as an external command,
     real time on udp_multicast inside a private network namespace (two of its tests)."""
     cmd = f"{sys.executable} -m hil tcm --status-interval 0"
-    r = _in_netns([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "hil.suite",
-                   "-k", "full_load or lost_engine", "--tcm-command", cmd, "--hil-interface", "udp_multicast",
-                   "--hil-channel", GROUP, f"--junitxml={tmp_path / 'j.xml'}", f"--rootdir={tmp_path}"], timeout=300)
+    for attempt in range(2):
+        r = _in_netns([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "hil.suite",
+                       "-k", "full_load or lost_engine", "--tcm-command", cmd, "--hil-interface", "udp_multicast",
+                       "--hil-channel", GROUP, f"--junitxml={tmp_path / f'j{attempt}.xml'}", f"--rootdir={tmp_path}"],
+                      timeout=300)
+        # a failure of a drive during which the machine held the rig off the CPU (the plugin says
+        # so in its report) is no verdict on the TCM: once more, then skip; any other fails
+        if r.returncode == 0 or RT_LOST not in r.stdout:
+            break
+    else:
+        pytest.skip("the machine held the rig off the CPU in both runs of the suite: "
+                    + next(ln for ln in r.stdout.splitlines() if RT_LOST in ln).strip()[:300])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "2 passed" in r.stdout
 

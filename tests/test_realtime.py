@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -120,6 +121,11 @@ def test_ticker_keeps_absolute_deadlines_and_skips_without_burst():
     k2, skipped = t.wait_tick()
     assert (k2, skipped) == (504, 0)                        # and 504 is on its deadline again
     assert t.wait_until(t.release_time(504)) - t.release_time(504) < 1e-5
+    # stopped inside its sleep (SIGSTOP, a stalled VM): the tick is judged when the sleep ends,
+    # so it does not run with the time of a release 35 ms ago while newer frames wait on the bus
+    clk.overshoot = lambda: 0.035
+    k3, skipped = t.wait_tick()
+    assert (k3, skipped) == (508, 3) and clk.t > t.release_time(508)
 
 
 def test_analyse_arrivals_lost_frames_absence_and_jitter():
@@ -193,9 +199,13 @@ def _check_realtime_summary(s, reference, processes):
     assert rt["per_message"]["ECM_EngineTemp"]["n"] in range(85, 92)
     for node, t in rt["ticks"].items():            # every tick of the 9 s either ran or was counted as skipped
         assert 898 <= t["ticks"] + t["skipped_ticks"] <= 903, (node, t)
-    # sane counters, not timing: frames may be late on a loaded machine, but not missing en masse
+    # sane counters, not timing: frames may be late on a loaded machine, and a tick more than a
+    # period late is skipped (its frames' slots stay empty), but no frame is lost otherwise: at
+    # most one slot per message a node sends (plant 6, TCM 3) per tick it skipped
     assert 0 <= rt["overruns"] <= rt["ticks"]["plant"]["ticks"]
-    assert rt["lost_frames"] < 50 and rt["send_errors"] == 0
+    skipped = sum(t["skipped_ticks"] for t in rt["ticks"].values())
+    assert skipped <= 0.03 * 900, rt["ticks"]
+    assert rt["lost_frames"] <= 9 * skipped and rt["send_errors"] == 0, (rt["lost_frames"], rt["ticks"])
     for name, d in rt["bus"].items():
         assert d["absent"] == 0, (name, d)
     assert 0 < rt["cpu_pct"]["plant"] < 100
@@ -208,7 +218,6 @@ def _check_outputs(out: Path, lockstep_rows: int):
     # one row per scenario tick the plant ran: a tick it skipped (a stalled VM: counted in the
     # summary, tolerated by _check_realtime_summary) has no row
     skipped = json.loads((out / "summary.json").read_text())["realtime"]["ticks"]["plant"]["skipped_ticks"]
-    assert skipped <= 3
     assert len(trace.read_text().splitlines()) == lockstep_rows - skipped + 1
     frames = read_frames(out / "can.log")
     ids = set(np.unique(frames.can_id).tolist())
@@ -217,17 +226,45 @@ def _check_outputs(out: Path, lockstep_rows: int):
     assert t.min() > -0.05 and t.max() < 9.1 and len(t) > 7000
 
 
+#: real-time runs of a test when the machine disturbs them (see _undisturbed_run)
+RT_ATTEMPTS = 3
+
+
+def _undisturbed_run(argv, out: Path, netns=False):
+    """A real-time run the machine did not disturb: (completed process, summary).
+
+    A run whose summary reports ``realtime.descheduled`` episodes (a node held off the CPU past
+    the receivers' timeout: a stalled VM) is not comparable with lockstep, so it is run again, up
+    to RT_ATTEMPTS times; then the test skips, saying so. A regression that holds the loop off
+    the CPU at every tick (blocking I/O in it) is no machine stall: more than a few per cent of
+    the ticks fails."""
+    d = None
+    for _ in range(RT_ATTEMPTS):
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        r = _run([*argv, "--out", out], timeout=120, netns=netns)
+        assert r.returncode == 0, r.stdout + r.stderr
+        s = json.loads((out / "summary.json").read_text())
+        rt = s["realtime"]
+        d = rt["descheduled"]
+        assert len(d["episodes"]) <= 0.03 * rt["ticks"]["plant"]["ticks"], d
+        if not d["episodes"]:
+            return r, s
+        assert "the machine held a node off the CPU" in r.stdout          # and the user was told
+    pytest.skip(f"the machine held the rig off the CPU past the receive timeouts in {RT_ATTEMPTS} runs "
+                f"(last: {len(d['episodes'])} time(s), worst {d['max_ms']} ms): not comparable with lockstep here")
+
+
 def test_realtime_virtual_one_process_matches_lockstep(short, tmp_path):
     path, ref = short
-    r = _run([PY, "-m", "hil", "run", path, "--realtime", "--interface", "virtual", "--channel", "rt-test",
-              "--out", tmp_path], timeout=120)
-    assert r.returncode == 0, r.stdout + r.stderr
+    out = tmp_path / "out"
+    r, s = _undisturbed_run([PY, "-m", "hil", "run", path, "--realtime", "--interface", "virtual",
+                             "--channel", "rt-test"], out)
     assert "real time on virtual rt-test (1 process" in r.stdout
-    s = json.loads((tmp_path / "summary.json").read_text())
     _check_realtime_summary(s, ref, processes=1)
     assert s["realtime"]["tcm"] == "ours (in-process)"
     assert s["realtime"]["per_message"]["TCM_ClutchCmd"]["measured_by"] == "sender (tcm)"
-    _check_outputs(tmp_path, 901)
+    _check_outputs(out, 901)
 
 
 @needs_netns
@@ -242,10 +279,9 @@ def test_udp_multicast_refused_in_namespace_without_multicast_route(short, tmp_p
 @needs_netns
 def test_realtime_two_processes_on_udp_multicast_match_lockstep(short, tmp_path):
     path, ref = short
-    r = _in_netns([PY, "-m", "hil", "run", path, "--realtime", "--interface", "udp_multicast",
-                   "--channel", GROUP, "--out", tmp_path], timeout=120)
-    assert r.returncode == 0, r.stdout + r.stderr
-    s = json.loads((tmp_path / "summary.json").read_text())
+    out = tmp_path / "out"
+    r, s = _undisturbed_run([PY, "-m", "hil", "run", path, "--realtime", "--interface", "udp_multicast",
+                             "--channel", GROUP], out, netns=True)
     _check_realtime_summary(s, ref, processes=2)
     rt = s["realtime"]
     assert rt["tcm"] == "ours (process)" and rt["tcm_exit_code"] == 0
@@ -255,7 +291,7 @@ def test_realtime_two_processes_on_udp_multicast_match_lockstep(short, tmp_path)
     assert rt["receiver_errors"]["tcm"]["counter_jump"] == 0
     kinds = [e["kind"] for e in rt["events"]]
     assert "tcm_heard" in kinds and "scenario_start" in kinds
-    _check_outputs(tmp_path, 901)
+    _check_outputs(out, 901)
 
 
 @needs_netns
@@ -339,28 +375,115 @@ def test_realtime_flood_is_no_frame_error():
     assert r.frame_errors == sum(n for k, n in r.frame_errors_by_kind.items() if k != "unknown_id")
 
 
-def test_skipped_ticks_are_counted_to_the_end_of_the_scenario(monkeypatch):
-    """A stall makes the plant skip ticks; the summary's window is the scenario's whole span
-    (to the last row's time, not rows x period), so every tick either ran or counts as skipped.
-    The stall is made here (the plant sleeps 80 ms once): a real one, not a number put in."""
-    import time as _time
-
-    from hil.realtime import TICK_S, run_realtime
+def _stalled_run(monkeypatch, stall):
+    """A 2 s real-time run whose plant step stalls once, 80 ms, the way ``stall`` does it."""
+    from hil.realtime import run_realtime
     from plant.node import PlantNode
     orig = PlantNode.step
     stalled = []
 
-    def step(self, now_s, frames):
+    def step(self, now_s, frames, rx_times_s=None):
         if not stalled and now_s >= 1.0:          # plant time (the scenario starts a little later)
             stalled.append(now_s)
-            _time.sleep(0.08)
-        return orig(self, now_s, frames)
+            stall(0.08)
+        return orig(self, now_s, frames, rx_times_s)
 
     monkeypatch.setattr(PlantNode, "step", step)
     sc = parse_scenario('name = "rt_stall"\nduration_s = 2.0\napp_pct = [[0.0, 0.0], [0.3, 30.0]]\n')
     r = run_realtime(sc)
+    assert stalled
+    return sc, r
+
+
+def test_skipped_ticks_are_counted_to_the_end_of_the_scenario(monkeypatch):
+    """A stall makes the plant skip ticks; the summary's window is the scenario's whole span
+    (to the last row's time, not rows x period), so every tick either ran or counts as skipped.
+    The stall is made here (the plant sleeps 80 ms once): a real one, not a number put in. Off the
+    CPU, so it is reported as descheduled: the machine's, not the step's."""
+    import time as _time
+
+    from hil.realtime import TICK_S
+    sc, r = _stalled_run(monkeypatch, _time.sleep)
     t = r.realtime["ticks"]["plant"]
     rows = len(r.trace["t_s"])
-    assert stalled and t["skipped_ticks"] >= 6, t
+    assert t["skipped_ticks"] >= 6, t
     assert t["ticks"] == rows, (rows, t)           # the window holds every tick that ran
     assert t["ticks"] + t["skipped_ticks"] == round(sc.duration_s / TICK_S) + 1, t
+    d = r.realtime["descheduled"]
+    assert [e["node"] for e in d["episodes"]] == ["plant"], d
+    assert 70.0 <= d["episodes"][0]["desched_ms"] <= d["episodes"][0]["late_ms"], d
+    assert t["descheduled_over_timeout"] == 1
+
+
+def test_a_step_slow_on_the_cpu_is_not_called_descheduled(monkeypatch):
+    """The same 80 ms stall, but spent computing (a slow step is our code's doing): the ticks are
+    skipped just the same, and nothing is blamed on the machine -- unless the machine did stall
+    it too, which shows as the thread having had less than the wall time on the CPU."""
+    import time as _time
+
+    def spin(dt):
+        c0, t0 = _time.thread_time(), _time.perf_counter()
+        while _time.perf_counter() - t0 < dt:
+            pass
+        spin.cpu_share = (_time.thread_time() - c0) / (_time.perf_counter() - t0)
+
+    _, r = _stalled_run(monkeypatch, spin)
+    t = r.realtime["ticks"]["plant"]
+    assert t["skipped_ticks"] >= 6, t
+    if spin.cpu_share < 0.75:
+        pytest.skip(f"the machine took the CPU during the spin ({spin.cpu_share:.0%} of it ours)")
+    d = r.realtime["descheduled"]
+    assert all(e["desched_ms"] < 0.5 * 80.0 for e in d["episodes"]), d
+
+
+def _engine_frames(t_bus_s, real0):
+    """ECM_EngineData frames stamped as a bus stamps them: realtime of arrival (real0 + t)."""
+    from dbc import Encoder, load_database
+    enc = Encoder(load_database())
+    sig = {"EngineRunning": 1, "IdleActive": 0, "TorqueInterventionActive": 0, "EngineSpeed": 2000.0,
+           "EngineTorqueActual": 50.0, "EngineTorqueDriverDemand": 50.0, "AccelPedalPosition": 20.0}
+    out = []
+    for t in t_bus_s:
+        m = enc.encode("ECM_EngineData", sig, 0.0)
+        m.timestamp = real0 + t
+        out.append(m)
+    return out
+
+
+def test_a_receiver_that_was_late_times_nothing_out_a_silent_sender_still_does():
+    """Fed with the frames' arrival times (hil.realtime.arrival_times), a TCM that drains 100 ms
+    late (descheduled) finds the ten frames that arrived meanwhile: no timeout. Fed at its own
+    tick time, the same frames would show a 100 ms gap, a timeout. A sender that really was
+    silent for 100 ms times out either way."""
+    from hil.realtime import arrival_times
+    from tcm.node import TcmNode
+    real0 = 1.7e9
+
+    def run(bus_times, with_arrival):
+        node = TcmNode()
+        frames = _engine_frames(bus_times, real0)            # one sender: its counter runs on
+        first, rest = frames[:1], frames[1:]
+        node.step(0.0, first, arrival_times(first, real0, 0.0, 0.0) if with_arrival else None)
+        now = 0.11                                            # the node's next tick: 100 ms late
+        node.step(now, rest, arrival_times(rest, real0, 0.0, now) if with_arrival else None)
+        return node.receiver.status("ECM_EngineData", now)
+
+    steady = [0.01 * i for i in range(11)]                     # a frame every 10 ms, 0 .. 0.10 s
+    late = run(steady, with_arrival=True)
+    assert late.timeouts == 0 and not late.timed_out and late.accepted == 11
+    assert run(steady, with_arrival=False).timeouts == 1           # what a drain-time stamp would say
+    silent = [0.0, 0.10]                                        # the sender stopped for 100 ms
+    assert run(silent, with_arrival=True).timeouts == 1
+
+
+def test_arrival_times_clamp_to_the_tick_and_ignore_foreign_stamps():
+    from hil.realtime import ARRIVAL_SANE_S, arrival_times
+    real0 = 1.7e9
+    fr = _engine_frames([0.995, 1.004, 1.02, 0.5, 5.0], real0)
+    fr.append(_engine_frames([0.0], 0.0)[0])                   # a stamp on another clock (scenario time)
+    fr[-1].timestamp = float("nan")
+    got = arrival_times(fr, real0, prev_s=1.0, now_s=1.01, drained_s=1.012)
+    # before the previous tick -> the previous tick; after the drain -> the drain; off by more than
+    # ARRIVAL_SANE_S (or not a number) -> the tick's own time
+    assert got[:3] == [1.0, pytest.approx(1.004), pytest.approx(1.012)]
+    assert got[3] == 1.0 and ARRIVAL_SANE_S < 4.0 and got[4] == 1.01 and got[5] == 1.01
