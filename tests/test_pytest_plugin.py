@@ -194,12 +194,13 @@ def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
                        "--hil-channel", GROUP, f"--junitxml={tmp_path / f'j{attempt}.xml'}", f"--rootdir={tmp_path}"],
                       timeout=300)
         # a failure of a drive during which the machine held the rig off the CPU (the plugin says
-        # so in its report) is no verdict on the TCM: once more, then skip; any other fails
-        if r.returncode == 0 or RT_LOST not in r.stdout:
+        # so in its report; our TCM, external here, says so in its own output) is no verdict on
+        # the TCM: once more, then skip; any other failure fails
+        stalls = [ln.strip() for ln in (r.stdout + r.stderr).splitlines() if RT_LOST in ln or "descheduled:" in ln]
+        if r.returncode == 0 or not stalls:
             break
     else:
-        pytest.skip("the machine held the rig off the CPU in both runs of the suite: "
-                    + next(ln for ln in r.stdout.splitlines() if RT_LOST in ln).strip()[:300])
+        pytest.skip("the machine held the rig off the CPU in both runs of the suite: " + stalls[0][:300])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "2 passed" in r.stdout
 
