@@ -866,6 +866,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     scn_real0 = None
     wall_start = None
     prev: float | None = None
+    tap_prev: float | None = None
     try:
         while True:
             if stop.is_set():
@@ -913,8 +914,12 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                 live.event(f"t={now:.2f} s descheduled: {ticks.desched[-1] * 1e3:.0f} ms late off the CPU "
                            "(the machine, not the step): frames missed their slots")
             # ---- the bus monitor: log, status, arrivals
-            for m in tap.drain():
-                monitor.feed(m, now)        # the rig reads TCM_Status as any receiver would
+            tapped = tap.drain()
+            tap_rx = arrival_times(tapped, real_of + ticker.t0, now if tap_prev is None else tap_prev, now,
+                                   _clock() - ticker.t0)
+            tap_prev = now
+            for m, t_rx in zip(tapped, tap_rx):
+                monitor.feed(m, t_rx)       # the rig reads TCM_Status as any receiver would
                 if running and m.timestamp >= scn_real0:
                     m.timestamp = m.timestamp - scn_real0
                     if iface != "socketcan":

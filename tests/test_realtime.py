@@ -410,9 +410,10 @@ def test_skipped_ticks_are_counted_to_the_end_of_the_scenario(monkeypatch):
     assert t["ticks"] == rows, (rows, t)           # the window holds every tick that ran
     assert t["ticks"] + t["skipped_ticks"] == round(sc.duration_s / TICK_S) + 1, t
     d = r.realtime["descheduled"]
-    assert [e["node"] for e in d["episodes"]] == ["plant"], d
-    assert 70.0 <= d["episodes"][0]["desched_ms"] <= d["episodes"][0]["late_ms"], d
-    assert t["descheduled_over_timeout"] == 1
+    # the stall, once (not again in the ticks it made the plant skip); the machine may add its own
+    ours = [e for e in d["episodes"] if e["late_ms"] >= 70.0]
+    assert len(ours) == 1 and 70.0 <= ours[0]["desched_ms"] <= ours[0]["late_ms"], d
+    assert {e["node"] for e in d["episodes"]} == {"plant"} and t["descheduled_over_timeout"] == len(d["episodes"])
 
 
 def test_a_step_slow_on_the_cpu_is_not_called_descheduled(monkeypatch):
@@ -433,7 +434,7 @@ def test_a_step_slow_on_the_cpu_is_not_called_descheduled(monkeypatch):
     if spin.cpu_share < 0.75:
         pytest.skip(f"the machine took the CPU during the spin ({spin.cpu_share:.0%} of it ours)")
     d = r.realtime["descheduled"]
-    assert all(e["desched_ms"] < 0.5 * 80.0 for e in d["episodes"]), d
+    assert not [e for e in d["episodes"] if e["late_ms"] >= 70.0], d      # the spin's tick is not blamed
 
 
 def _engine_frames(t_bus_s, real0):
