@@ -375,17 +375,17 @@ class TcmController:
         (its commands lost on the way, the actuator without power). Once it counts as not
         following, it does until the feedback meets the command again: a small command that the
         open clutch happens to be near must not end it."""
-        s = self.s
+        s, c = self.s, self.cal.clutch
         for h in (0, 1):
             actual = inp.force(h + 1)
             cmd = s.force_n[h]
             if not inp.feedback_valid:
                 s.actuator_lag_s[h] = 0.0
             elif self._not_following_h(h):
-                meets = abs(actual - cmd) <= 100.0 + 0.2 * cmd
+                meets = abs(actual - cmd) <= c.actuator_back_margin_n + c.actuator_back_fraction * cmd
                 s.actuator_lag_s[h] = 0.0 if meets else s.actuator_lag_s[h] + dt
             else:
-                lagging = actual < 0.5 * cmd - 100.0
+                lagging = actual < c.actuator_lag_fraction * cmd - c.actuator_lag_margin_n
                 s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
 
     def _actuator_torque_limit(self, inp: TcmInputs) -> None:

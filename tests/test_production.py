@@ -345,13 +345,7 @@ def test_warm_start_takes_over_only_a_clutch_that_is_locked(slip_rpm, force_n, r
         assert c.s.phase is Phase.STANDSTILL and out.force_c2_n == 0.0
 
 
-def test_actuator_loss_during_a_hill_launch_re_engages_without_a_slam(run):
-    """TCM_ClutchCmd lost for 0.5 s mid-launch on 0.15 rad: the plant opens the clutch. The TCM
-    sees its clutch not following (feedback far below the command): it asks the engine for no net
-    torque (it used to flare to 4140 rpm) and keeps its launch reference on the engine, so the
-    launch goes on from there when the actuator is back. A wound-up PI used to slam the clutch
-    shut: 10.2 m/s^2; now ~3, as before the loss (2.7)."""
-    r, s = run("hill-launch-actuator-loss", """duration_s = 8.0
+HILL_ACTUATOR_LOSS = """duration_s = 8.0
 app_pct = [[0.0, 0.0], [0.5, 55.0]]
 grade_rad = [[0.0, 0.15]]
 lever = [[0.0, "D"]]
@@ -360,7 +354,16 @@ message = "TCM_ClutchCmd"
 kind = "drop"
 start_s = 1.5
 end_s = 2.0
-""")
+"""
+
+
+def test_actuator_loss_during_a_hill_launch_re_engages_without_a_slam(run):
+    """TCM_ClutchCmd lost for 0.5 s mid-launch on 0.15 rad: the plant opens the clutch. The TCM
+    sees its clutch not following (feedback far below the command): it asks the engine for no net
+    torque (it used to flare to 4140 rpm) and keeps its launch reference on the engine, so the
+    launch goes on from there when the actuator is back. A wound-up PI used to slam the clutch
+    shut: 10.2 m/s^2; now ~3, as before the loss (2.7)."""
+    r, s = run("hill-launch-actuator-loss", HILL_ACTUATOR_LOSS)
     tr = r.trace
     assert np.all(window(tr, "commands_lost", 1.6, 2.0) == 1)
     w_loss = window(tr, "engine_rpm", 1.5, 1.55)[0]
@@ -368,3 +371,12 @@ end_s = 2.0
     assert np.max(np.abs(window(tr, "engine_torque_nm", 1.7, 2.0))) < 5.0  # the limit held
     assert np.max(window(tr, "accel_m_s2", 2.0, 5.0)) < 4.0
     assert tr["v_kmh"][-1] > 20.0 and not s["stalled"]
+
+
+def test_actuator_watch_thresholds_are_calibration(run):
+    """The same loss with clutch.actuator_lag_fraction = 0 (feedback never counts as lagging): the
+    watch never fires, and the engine flares against the open clutch as it did before the watch."""
+    r, _ = run("hill-launch-actuator-loss-unwatched", HILL_ACTUATOR_LOSS, **{"clutch.actuator_lag_fraction": 0.0})
+    tr = r.trace
+    w_loss = window(tr, "engine_rpm", 1.5, 1.55)[0]
+    assert np.max(window(tr, "engine_rpm", 1.55, 2.05)) > w_loss + 1000.0
