@@ -107,7 +107,9 @@ def report(res: dict, ref_shifts) -> list[str]:
         lines.append(f"   {node}: {t['ticks']} ticks, overruns {t['overruns']} ({t['overruns_over_physics_step']} "
                      f"> one physics step), max overrun {t['overrun_max_ms']} ms, skipped ticks {t['skipped_ticks']} "
                      f"(worst {t['max_behind_ms']} ms behind), wake latency p99 {t['wake_latency_ms']['p99']} ms "
-                     f"max {t['wake_latency_ms']['max']} ms, step p50 {t['step_ms']['p50']} ms max {t['step_ms']['max']} ms")
+                     f"max {t['wake_latency_ms']['max']} ms, step p50 {t['step_ms']['p50']} ms max {t['step_ms']['max']} ms, "
+                     f"descheduled max {t['descheduled_max_ms']} ms ({t['descheduled_over_timeout']} tick(s) over "
+                     f"{rt['descheduled']['limit_ms']:.0f} ms: the machine, not the step)")
     lines.append(f"   lost frames {rt['lost_frames']} (send errors {rt['send_errors']}), late frames "
                  f"{rt['late_frames']}, CPU {rt['cpu_pct']} %, frame errors {s['frames']['errors']}")
     diff = shift_agreement(s["shifts"], ref_shifts)
