@@ -164,7 +164,9 @@ def arrival_times(frames: Sequence[Any], real_of_node_s: float, prev_s: float, n
     still times out. Clamped into ``[prev_s, max(now_s, drained_s)]`` (``prev_s`` the node's last
     tick, ``drained_s`` the node time the drain ended: a node stopped in the middle of its drain
     reads frames that arrived after its tick's time); a stamp more than :data:`ARRIVAL_SANE_S`
-    outside it counts as ``now_s``."""
+    outside it counts as ``now_s``. A stamp on another clock (a device's, or the wall clock
+    stepped by NTP) is thus clamped to one end: at worst a frame counts as arrived at the drain,
+    as without this, or at the previous tick, which only ages it by one period."""
     hi = now_s if drained_s is None or drained_s < now_s else drained_s
     out = []
     for m in frames:
