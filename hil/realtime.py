@@ -37,10 +37,7 @@ Only ``virtual`` needs no care: for ``udp_multicast`` see :mod:`hil.buses`.
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import dataclasses
-import gc
 import json
 import math
 import os
@@ -51,10 +48,9 @@ import subprocess
 import sys
 import tempfile
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Callable, Sequence
+from typing import IO, Any, Sequence
 
 import numpy as np
 
@@ -67,22 +63,18 @@ from tcm.node import TcmNode
 
 from .buses import BusError, NodeBus, bus_settings, describe
 from .faults import FaultInjector
+from .rt_clock import ARRIVAL_SANE_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair, realtime_setup
+from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, TickLog, TxLog, analyse_arrivals, error_stats, histogram,
+                       shift_agreement)
 from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
 from .scenario import Scenario
 
+# (pacing lives in hil.rt_clock, the statistics in hil.rt_stats; their public names are here too)
 __all__ = ["RtOptions", "Ticker", "RealtimeResult", "RealtimeError", "run_realtime", "serve_tcm",
            "realtime_setup", "analyse_arrivals", "error_stats", "format_realtime", "run_from_args",
-           "shift_agreement", "GcPacer"]
+           "shift_agreement", "GcPacer", "arrival_times", "ARRIVAL_SANE_S", "TickLog", "TxLog",
+           "DESCHED_BREAKS_S", "LATE_FRAME_S"]
 
-LATE_FRAME_S = 0.001
-#: a node off the CPU for longer than this misses enough slots that its receivers' 3-cycle
-#: timeouts (30 ms for the 10 ms messages) may fire: the run is then no longer comparable with
-#: lockstep (``descheduled`` in the summary says so)
-DESCHED_BREAKS_S = 0.02
-#: a sender silent for longer than this (or 20 cycles) is "absent", not losing frames
-ABSENT_GAP_S = 0.5
-HIST_EDGES_MS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, math.inf)
-SPIN_S = 0.0003
 #: how long `run` waits for a TCM to appear on the bus (a UML kernel imports slowly)
 WAIT_TCM_S = 120.0
 #: how long after it is first heard a TCM may stay in limp-home before the scenario starts anyway
@@ -127,425 +119,6 @@ class RtOptions:
 
     def stream(self) -> IO[str]:
         return self.out if self.out is not None else sys.stderr
-
-
-# ---------------------------------------------------------------------------------------------
-# clock, pacing, scheduling
-# ---------------------------------------------------------------------------------------------
-_clock = time.perf_counter           # CLOCK_MONOTONIC on Linux
-
-
-def clock_pair() -> tuple[float, float]:
-    """(monotonic, realtime) read as close together as possible: converts kernel frame times."""
-    best = (math.inf, 0.0, 0.0)
-    for _ in range(5):
-        a = _clock()
-        r = time.time()
-        b = _clock()
-        if b - a < best[0]:
-            best = (b - a, (a + b) / 2, r)
-    return best[1], best[2]
-
-
-#: a frame timestamp further than this outside the tick it was drained in is not a clock reading
-#: we can use (a fault stage's own stamp, a sender's clock): the frame counts as arrived at the tick
-ARRIVAL_SANE_S = 1.0
-
-
-def arrival_times(frames: Sequence[Any], real_of_node_s: float, prev_s: float, now_s: float,
-                  drained_s: float | None = None) -> list[float]:
-    """Each drained frame's arrival on the node's clock (``node = realtime - real_of_node_s``).
-
-    A frame's ``timestamp`` is its kernel receive time (socketcan, udp_multicast) or its send time
-    (virtual), on the realtime clock. Fed with it, a receiver judges a message's timeout by when its
-    frames reached the bus, not by when this node got round to draining them: a node that was
-    descheduled for 100 ms finds the frames that arrived meanwhile and times nothing out (as an
-    ECU's receive interrupt stamps a frame whatever its task is doing). A sender that was silent
-    still times out. Clamped into ``[prev_s, max(now_s, drained_s)]`` (``prev_s`` the node's last
-    tick, ``drained_s`` the node time the drain ended: a node stopped in the middle of its drain
-    reads frames that arrived after its tick's time); a stamp more than :data:`ARRIVAL_SANE_S`
-    outside it counts as ``now_s``. A stamp on another clock (a device's, or the wall clock
-    stepped by NTP) is thus clamped to one end: at worst a frame counts as arrived at the drain,
-    as without this, or at the previous tick, which only ages it by one period."""
-    hi = now_s if drained_s is None or drained_s < now_s else drained_s
-    out = []
-    for m in frames:
-        t = m.timestamp - real_of_node_s
-        if not (prev_s - ARRIVAL_SANE_S <= t <= hi + ARRIVAL_SANE_S):     # also NaN
-            t = now_s
-        out.append(min(hi, max(prev_s, t)))
-    return out
-
-
-class Ticker:
-    """Absolute deadlines ``t0 + k * period``; a tick starts ``lead`` before its release time."""
-
-    def __init__(self, period_s: float = TICK_S, lead_s: float = 0.001, spin_s: float = SPIN_S,
-                 clock: Callable[[], float] = _clock, sleep: Callable[[float], None] = time.sleep):
-        if not 0.0 <= lead_s < period_s:
-            raise ValueError(f"lead {lead_s} s must be in [0, period {period_s} s)")
-        self.period_s = period_s
-        self.lead_s = lead_s
-        self.spin_s = spin_s
-        self.clock = clock
-        self.sleep = sleep
-        self.t0 = 0.0
-        self.k = 0
-        self.skipped = 0
-        #: the longest a tick was overdue when ticks were skipped (s)
-        self.max_behind_s = 0.0
-
-    def start(self, t0: float | None = None) -> None:
-        """Tick 0 releases at ``t0`` (default: now plus the lead)."""
-        self.t0 = self.clock() + self.lead_s if t0 is None else t0
-        self.k = 0
-
-    def release_time(self, k: int) -> float:
-        return self.t0 + k * self.period_s
-
-    def wait_tick(self) -> tuple[int, int]:
-        """Wait for the start of the next tick; (its index, ticks skipped to get there)."""
-        k = self.k
-        now = self.clock()
-        latest = math.floor((now - self.t0) / self.period_s)    # the last tick whose release passed
-        if latest <= k:
-            self.sleep_until(self.release_time(k) - self.lead_s)
-            # a sleep that ended more than a period late (the process was stopped or descheduled
-            # in it) is judged like a late start: else this tick would run with the time of its
-            # release while frames that arrived long after it wait in the bus
-            now = self.clock()
-            latest = math.floor((now - self.t0) / self.period_s)
-        skipped = 0
-        if latest > k:                      # more than a whole period late: skip, do not burst
-            skipped = latest - k
-            self.max_behind_s = max(self.max_behind_s, now - self.release_time(k))
-            k = latest
-        self.skipped += skipped
-        self.k = k + 1
-        return k, skipped
-
-    def sleep_until(self, t: float) -> None:
-        r = t - self.clock()
-        if r > 0:
-            self.sleep(r)
-
-    def wait_until(self, t: float) -> float:
-        """Sleep, then spin the last ``spin_s``, until ``t``; the time it returned."""
-        clock = self.clock
-        r = t - clock()
-        if r > self.spin_s:
-            self.sleep(r - self.spin_s)
-        now = clock()
-        while now < t:
-            now = clock()
-        return now
-
-
-_QOS_FD: int | None = None
-
-
-def realtime_setup(priority: int = 0, cpu: int | None = None, idle_poll: bool = False) -> list[str]:
-    """Timer slack 1 ns; optionally CPU pinning, SCHED_FIFO (with mlockall) and idle polling.
-
-    ``idle_poll`` holds a PM QoS request of 0 us on ``/dev/cpu_dma_latency`` for the life of the
-    process (what cyclictest does): the CPUs poll instead of entering idle states. In a VM a halted
-    vCPU wakes milliseconds late (measured here: p99.9 1.8 ms, max 3.4 ms of a 10 ms sleep with
-    SCHED_FIFO; with the request 0.13 / 0.45 ms), but an idle CPU then burns its host core: opt-in.
-    Notes on what held."""
-    global _QOS_FD
-    notes = []
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.prctl(29, 1, 0, 0, 0) == 0:          # PR_SET_TIMERSLACK
-            notes.append("timer slack 1 ns")
-    except (OSError, AttributeError):
-        libc = None
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {int(cpu)})
-            notes.append(f"pinned to CPU {cpu}")
-        except (OSError, ValueError) as e:
-            notes.append(f"CPU pinning to {cpu} not possible ({e}); running unpinned")
-    if priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
-            notes.append(f"SCHED_FIFO priority {priority}")
-            if libc is not None and libc.mlockall(3) == 0:      # MCL_CURRENT | MCL_FUTURE
-                notes.append("memory locked")
-        except (OSError, ValueError, AttributeError) as e:
-            notes.append(f"SCHED_FIFO {priority} not permitted ({e}); running SCHED_OTHER")
-    if idle_poll and _QOS_FD is None:
-        try:
-            fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
-            os.write(fd, (0).to_bytes(4, sys.byteorder))
-            _QOS_FD = fd
-            notes.append("idle polling (cpu_dma_latency 0 us)")
-        except OSError as e:
-            notes.append(f"idle polling not possible ({e}); CPUs may sleep deeply")
-    return notes
-
-
-class GcPacer:
-    """The cyclic garbage collector on the loop's terms, in a tick's slack after its frames went out.
-
-    Automatic collection is off during the loop: a full collection scans every object alive, and
-    the log of a long run holds hundreds of thousands (tens of ms, seen as overruns). Instead the
-    young generation is collected every 10 ticks, the middle one every second, and what survived
-    is moved to the permanent generation every 5 s (``gc.freeze``) so that it is never scanned.
-    """
-
-    def __init__(self) -> None:
-        self.was_enabled = gc.isenabled()
-
-    def __enter__(self) -> GcPacer:
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        return self
-
-    def tick(self, k: int) -> None:
-        if k % 10 == 0:
-            gc.collect(0)
-        if k % 100 == 50:
-            gc.collect(1)
-        if k % 500 == 250:
-            gc.freeze()
-
-    def __exit__(self, *exc) -> None:
-        gc.unfreeze()
-        if self.was_enabled:
-            gc.enable()
-
-
-class _Cpu:
-    def __init__(self) -> None:
-        self.t_wall = _clock()
-        r = resource.getrusage(resource.RUSAGE_SELF)
-        self.t_cpu = r.ru_utime + r.ru_stime
-
-    def pct(self) -> float:
-        r = resource.getrusage(resource.RUSAGE_SELF)
-        wall = _clock() - self.t_wall
-        return round(100.0 * (r.ru_utime + r.ru_stime - self.t_cpu) / wall, 1) if wall > 0 else 0.0
-
-
-# ---------------------------------------------------------------------------------------------
-# statistics
-# ---------------------------------------------------------------------------------------------
-def error_stats(errors_s) -> dict[str, Any]:
-    """{n, p50, p99, p999, max} in ms of an array of seconds."""
-    a = np.asarray(errors_s, dtype=float) * 1e3
-    if a.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "p999": None, "max": None}
-    p50, p99, p999 = np.percentile(a, [50, 99, 99.9])
-    return {"n": int(a.size), "p50": round(float(p50), 4), "p99": round(float(p99), 4),
-            "p999": round(float(p999), 4), "max": round(float(a.max()), 4)}
-
-
-def histogram(errors_s) -> dict[str, Any]:
-    a = np.asarray(errors_s, dtype=float) * 1e3
-    counts, _ = np.histogram(a, bins=np.array(HIST_EDGES_MS))
-    below = int((a < 0).sum())
-    return {"edges_ms": [e if math.isfinite(e) else "inf" for e in HIST_EDGES_MS], "counts": counts.tolist(),
-            "below_0": below}
-
-
-def slots_missing(ideal_s, cycle_s: float) -> int:
-    """Schedule slots skipped between consecutive ideal send times."""
-    t = np.asarray(ideal_s, dtype=float)
-    if t.size < 2:
-        return 0
-    gaps = np.rint(np.diff(t) / cycle_s).astype(int) - 1
-    return int(gaps[gaps > 0].sum())
-
-
-def analyse_arrivals(t_s, cycle_s: float) -> dict[str, Any]:
-    """A periodic message as the bus monitor saw it: jitter against a fitted schedule, lost slots.
-
-    The arrivals are split where the sender was silent for more than ``max(ABSENT_GAP_S, 20
-    cycles)`` (absent: stopped, restarting); in each segment the schedule ``a + n * cycle * (1 +
-    drift)`` is fitted (least squares over the slot numbers ``n``, then shifted to the earliest
-    frame): ``jitter`` is each frame's lateness against it, ``lost`` the slots without a frame.
-    """
-    t = np.sort(np.asarray(t_s, dtype=float))
-    out: dict[str, Any] = {"frames": int(t.size), "lost": 0, "absent": 0, "absent_s": 0.0,
-                           "max_gap_ms": None, "jitter_ms": error_stats([])}
-    if t.size < 2:
-        return out
-    gaps = np.diff(t)
-    out["max_gap_ms"] = round(float(gaps.max()) * 1e3, 3)
-    split = np.nonzero(gaps > max(ABSENT_GAP_S, 20 * cycle_s))[0]
-    out["absent"] = int(split.size)
-    out["absent_s"] = round(float(gaps[split].sum()), 3)
-    jit = []
-    lost = 0
-    for seg in np.split(t, split + 1):
-        if seg.size < 2:
-            continue
-        # slots: first to the nearest cycle, then again against the fitted schedule's early edge,
-        # so that a frame up to 0.9 cycle late keeps its own slot (frames are late, never early)
-        n = np.rint((seg - seg[0]) / cycle_s)
-        for _ in range(2):
-            if n[-1] > 0:
-                slope, icpt = np.polyfit(n, seg, 1)
-            else:
-                slope, icpt = cycle_s, seg[0]
-            r = seg - (icpt + slope * n)
-            base = float(np.percentile(r, 1))
-            n = np.floor((seg - icpt - base) / slope + 0.1)
-            n -= n[0]
-        r = seg - (icpt + slope * n)
-        r = r - r.min()
-        jit.append(r)
-        lost += int(n[-1] + 1 - np.unique(n).size)
-    out["lost"] = lost
-    if jit:
-        out["jitter_ms"] = error_stats(np.concatenate(jit))
-    return out
-
-
-class TxLog:
-    """Send times of one node's periodic frames against their ideal absolute schedule."""
-
-    def __init__(self, db=None) -> None:
-        db = db or load_database()
-        self.by_id = {m.frame_id: (m.name, (m.cycle_time or 0) / 1000.0) for m in db.messages}
-        self.ideal: dict[str, list[float]] = {}
-        self.err: dict[str, list[float]] = {}
-
-    def add(self, arbitration_id: int, ideal: float, actual: float) -> None:
-        name, cycle = self.by_id.get(arbitration_id, (hex(arbitration_id), 0.0))
-        if not cycle:
-            return
-        self.ideal.setdefault(name, []).append(ideal)
-        self.err.setdefault(name, []).append(actual - ideal)
-
-    def window(self, lo: float, hi: float) -> TxLog:
-        """The frames whose ideal time lies in [lo, hi]."""
-        w = TxLog.__new__(TxLog)
-        w.by_id, w.ideal, w.err = self.by_id, {}, {}
-        for name, ts in self.ideal.items():
-            t = np.asarray(ts)
-            sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
-            w.ideal[name] = t[sel].tolist()
-            w.err[name] = np.asarray(self.err[name])[sel].tolist()
-        return w
-
-    def cycle(self, name: str) -> float:
-        return next((c for n, c in self.by_id.values() if n == name), 0.0)
-
-    def per_message(self) -> dict[str, dict[str, Any]]:
-        res = {}
-        for name in sorted(self.err):
-            e = self.err[name]
-            d = error_stats(e)
-            d["late"] = int((np.asarray(e) > LATE_FRAME_S).sum())
-            d["skipped_slots"] = slots_missing(self.ideal[name], self.cycle(name))
-            res[name] = d
-        return res
-
-    def to_json(self, t_offset: float = 0.0) -> dict[str, Any]:
-        return {name: {"ideal": [round(t + t_offset, 6) for t in self.ideal[name]],
-                       "err_us": [round(e * 1e6, 2) for e in self.err[name]]} for name in self.err}
-
-    @classmethod
-    def from_json(cls, doc: dict[str, Any], t_offset: float = 0.0) -> TxLog:
-        w = cls()
-        for name, d in doc.items():
-            w.ideal[name] = [t + t_offset for t in d["ideal"]]
-            w.err[name] = [e * 1e-6 for e in d["err_us"]]
-        return w
-
-
-class TickLog:
-    """Per tick: release time, wake latency, step time, overrun (ready after the release time),
-    ticks skipped before it, how far behind its schedule the loop was then, and how much of its
-    lateness was spent off the CPU (``desched``).
-
-    ``desched``: the tick's lateness (step done after its first missed release time) minus the CPU
-    time the thread used since the previous tick (``time.thread_time``). A step that is slow on
-    the CPU is late with CPU to show for it (desched 0: our code); a process that was not running
-    (descheduled by a busy or stalled machine, stopped, a timer that fired late) is late without
-    (desched ~ the lateness: the machine, not our code). A lower bound: the spin and the step
-    count as CPU even when they were not what made the tick late.
-    """
-
-    FIELDS = ("t", "wake_late", "step", "over", "skipped", "behind", "late", "desched")
-
-    def __init__(self, cpu_clock: Callable[[], float] = time.thread_time, clock: Callable[[], float] = _clock) -> None:
-        self.t: list[float] = []
-        self.wake_late: list[float] = []
-        self.step: list[float] = []
-        self.over: list[float] = []
-        self.skipped_: list[int] = []
-        self.behind: list[float] = []
-        self.desched: list[float] = []
-        self.late: list[float] = []
-        self.cpu_clock = cpu_clock
-        self.clock = clock
-        self._cpu_last: float | None = None
-        self._end_last: float | None = None
-
-    @property
-    def skipped(self) -> int:
-        return sum(self.skipped_)
-
-    def add(self, release: float, wake_late: float, step: float, over: float, skipped: int, behind: float) -> None:
-        """Called when the tick's frames are out (its CPU time and end are read here)."""
-        cpu, end = self.cpu_clock(), self.clock()
-        used = 0.0 if self._cpu_last is None else cpu - self._cpu_last
-        ready = release + over
-        first = ready - step - behind if skipped else release      # the first release it missed
-        # lateness that built up since the previous tick ended (a stall that made the previous
-        # tick late is that tick's, not counted again in the ticks it skipped)
-        late = ready - (first if self._end_last is None else max(first, self._end_last))
-        self._cpu_last, self._end_last = cpu, end
-        self.t.append(release)
-        self.wake_late.append(wake_late)
-        self.step.append(step)
-        self.over.append(over)
-        self.skipped_.append(skipped)
-        self.behind.append(behind)
-        self.late.append(late)
-        self.desched.append(max(0.0, late - used))
-
-    def episodes(self, min_s: float, t_offset: float = 0.0) -> list[dict[str, float]]:
-        """Ticks that were late by more than ``min_s`` off the CPU: {t_s, desched_ms, late_ms}."""
-        return [{"t_s": round(t + t_offset, 3), "desched_ms": round(d * 1e3, 1), "late_ms": round(lt * 1e3, 1)}
-                for t, d, lt in zip(self.t, self.desched, self.late) if d > min_s]
-
-    def summary(self, physics_step_s: float, lo: float = -math.inf, hi: float = math.inf) -> dict[str, Any]:
-        t = np.asarray(self.t)
-        sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
-        over = np.asarray(self.over)[sel]
-        pos = over[over > 0]
-        behind = np.asarray(self.behind)[sel]
-        desched = np.asarray(self.desched)[sel]
-        return {"ticks": int(sel.sum()), "overruns": int(pos.size),
-                "overruns_over_physics_step": int((over > physics_step_s).sum()),
-                "overrun_max_ms": round(float(pos.max()) * 1e3, 4) if pos.size else 0.0,
-                "skipped_ticks": int(np.asarray(self.skipped_, dtype=int)[sel].sum()) if sel.any() else 0,
-                "max_behind_ms": round(float(behind.max()) * 1e3, 3) if behind.size else 0.0,
-                "descheduled_max_ms": round(float(desched.max()) * 1e3, 3) if desched.size else 0.0,
-                "descheduled_over_timeout": int((desched > DESCHED_BREAKS_S).sum()),
-                "wake_latency_ms": error_stats(np.asarray(self.wake_late)[sel]),
-                "step_ms": error_stats(np.asarray(self.step)[sel])}
-
-    def to_json(self, t_offset: float = 0.0) -> dict[str, list]:
-        return {"t": [round(x + t_offset, 6) for x in self.t],
-                **{f: [round(x, 7) for x in getattr(self, f)] for f in ("wake_late", "step", "over", "behind", "late", "desched")},
-                "skipped": self.skipped_}
-
-    @classmethod
-    def from_json(cls, doc: dict[str, list], t_offset: float = 0.0) -> TickLog:
-        tl = cls()
-        tl.t = [x + t_offset for x in doc["t"]]
-        for f in ("wake_late", "step", "over", "behind"):
-            setattr(tl, f, list(doc[f]))
-        tl.desched = list(doc.get("desched", [0.0] * len(tl.t)))
-        tl.late = list(doc.get("late", [0.0] * len(tl.t)))
-        tl.skipped_ = list(doc["skipped"])
-        return tl
 
 
 class _Live:
@@ -1131,27 +704,6 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     errors = plant.receiver.errors_total + tcm_frames[2] - foreign
     return RealtimeResult(scenario, trace, plant, inproc, sent, received, errors, wall, log, injector.events,
                           by_kind, realtime=rt)
-
-
-def shift_agreement(shifts, reference, tolerance: float = 0.10) -> list[str]:
-    """What differs between two runs' shift tables (``summary["shifts"]``): the sequence of
-    (from, to, kind), and each shift's start time and duration beyond ``tolerance`` (relative)
-    of the reference's. Empty when they agree."""
-    seq = [(s["from_gear"], s["to_gear"], s["kind"]) for s in shifts]
-    ref = [(s["from_gear"], s["to_gear"], s["kind"]) for s in reference]
-    if seq != ref:
-        return [f"shift sequence {seq} differs from the reference {ref}"]
-    out = []
-    for s, r in zip(shifts, reference):
-        for key in ("t_start_s", "duration_s"):
-            a, b = s.get(key), r.get(key)
-            if a is None or b is None:
-                if a != b:
-                    out.append(f"{r['from_gear']}-{r['to_gear']} {key}: {a} vs reference {b}")
-            elif abs(a - b) > tolerance * abs(b):
-                out.append(f"{r['from_gear']}-{r['to_gear']} {key}: {a} vs reference {b} "
-                           f"({100 * (a - b) / b:+.1f} %, tolerance {100 * tolerance:.0f} %)")
-    return out
 
 
 def format_realtime(rt: dict[str, Any]) -> str:
