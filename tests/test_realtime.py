@@ -201,11 +201,13 @@ def _check_realtime_summary(s, reference, processes):
         assert 898 <= t["ticks"] + t["skipped_ticks"] <= 903, (node, t)
     # sane counters, not timing: frames may be late on a loaded machine, and a tick more than a
     # period late is skipped (its frames' slots stay empty), but no frame is lost otherwise: at
-    # most one slot per message a node sends (plant 6, TCM 3) per tick it skipped
+    # most one slot per message a node sends (plant 6, TCM 3) per tick it skipped (and per tick
+    # whose frames went out more than 0.9 cycle late, which the bus monitor counts in the next
+    # slot: two such ticks allowed)
     assert 0 <= rt["overruns"] <= rt["ticks"]["plant"]["ticks"]
     skipped = sum(t["skipped_ticks"] for t in rt["ticks"].values())
     assert skipped <= 0.03 * 900, rt["ticks"]
-    assert rt["lost_frames"] <= 9 * skipped and rt["send_errors"] == 0, (rt["lost_frames"], rt["ticks"])
+    assert rt["lost_frames"] <= 9 * (skipped + 2) and rt["send_errors"] == 0, (rt["lost_frames"], rt["ticks"])
     for name, d in rt["bus"].items():
         assert d["absent"] == 0, (name, d)
     assert 0 < rt["cpu_pct"]["plant"] < 100
