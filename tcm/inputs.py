@@ -19,7 +19,7 @@ RX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever
 
 class TcmInputs(NamedTuple):
     """What the TCM knows at one cycle, immutable. (A NamedTuple rather than a frozen dataclass:
-    built every 10 ms with 28 fields, it costs a tenth of the dataclass's per-field
+    built every 10 ms with 29 fields, it costs a tenth of the dataclass's per-field
     ``object.__setattr__``; ``_replace`` makes a changed copy.)"""
     t_s: float
     omega_engine_rad_s: float = 0.0
@@ -27,7 +27,8 @@ class TcmInputs(NamedTuple):
     torque_demand_nm: float = 0.0          # driver demand before intervention
     app: float = 0.0                       # 0..1
     engine_running: bool = True
-    v_vehicle_m_s: float = 0.0
+    v_vehicle_m_s: float = 0.0             # ABS: a magnitude
+    accel_vehicle_m_s2: float = 0.0        # ABS: signed, along the car's forward axis
     brake: float = 0.0                     # 0..1
     brake_pressed: bool = False
     steering_rad: float = 0.0
@@ -76,7 +77,8 @@ def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> Tc
         kw.update(coolant_c=float(temp["EngineCoolantTemp"]), ambient_c=float(temp["AmbientAirTemp"]))
     veh = rx.value("ABS_VehicleData", now_s)
     if veh is not None:
-        kw.update(v_vehicle_m_s=veh["VehicleSpeed"] / 3.6, brake=veh["BrakePedalPosition"] / 100.0,
+        kw.update(v_vehicle_m_s=veh["VehicleSpeed"] / 3.6, accel_vehicle_m_s2=float(veh["VehicleAccelLong"]),
+                  brake=veh["BrakePedalPosition"] / 100.0,
                   brake_pressed=bool(veh["BrakePedalPressed"]),
                   steering_rad=math.radians(veh["SteeringWheelAngle"]))
     gsm = rx.value("GSM_Lever", now_s)

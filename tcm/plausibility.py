@@ -67,7 +67,9 @@ class Debounce:
 class PlausibilityState:
     sensors: dict[str, Debounce] = field(default_factory=lambda: {n: Debounce() for n in SENSORS})
     input_sub_rad_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # last substitutes
-    output_sign: float = 1.0
+    output_sign: float = 1.0           # the direction of travel, for the ABS speed (a magnitude)
+    v_signed_m_s: float = 0.0          # the output speed in use x r, signed (track_direction)
+    direction_t_s: float | None = None
     engine_known: bool = True          # the engine speed in use is measured or substituted
     output_known: bool = True          # the output speed in use is measured or substituted (the
                                        # engaged input shafts then are too: output x ratio)
@@ -198,12 +200,27 @@ def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
 
 # ---- substitutes ----------------------------------------------------------------------------
 
+def track_direction(st: PlausibilityState, v_m_s: float, accel_m_s2: float, t_s: float) -> None:
+    """The direction of travel for the ABS speed, which is a magnitude: the last signed speed plus
+    the ABS acceleration (signed) over the cycle gives the sign, the ABS speed the magnitude. While
+    moving, one cycle's acceleration cannot reverse the sign; through zero it does (a roll-back
+    pulled forward); from rest (signed speed 0) the car moves the way it accelerates. A sign left
+    wrong at rest carries no speed and is set right by the next departure."""
+    dt = t_s - st.direction_t_s if st.direction_t_s is not None else 0.0
+    st.direction_t_s = t_s
+    v_pred = st.v_signed_m_s + accel_m_s2 * max(dt, 0.0)
+    if v_pred != 0.0:
+        st.output_sign = 1.0 if v_pred > 0.0 else -1.0
+    st.v_signed_m_s = st.output_sign * v_m_s
+
+
 def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
                       cal: Calibration) -> dict[str, float]:
     """Replacement values for failed (or lost) speeds, from the redundant sensors:
 
     - output shaft: an engaged input shaft with a good sensor / its ratio (negative in reverse),
-      else the ABS vehicle speed / r (sign of the last good reading);
+      else the ABS vehicle speed / r, signed by :func:`track_direction` (the ABS acceleration
+      carries the sign through zero and from rest);
     - input shaft h: output shaft x the ratio of the gear engaged on h; with no gear engaged,
       the engine speed if h's clutch is locked, else the last substitute (nothing needs a free
       shaft's speed);
@@ -231,13 +248,17 @@ def substitute_speeds(st: PlausibilityState, inp: TcmInputs, locked_gear: int | 
                 w_new = inp.omega_in(h) / r * (-1.0 if g == REVERSE else 1.0)
                 break
         if w_new is None and inp.vehicle_valid and "vehicle" not in bad:
+            track_direction(st, inp.v_vehicle_m_s, inp.accel_vehicle_m_s2, inp.t_s)
             w_new = st.output_sign * inp.v_vehicle_m_s / cal.vehicle.output_radius_m_per_rad
         if w_new is not None:
             w_out = w_new
             sub["omega_out_rad_s"] = w_out
             st.output_known = True
-    elif abs(w_out) > 1.0:
-        st.output_sign = 1.0 if w_out > 0 else -1.0
+    else:                                   # measured: its sign is the direction
+        if abs(w_out) > 1.0:
+            st.output_sign = 1.0 if w_out > 0 else -1.0
+        st.v_signed_m_s = w_out * cal.vehicle.output_radius_m_per_rad
+        st.direction_t_s = inp.t_s
     w_e = inp.omega_engine_rad_s
     engine_ok = inp.engine_valid and "engine" not in bad
     for h in (1, 2):

@@ -287,8 +287,9 @@ def test_substitutes_come_from_the_redundant_sensors():
 
 
 def test_a_lost_shaft_speed_frame_is_substituted_from_abs_through_the_engaged_gears():
-    """HIL_ShaftSpeeds lost: the output speed comes from the ABS speed (the sign of the last good
-    reading), the engaged input shafts from it; without the ABS speed too, nothing is known."""
+    """HIL_ShaftSpeeds lost: the output speed comes from the ABS speed (signed as the last good
+    reading while moving), the engaged input shafts from it; without the ABS speed too, nothing
+    is known."""
     v = 8.0
     w_out = v / CAL.vehicle.output_radius_m_per_rad
     inp = TcmInputs(t_s=1.0, omega_engine_rad_s=200.0, omega_in1_rad_s=123.0, omega_in2_rad_s=456.0,
@@ -300,14 +301,51 @@ def test_a_lost_shaft_speed_frame_is_substituted_from_abs_through_the_engaged_ge
     assert sub["omega_in1_rad_s"] == pytest.approx(w_out * P.input_per_output(3, CAL))
     assert sub["omega_in2_rad_s"] == 0.0             # P2 in neutral: no speed to give, none needed
     assert "v_vehicle_m_s" not in sub and st.engine_known
-    st.output_sign = -1.0                            # it was rolling backwards when the frame went
-    assert P.substitute_speeds(st, inp, None, CAL)["omega_out_rad_s"] == pytest.approx(-w_out)
+    back = P.PlausibilityState()                     # it was rolling backwards when the frame went
+    P.substitute_speeds(back, inp._replace(t_s=0.99, shafts_valid=True, omega_out_rad_s=-w_out), None, CAL)
+    assert P.substitute_speeds(back, inp, None, CAL)["omega_out_rad_s"] == pytest.approx(-w_out)
     lost = P.PlausibilityState()
     sub = P.substitute_speeds(lost, inp._replace(vehicle_valid=False), None, CAL)
     assert not lost.output_known and "omega_out_rad_s" not in sub and "v_vehicle_m_s" not in sub
     # the same frame healthy: nothing replaced
     ok = P.PlausibilityState()
     assert P.substitute_speeds(ok, inp._replace(shafts_valid=True), None, CAL) == {} and ok.output_known
+
+
+def _abs_drive(profile_m_s, dt=0.01):
+    """The signed output speed x r that substitute_speeds gives, HIL_ShaftSpeeds lost from the
+    start, for a signed true speed profile: ABS sends its magnitude and the acceleration."""
+    st = P.PlausibilityState()
+    out = []
+    for k, v in enumerate(profile_m_s):
+        a = (v - profile_m_s[k - 1]) / dt if k else 0.0
+        inp = TcmInputs(t_s=k * dt, v_vehicle_m_s=abs(v), accel_vehicle_m_s2=round(a, 1), shafts_valid=False,
+                        vehicle_valid=True, engine_valid=True)
+        sub = P.substitute_speeds(st, inp, None, CAL)
+        out.append(sub["omega_out_rad_s"] * CAL.vehicle.output_radius_m_per_rad)
+    return np.asarray(out)
+
+
+def test_abs_speed_gets_its_direction_from_the_acceleration():
+    """ABS gives a magnitude and a signed acceleration. A car that leaves rest rolling back reads
+    backward; pulled forward through zero it reads forward; braked to rest from forward it never
+    reads a backward speed; at speed a hard deceleration does not reverse it. (It used to keep the
+    last good reading's sign: a roll-back read as moving forward.)"""
+    t = np.arange(0.0, 6.0, 0.01)
+    # rest 0.5 s; rolls back at -1.3 m/s^2 to -0.6 m/s; pulled forward at +0.8 m/s^2 through zero
+    v = np.where(t < 0.5, 0.0, np.maximum(-1.3 * (t - 0.5), -0.6))
+    t_pull = 0.5 + 0.6 / 1.3 + 0.5
+    v = np.where(t < t_pull, v, -0.6 + 0.8 * (t - t_pull))
+    got = _abs_drive(v.round(4))                 # ABS resolution 0.01 km/h
+    moving = np.abs(v) > 0.02
+    assert np.all(np.sign(got[moving]) == np.sign(v[moving])), t[moving][np.sign(got[moving]) != np.sign(v[moving])]
+    assert np.allclose(np.abs(got), np.abs(v.round(4)), atol=1e-9)
+    # forward at 20 m/s, braked at -8 m/s^2 to rest, held, then off forward again
+    v2 = np.concatenate([np.full(50, 20.0), np.maximum(20.0 - 8.0 * 0.01 * np.arange(1, 301), 0.0),
+                         np.zeros(50), 0.01 * 1.5 * np.arange(1, 101)])
+    got2 = _abs_drive(v2)
+    assert np.all(got2 >= 0.0), np.nonzero(got2 < 0)
+    assert got2[-1] > 1.4
 
 
 def test_limp_speed_limit_ramps_in_and_out():
@@ -337,3 +375,36 @@ def test_limp_speed_limit_law():
     assert speed_limit_torque_nm(w_max, CAL) == 0.0
     assert speed_limit_torque_nm(w_max + 10.0, CAL) == 0.0
     assert speed_limit_torque_nm(w_max - 10.0, CAL) == pytest.approx(10.0 * CAL.limp.speed_limit_gain_nm_s_rad)
+
+
+ROLL_BACK_LOST_SHAFTS = """name = "roll_back_lost_shafts"
+duration_s = 8.0
+app_pct = [[0.0, 0.0], [1.4, 0.0], [1.5, 40.0]]
+brake_pct = [[0.0, 50.0], [1.0, 50.0], [1.1, 0.0]]
+grade_rad = [[0.0, 0.15]]
+lever = [[0.0, "D"]]
+[[faults]]
+message = "HIL_ShaftSpeeds"
+kind = "drop"
+start_s = 0.5
+"""
+
+
+@pytest.mark.parametrize("launch_gear, v_min_kmh", [(1, -2.5), (2, -3.0)])
+def test_limp_launch_on_a_hill_sees_the_roll_back(launch_gear, v_min_kmh):
+    """Brake off on 0.15 rad with HIL_ShaftSpeeds lost, 40 % pedal 0.4 s later: the TCM reads the
+    roll-back from the ABS acceleration and holds the car as it does with its sensors (-1.1 km/h
+    at worst, 1st gear). Read as moving forward, the launch opened its clutch for 0.4 s while the
+    car rolled back to -4.1 km/h (1st), and in 2nd ran back to -11 km/h for good."""
+    r = run_lockstep(parse_scenario(ROLL_BACK_LOST_SHAFTS, "roll_back"),
+                     cal=load_calibration({"limp.launch_gear": launch_gear}))
+    tr = r.trace
+    t = tr["t_s"]
+    assert np.all(tr["limp_home"][t > 1.0] == 1)
+    assert tr["v_kmh"].min() > v_min_kmh, tr["v_kmh"].min()
+    cmd = tr["force_c1_set_n"] if launch_gear == 1 else tr["force_c2_set_n"]
+    after = (t > 1.6) & (t < 4.0)
+    assert np.all(cmd[after] > 100.0), t[after][cmd[after] <= 100.0][:5]      # never let go on the hill
+    assert tr["engine_rpm"].min() > 600.0
+    if launch_gear == 1:
+        assert tr["v_kmh"][-1] > 5.0                # and pulls away
