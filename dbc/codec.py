@@ -660,6 +660,11 @@ class Receiver:
         except (KeyError, TypeError):
             raise KeyError(f"message {message!r} is not consumed by this receiver") from None
 
+    def last_rx(self, message: str) -> float | None:
+        """Receive time of the last accepted frame of ``message``, None if none was (the age of
+        its values is ``now_s - last_rx``: a receiver can compensate it)."""
+        return self._rx(message).last_rx_s
+
     def value(self, message: str, now_s: float) -> dict[str, float] | None:
         """Copy of the last accepted values of ``message`` (all its signals,
         CRC and counter included), or None if never received or timed out."""

@@ -95,6 +95,10 @@ class TcmState:
     shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
     engine_speed_prev: float = 0.0
     engine_accel: float = 0.0
+    engine_sample_t_s: float | None = None      # receive time of the samples the derivatives last
+    shaft_sample_t_s: float | None = None       #   used (a frame not renewed is no new sample)
+    engine_new_at_s: float = 0.0                # the cycle that first used the sample in use
+    shaft_new_at_s: float = 0.0
     controlling: int = 0               # gear whose clutch controls the inertia phase
     aborted_shifts: int = 0
     driver: DriverState = field(default_factory=DriverState)
@@ -114,6 +118,7 @@ class TcmState:
     held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
     limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
     actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
+    actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
 
 
 class TcmController:
@@ -134,8 +139,9 @@ class TcmController:
         s.t_shift_s += dt
         s.t_since_shift_s += dt
         inp = self._plausibility(inp, dt)
-        self._watch_actuators(inp, dt)
         self._estimate_shaft_accel(inp, dt)
+        inp = self._age_compensated(inp)
+        self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
         s.request = (TorqueRequestMode.NONE, 0.0)
@@ -378,7 +384,12 @@ class TcmController:
         s, c = self.s, self.cal.clutch
         for h in (0, 1):
             actual = inp.force(h + 1)
-            cmd = s.force_n[h]
+            # a healthy actuator rises at its rate: a command step is judged against where it
+            # could be by now, not against the step (else a healthy clutch would count as lost),
+            # and as of a cycle ago (the feedback comes a cycle or two after the command)
+            cmd = s.actuator_expect_n[h]
+            want = s.force_n[h]
+            s.actuator_expect_n[h] = want if want <= cmd else min(want, cmd + c.actuator_rise_rate_n_s * dt)
             if not inp.feedback_valid:
                 s.actuator_lag_s[h] = 0.0
             elif self._not_following_h(h):
@@ -437,16 +448,52 @@ class TcmController:
         self.s.creeping = False
 
     def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
+        """Filtered derivatives of the engine and input-shaft speeds, over the samples as they
+        came: a frame that was not renewed this cycle (late, jittered on the bus) is no new sample,
+        and the next one counts over the time since the last (a stale repeat read as zero
+        acceleration, then a double step, used to jolt the launch control near lock-up). A
+        substituted or lost speed counts as sampled every cycle."""
         s = self.s
-        a = dt / (self.cal.model.shaft_accel_filter_s + dt)
-        raw_e = (inp.omega_engine_rad_s - s.engine_speed_prev) / dt
-        s.engine_accel += a * (raw_e - s.engine_accel)
-        s.engine_speed_prev = inp.omega_engine_rad_s
-        for h in (0, 1):
-            w = inp.omega_in(h + 1)
-            raw = (w - s.shaft_speed_prev[h]) / dt
-            s.shaft_accel[h] += a * (raw - s.shaft_accel[h])
-            s.shaft_speed_prev[h] = w
+        f = self.cal.model.shaft_accel_filter_s
+        t_e = inp.engine_rx_s if inp.engine_valid and inp.engine_rx_s is not None else inp.t_s
+        if t_e != s.engine_sample_t_s:
+            gap = dt if s.engine_sample_t_s is None else max(t_e - s.engine_sample_t_s, 1e-4)
+            s.engine_sample_t_s = t_e
+            s.engine_new_at_s = inp.t_s
+            a = gap / (f + gap)
+            raw_e = (inp.omega_engine_rad_s - s.engine_speed_prev) / gap
+            s.engine_accel += a * (raw_e - s.engine_accel)
+            s.engine_speed_prev = inp.omega_engine_rad_s
+        t_sh = inp.shafts_rx_s if inp.shafts_valid and inp.shafts_rx_s is not None else inp.t_s
+        if t_sh != s.shaft_sample_t_s:
+            gap = dt if s.shaft_sample_t_s is None else max(t_sh - s.shaft_sample_t_s, 1e-4)
+            s.shaft_sample_t_s = t_sh
+            s.shaft_new_at_s = inp.t_s
+            a = gap / (f + gap)
+            for h in (0, 1):
+                w = inp.omega_in(h + 1)
+                raw = (w - s.shaft_speed_prev[h]) / gap
+                s.shaft_accel[h] += a * (raw - s.shaft_accel[h])
+                s.shaft_speed_prev[h] = w
+
+    def _age_compensated(self, inp: TcmInputs) -> TcmInputs:
+        """The engine and input-shaft speeds of a frame that was not renewed this cycle (late,
+        jittered on the bus) brought forward by their filtered acceleration x the cycles it
+        missed, at most model.max_sample_age_s: the two speeds whose difference is the slip then
+        belong to the same instant, whichever frame came late. A frame renewed every cycle is
+        used as it is, whatever the phase of its sender (as in lockstep)."""
+        s, cap = self.s, self.cal.model.max_sample_age_s
+        age_e = inp.t_s - s.engine_new_at_s if inp.engine_valid else 0.0
+        age_sh = inp.t_s - s.shaft_new_at_s if inp.shafts_valid else 0.0
+        if age_e <= 0.0 and age_sh <= 0.0:
+            return inp
+        kw = {}
+        if age_e > 0.0:
+            kw["omega_engine_rad_s"] = inp.omega_engine_rad_s + s.engine_accel * min(age_e, cap)
+        if age_sh > 0.0:
+            kw["omega_in1_rad_s"] = inp.omega_in1_rad_s + s.shaft_accel[0] * min(age_sh, cap)
+            kw["omega_in2_rad_s"] = inp.omega_in2_rad_s + s.shaft_accel[1] * min(age_sh, cap)
+        return inp._replace(**kw)
 
     def _slip(self, inp: TcmInputs, gear: int) -> float:
         return inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))

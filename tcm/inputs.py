@@ -19,7 +19,7 @@ RX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever
 
 class TcmInputs(NamedTuple):
     """What the TCM knows at one cycle, immutable. (A NamedTuple rather than a frozen dataclass:
-    built every 10 ms with 29 fields, it costs a tenth of the dataclass's per-field
+    built every 10 ms with 31 fields, it costs a tenth of the dataclass's per-field
     ``object.__setattr__``; ``_replace`` makes a changed copy.)"""
     t_s: float
     omega_engine_rad_s: float = 0.0
@@ -27,6 +27,7 @@ class TcmInputs(NamedTuple):
     torque_demand_nm: float = 0.0          # driver demand before intervention
     app: float = 0.0                       # 0..1
     engine_running: bool = True
+    engine_rx_s: float | None = None       # receive time of the ECM_EngineData frame in use
     v_vehicle_m_s: float = 0.0             # ABS: a magnitude
     accel_vehicle_m_s2: float = 0.0        # ABS: signed, along the car's forward axis
     brake: float = 0.0                     # 0..1
@@ -38,6 +39,7 @@ class TcmInputs(NamedTuple):
     omega_in1_rad_s: float = 0.0
     omega_in2_rad_s: float = 0.0
     omega_out_rad_s: float = 0.0
+    shafts_rx_s: float | None = None       # receive time of the HIL_ShaftSpeeds frame in use
     force_c1_n: float = 0.0
     force_c2_n: float = 0.0
     sync_p1: int = 0                       # engaged gear code, 8 = synchronizing
@@ -71,7 +73,7 @@ def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> Tc
                   torque_engine_nm=float(eng["EngineTorqueActual"]),
                   torque_demand_nm=float(eng["EngineTorqueDriverDemand"]),
                   app=eng["AccelPedalPosition"] / 100.0,
-                  engine_running=bool(eng["EngineRunning"]))
+                  engine_running=bool(eng["EngineRunning"]), engine_rx_s=rx.last_rx("ECM_EngineData"))
     temp = rx.value("ECM_EngineTemp", now_s)
     if temp is not None:
         kw.update(coolant_c=float(temp["EngineCoolantTemp"]), ambient_c=float(temp["AmbientAirTemp"]))
@@ -95,7 +97,7 @@ def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> Tc
     if sh is not None:
         kw.update(omega_in1_rad_s=sh["InputShaft1Speed"] * RAD_S_PER_RPM,
                   omega_in2_rad_s=sh["InputShaft2Speed"] * RAD_S_PER_RPM,
-                  omega_out_rad_s=sh["OutputShaftSpeed"] * RAD_S_PER_RPM)
+                  omega_out_rad_s=sh["OutputShaftSpeed"] * RAD_S_PER_RPM, shafts_rx_s=rx.last_rx("HIL_ShaftSpeeds"))
     fb = rx.value("HIL_ActuatorFeedback", now_s)
     if fb is not None:
         kw.update(force_c1_n=float(fb["ClutchForceC1Actual"]), force_c2_n=float(fb["ClutchForceC2Actual"]),

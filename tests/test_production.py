@@ -380,3 +380,57 @@ def test_actuator_watch_thresholds_are_calibration(run):
     tr = r.trace
     w_loss = window(tr, "engine_rpm", 1.5, 1.55)[0]
     assert np.max(window(tr, "engine_rpm", 1.55, 2.05)) > w_loss + 1000.0
+
+
+def _launch_80(faults=""):
+    sc = parse_scenario('name = "launch"\nduration_s = 5.0\napp_pct = [[0.0, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n'
+                        + faults, "launch")
+    r = run_lockstep(sc)
+    return r, run_summary(r, None)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_sensor_frames_jittered_by_a_cycle_do_not_upset_the_launch(seed):
+    """ECM_EngineData and HIL_ShaftSpeeds each held 0-12 ms at random (a bus with jitter, or
+    sender and TCM at nearly the same phase): some cycles bring no new frame, the next two. The
+    TCM takes a frame not renewed as no new sample (derivative over the real spacing, speeds
+    brought forward by their acceleration), and judges its actuator against the rate it can
+    rise at. Seed 3 used to jolt the lock-up: the clutch command swung 31 -> 4066 -> 0 N, the
+    actuator watch took the healthy clutch for lost and cut the engine to 1 N m, and the 1-2
+    came 0.12 s late, 1.2 km/h slower (seen in a real-time run too: 0.47 s late)."""
+    _, ref = _launch_80()
+    jit = "".join(f'[[faults]]\nmessage = "{m}"\nkind = "jitter"\njitter_s = 0.012\nseed = {seed + k}\nstart_s = 0.0\n'
+                  for k, m in enumerate(["HIL_ShaftSpeeds", "ECM_EngineData"]))
+    r, s = _launch_80(jit)
+    tr = r.trace
+    assert abs(s["shifts"][0]["t_start_s"] - ref["shifts"][0]["t_start_s"]) <= 0.02, s["shifts"]
+    assert np.min(window(tr, "engine_torque_nm", 1.0, 3.0)) > 100.0      # no torque cut at lock-up
+    v25 = window(tr, "v_kmh", 2.5, 2.51)[0]
+    assert abs(v25 - window(_launch_80()[0].trace, "v_kmh", 2.5, 2.51)[0]) < 0.6, v25
+
+
+def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
+    """A command step to 4000 N: a healthy actuator rises at 20000 N/s and its feedback comes two
+    cycles late, so it is far below the step for 0.2 s -- not lost. One whose feedback stays at
+    0 N is lost within actuator_lost_s of the expected force passing the margin."""
+    from tcm.controller import TcmController
+    from tcm.inputs import TcmInputs
+    rate = CAL.clutch.actuator_rise_rate_n_s
+
+    def run(feedback):
+        c = TcmController(CAL)
+        lost_at = None
+        for k in range(40):
+            t = 0.01 * k
+            c.s.force_n = [4000.0, 0.0]                        # the step, from t = 0
+            inp = TcmInputs(t_s=t, force_c1_n=feedback(t), feedback_valid=True)
+            c._watch_actuators(inp, 0.01)
+            if lost_at is None and c._not_following_h(0):
+                lost_at = t
+        return lost_at
+
+    healthy = run(lambda t: min(4000.0, rate * max(t - 0.02, 0.0)))
+    dead = run(lambda t: 0.0)
+    assert healthy is None
+    assert dead is not None and dead <= 0.01 * round((2 * CAL.clutch.actuator_lag_margin_n / rate) / 0.01) \
+        + CAL.clutch.actuator_lost_s + 0.02, dead
