@@ -137,6 +137,13 @@ class _Live:
         except (OSError, ValueError):
             pass
 
+    def descheduled(self, t_s: float, ticks: TickLog) -> None:
+        """An event when the tick just logged was late off the CPU past DESCHED_BREAKS_S."""
+        d = ticks.desched[-1]
+        if d > DESCHED_BREAKS_S:
+            self.event(f"t={t_s:.2f} s descheduled: {d * 1e3:.0f} ms late off the CPU "
+                       "(the machine, not the step): frames missed their slots")
+
     def due(self) -> bool:
         now = _clock()
         if now < self.next:
@@ -219,9 +226,7 @@ def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptio
                     tx.add(m.arbitration_id, release, _clock())
             ticks.add(release, wake - (release - ticker.lead_s), ready - wake, ready - release, skipped,
                       wake - ticker.release_time(k - skipped) if skipped else 0.0)
-            if ticks.desched[-1] > DESCHED_BREAKS_S:
-                live.event(f"t={now:.2f} s descheduled: {ticks.desched[-1] * 1e3:.0f} ms late off the CPU "
-                           "(the machine, not the step): frames missed their slots")
+            live.descheduled(now, ticks)
             inp = tcm.inputs
             if inp is not None:
                 ok = bool(inp.engine_valid and inp.shafts_valid)
@@ -485,9 +490,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
             prev = now
             ticks.add(release, wake - (release - ticker.lead_s), ready - wake, over, skipped,
                       wake - ticker.release_time(k - skipped) if skipped else 0.0)
-            if ticks.desched[-1] > DESCHED_BREAKS_S:
-                live.event(f"t={now:.2f} s descheduled: {ticks.desched[-1] * 1e3:.0f} ms late off the CPU "
-                           "(the machine, not the step): frames missed their slots")
+            live.descheduled(now, ticks)
             # ---- the bus monitor: log, status, arrivals
             tapped = tap.drain()
             tap_rx = arrival_times(tapped, real_of + ticker.t0, now if tap_prev is None else tap_prev, now,

@@ -100,10 +100,9 @@ class PlantNode:
              rx_times_s: Sequence[float] | None = None) -> list[can.Message]:
         """Feed ``frames``, advance the physics to ``now_s``, return the frames due. ``rx_times_s``:
         each frame's arrival on this node's clock (the real-time rig); without it, ``now_s``."""
-        times = rx_times_s
         for i, f in enumerate(frames):
             self.frames_received += 1
-            t = now_s if times is None else times[i]
+            t = now_s if rx_times_s is None else rx_times_s[i]
             if self.ford is None or not self.ford.feed(f, t):
                 self.receiver.feed(f, t)
         t_last = self.t_last_s

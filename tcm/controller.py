@@ -121,6 +121,17 @@ class TcmState:
     actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
 
 
+def _sample_time(rx_s: float | None, valid: bool, t_s: float) -> float:
+    """When the speed sample in use was taken: its frame's receive time; a lost or substituted
+    speed (or inputs without receive times) counts as sampled this cycle."""
+    return rx_s if valid and rx_s is not None else t_s
+
+
+def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
+    """Time from the last sample to a new one (the cycle time for the first)."""
+    return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
+
+
 class TcmController:
     def __init__(self, cal: Calibration | None = None):
         self.cal = cal or load_calibration()
@@ -455,25 +466,20 @@ class TcmController:
         substituted or lost speed counts as sampled every cycle."""
         s = self.s
         f = self.cal.model.shaft_accel_filter_s
-        t_e = inp.engine_rx_s if inp.engine_valid and inp.engine_rx_s is not None else inp.t_s
+        t_e = _sample_time(inp.engine_rx_s, inp.engine_valid, inp.t_s)
         if t_e != s.engine_sample_t_s:
-            gap = dt if s.engine_sample_t_s is None else max(t_e - s.engine_sample_t_s, 1e-4)
-            s.engine_sample_t_s = t_e
-            s.engine_new_at_s = inp.t_s
-            a = gap / (f + gap)
-            raw_e = (inp.omega_engine_rad_s - s.engine_speed_prev) / gap
-            s.engine_accel += a * (raw_e - s.engine_accel)
+            gap = _sample_gap(t_e, s.engine_sample_t_s, dt)
+            s.engine_sample_t_s, s.engine_new_at_s = t_e, inp.t_s
+            s.engine_accel = laws.filtered_derivative(s.engine_accel, inp.omega_engine_rad_s,
+                                                      s.engine_speed_prev, gap, f)
             s.engine_speed_prev = inp.omega_engine_rad_s
-        t_sh = inp.shafts_rx_s if inp.shafts_valid and inp.shafts_rx_s is not None else inp.t_s
+        t_sh = _sample_time(inp.shafts_rx_s, inp.shafts_valid, inp.t_s)
         if t_sh != s.shaft_sample_t_s:
-            gap = dt if s.shaft_sample_t_s is None else max(t_sh - s.shaft_sample_t_s, 1e-4)
-            s.shaft_sample_t_s = t_sh
-            s.shaft_new_at_s = inp.t_s
-            a = gap / (f + gap)
+            gap = _sample_gap(t_sh, s.shaft_sample_t_s, dt)
+            s.shaft_sample_t_s, s.shaft_new_at_s = t_sh, inp.t_s
             for h in (0, 1):
                 w = inp.omega_in(h + 1)
-                raw = (w - s.shaft_speed_prev[h]) / gap
-                s.shaft_accel[h] += a * (raw - s.shaft_accel[h])
+                s.shaft_accel[h] = laws.filtered_derivative(s.shaft_accel[h], w, s.shaft_speed_prev[h], gap, f)
                 s.shaft_speed_prev[h] = w
 
     def _age_compensated(self, inp: TcmInputs) -> TcmInputs:

@@ -19,6 +19,12 @@ def rate_limit(value: float, target: float, rate_up: float, rate_down: float, dt
     return max(target, value - rate_down * dt_s)
 
 
+def filtered_derivative(accel: float, w: float, w_prev: float, gap_s: float, filter_s: float) -> float:
+    """One step of a first-order filtered derivative of a speed sampled ``gap_s`` after the last:
+    the raw difference quotient, weighted gap / (filter time constant + gap)."""
+    return accel + gap_s / (filter_s + gap_s) * ((w - w_prev) / gap_s - accel)
+
+
 def pi_step(err: float, integ: float, kp: float, ki: float, dt_s: float, limit: float) -> tuple[float, float]:
     """One PI step with the integrator clamped to +-limit (anti-windup). Returns (output, integ)."""
     integ = min(max(integ + ki * err * dt_s, -limit), limit)
