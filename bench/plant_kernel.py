@@ -18,8 +18,8 @@
    rtol (scanned in steps of sqrt(10), then bisected in log rtol to within a factor 1.075) whose
    error is no larger than the kernel's, and is then timed against the kernel, interleaved (the
    kernel's 10 ms sampling loop compiled, as scipy samples t_eval inside its own loop).  The right-hand side is numba-compiled so scipy pays as
-   little as possible per evaluation.  Running the kernel at half its step must halve its error
-   (first order): that checks the ODE written here is the kernel's.  One more row restarts
+   little as possible per evaluation.  Running the kernel at half its step must quarter its error
+   (second order, plant/kernel.py): that checks the ODE written here is the kernel's.  One more row restarts
    LSODA every 10 ms, which is what the rig would need (the TCM's commands change every tick).
 3. The kernel with numba off: ``kernel.advance.py_func`` (the Python loop, inner helpers still
    compiled) and a subprocess with NUMBA_DISABLE_JIT=1 (all Python), on 0.2 s of the replay,
@@ -430,7 +430,7 @@ def main(argv=None) -> int:
               f"{res['w_max']:.0f} rad/s; reference cross-check (Radau 1e-11): "
               f"{res['ref_check']:.1e} rad/s")
         print(f"   kernel at half the step: error {res['e_half']:.2e} (ratio "
-              f"{res['e_ker'] / res['e_half']:.2f}; 2 = first order, so the ODE here is the kernel's)")
+              f"{res['e_ker'] / res['e_half']:.2f}; 4 = second order, so the ODE here is the kernel's)")
         print(f"   {'method':20s} {'rtol':>8s} {'error':>9s} {'f evals':>8s} {'wall ms':>9s} "
               f"{'(median)':>9s} {'kernel faster':>13s}")
         print(f"   {'kernel 0.1 ms':20s} {'-':>8s} {res['e_ker']:9.2e} "

@@ -18,11 +18,18 @@ the output shaft that carries the gear; a synchronizer change ramps r (section 4
 reaction on the differential (J_P r dr/dt w_d) is kept, so the ramp is lossless like an ideal
 variator and the energy balance closes. A shaft in neutral is a free rotor on its spring.
 
-Integrator: semi-implicit (symplectic) Euler: velocities from the forces at the start of the step,
-then spring angles from the new velocities. Every power term is accumulated as force times the
-midpoint velocity of the step, which makes the kinetic-energy bookkeeping exact; the discrete
-residues are O(k dphi^2) in the springs and O(dt) in a synchronizer ramp (~0.07 % of the energy the
-ramp moves), so the energy balance is a real check of the equations.
+Integrator: semi-implicit (symplectic) Euler, made second order: velocities from the forces of the
+step, then spring angles from the new velocities. The forces that depend on a speed (dampers,
+losses, the friction's Stribeck curve, the full-load curve, the road load) are taken at the speeds'
+mid-step estimates, extrapolated from the last two steps' accelerations (_mid_step), and the
+engine's torque lag is solved exactly over the step and enters as its mean over the step. With
+those forces at the start-of-step speeds instead, the scheme is first order: on the bench's smooth
+stretches (bench/plant_kernel.py) the speed error was 1.5e-3 rad/s locked in 1st and 0.11 rad/s in
+a launch; now it is 9e-6 and 1e-3, and halving the step quarters it (tests/test_plant_physics.py).
+Every power term is accumulated as the force used times the midpoint velocity of the step, which
+makes the kinetic-energy bookkeeping exact; the discrete residues are O(k dphi^2) in the springs
+and O(dt) in a synchronizer ramp (~0.07 % of the energy the ramp moves), so the energy balance is a
+real check of the equations.
 """
 from __future__ import annotations
 
@@ -37,8 +44,12 @@ from numba import njit
 #: that the helpers' array arguments bring, split across branches, survive numba's refcount pruning
 #: (numba issues #2345, #2350, where the maintainers give ``_nrt=False`` as the way out): an atomic
 #: call pair in the loop, measured at ~30 % of a step. Same bits either way
-#: (tests/test_plant_physics.py).
-JIT = {"cache": True, "_nrt": False}
+#: (tests/test_plant_physics.py). ``error_model="numpy"``: a division is not checked for a zero
+#: divisor (plant.params.validate refuses a zero inertia, step or time constant before a run).
+#: ``fastmath={"contract"}`` only lets a*b + c become one fused multiply-add (rounded once, not
+#: twice); no other fast-math licence (NaN, infinity, reassociation) is given. The two together
+#: measured ~10 % of a step (bench/plant_kernel.py).
+JIT = {"cache": True, "_nrt": False, "error_model": "numpy", "fastmath": {"contract"}}
 
 # ---- state vector x -------------------------------------------------------------------------
 X_WE, X_WCO1, X_WCO2, X_WP1, X_WP2, X_WD, X_WW = 0, 1, 2, 3, 4, 5, 6
@@ -59,7 +70,10 @@ X_E_ENGINE, X_E_ACC, X_E_FRIC1, X_E_FRIC2, X_E_DAMP = 36, 37, 38, 39, 40
 X_E_ROLL, X_E_AERO, X_E_GRADE, X_E_BRAKE, X_E_JUMP = 41, 42, 43, 44, 45
 X_T = 46                       # plant time [s]
 X_IDLE_ACTIVE, X_INTERV_ACTIVE = 47, 48
-N_STATE = 49
+# each speed's mean acceleration over the last step and over the step before [rad/s^2], in the
+# order X_WE..X_WW: they extrapolate the speed to the middle of the next step (_mid_step)
+X_ACC, X_ACC_BEFORE = 49, 56
+N_STATE = 63
 
 # ---- parameter vector p ---------------------------------------------------------------------
 (P_DT, P_JE, P_CE, P_W_IDLE, P_KP_IDLE, P_KI_IDLE, P_TIDLE_MAX, P_TAU_E, P_TAU_INT, P_W_STALL,
@@ -146,8 +160,17 @@ def _sign(v):
 
 
 @njit(inline="always", **JIT)
-def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
-    """Accelerations of engine and clutch output sides, and the clutch torques.
+def _mid_step(w, a, a_before, dt):
+    """The speed at the middle of the coming step, from the speed now and its mean accelerations
+    over the last two steps (a at t - dt/2, a_before at t - 3 dt/2): w + dt/2 w' + dt^2/8 w''
+    with w' = a + dt/2 w'' and w'' = (a - a_before) / dt, exact for a speed quadratic in time."""
+    return w + dt * (0.875 * a - 0.375 * a_before)
+
+
+@njit(inline="always", **JIT)
+def _engine_side(p, drive, tc1, tc2, tk1, tk2, lock1, lock2):
+    """Accelerations of engine and clutch output sides, and the clutch torques; ``drive``: the
+    engine's torque net of its own losses.
 
     Slipping clutches keep the torque passed in; a locked clutch's torque follows from the
     merged body (eq. 3.21 and its two-clutch generalisation).
@@ -155,7 +178,6 @@ def _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2):
     """
     je = p[P_JE]
     jco = p[P_JCO]
-    drive = t_e - p[P_CE] * x[X_WE]
     if lock1 and lock2:
         a = (drive - tk1 - tk2) / (je + 2.0 * jco)
         return a, a, a, jco * a + tk1, jco * a + tk2
@@ -310,10 +332,12 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     out[O_LOCK2_T] = -1.0
     out[O_UNLOCK2_T] = -1.0
     t_cool = u[U_AMBIENT] + p[P_HOUSING_OFF]
-    # first-order engine torque lag per step: dt/tau for the two time constants (1: within a step)
-    lag_e = dt / p[P_TAU_E] if p[P_TAU_E] > dt else 1.0
-    lag_int = dt / p[P_TAU_INT] if p[P_TAU_INT] > dt else 1.0
+    # first-order engine torque lag, solved exactly over a step for the target held: the torque
+    # keeps exp(-dt/tau) of its distance to the target, for both time constants (0: no lag)
+    keep_e = math.exp(-dt / p[P_TAU_E]) if p[P_TAU_E] > 0.0 else 0.0
+    keep_int = math.exp(-dt / p[P_TAU_INT]) if p[P_TAU_INT] > 0.0 else 0.0
     j_map = 0                          # interval of the full-load curve the engine speed was in
+    inv_dt = 1.0 / dt
 
     for _ in range(n_steps):
         # --- actuators: clutch forces follow the set-points at limited rates
@@ -347,14 +371,9 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         x[X_R1] = r1
         x[X_R2] = r2
 
-        # --- engine torque (first-order lag toward the ECM target)
-        t_full, j_map = interp_near(x[X_WE], tmap_w, tmap_t, j_map)
-        t_target, fast, x[X_IDLE_I], x[X_IDLE_ACTIVE], x[X_INTERV_ACTIVE] = _engine_torque_target(
-            x[X_WE], x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, t_full)
-        x[X_TE] += (t_target - x[X_TE]) * (lag_int if fast else lag_e)
-        t_e = x[X_TE] if x[X_RUNNING] > 0.0 else 0.0
-
-        # --- spring torques
+        # --- speeds, and their mid-step estimates: every force that depends on a speed (dampers,
+        # bearing and engine losses, the friction's Stribeck curve, the full-load curve, the road
+        # load) is taken there, which makes the step second order (see the module docstring)
         w_e = x[X_WE]
         w_co1 = x[X_WCO1]
         w_co2 = x[X_WCO2]
@@ -362,12 +381,30 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         w_p2 = x[X_WP2]
         w_d = x[X_WD]
         w_w = x[X_WW]
-        dw1 = w_co1 - w_p1
-        dw2 = w_co2 - w_p2
-        dw3 = w_d - w_w
-        tk1 = p[P_K1] * x[X_PHI1] + p[P_C1] * dw1
-        tk2 = p[P_K1] * x[X_PHI2] + p[P_C1] * dw2
-        tk3 = p[P_K3] * x[X_PHI3] + p[P_C3] * dw3
+        h_e = _mid_step(w_e, x[X_ACC + 0], x[X_ACC_BEFORE + 0], dt)
+        h_co1 = _mid_step(w_co1, x[X_ACC + 1], x[X_ACC_BEFORE + 1], dt)
+        h_co2 = _mid_step(w_co2, x[X_ACC + 2], x[X_ACC_BEFORE + 2], dt)
+        h_p1 = _mid_step(w_p1, x[X_ACC + 3], x[X_ACC_BEFORE + 3], dt)
+        h_p2 = _mid_step(w_p2, x[X_ACC + 4], x[X_ACC_BEFORE + 4], dt)
+        h_d = _mid_step(w_d, x[X_ACC + 5], x[X_ACC_BEFORE + 5], dt)
+        h_w = _mid_step(w_w, x[X_ACC + 6], x[X_ACC_BEFORE + 6], dt)
+
+        # --- engine torque (first-order lag toward the ECM target), its mean over the step
+        t_full, j_map = interp_near(h_e, tmap_w, tmap_t, j_map)
+        t_target, fast, x[X_IDLE_I], x[X_IDLE_ACTIVE], x[X_INTERV_ACTIVE] = _engine_torque_target(
+            h_e, x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, t_full)
+        t_e_start = x[X_TE]
+        x[X_TE] = t_target + (t_e_start - t_target) * (keep_int if fast else keep_e)
+        t_e = 0.5 * (t_e_start + x[X_TE]) if x[X_RUNNING] > 0.0 else 0.0
+        loss_e = p[P_CE] * h_e
+
+        # --- spring torques
+        dh1 = h_co1 - h_p1
+        dh2 = h_co2 - h_p2
+        dh3 = h_d - h_w
+        tk1 = p[P_K1] * x[X_PHI1] + p[P_C1] * dh1
+        tk2 = p[P_K1] * x[X_PHI2] + p[P_C1] * dh2
+        tk3 = p[P_K3] * x[X_PHI3] + p[P_C3] * dh3
 
         # --- clutch torques with stick-slip (eq. 3.21-3.24)
         f1 = x[X_F1]
@@ -378,9 +415,10 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         s2 = w_e - w_co2
         lock1 = x[X_LOCK1] > 0.0
         lock2 = x[X_LOCK2] > 0.0
-        tc1 = 0.0 if (lock1 or f1 == 0.0) else f1 * mu_dyn(p, s1) * p[P_RM] * p[P_Z] * _sign(s1)
-        tc2 = 0.0 if (lock2 or f2 == 0.0) else f2 * mu_dyn(p, s2) * p[P_RM] * p[P_Z] * _sign(s2)
-        a_e, a_co1, a_co2, tc1, tc2 = _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2)
+        # the friction's direction is the slip's now (a lock-up is judged on its sign change)
+        tc1 = 0.0 if (lock1 or f1 == 0.0) else f1 * mu_dyn(p, h_e - h_co1) * p[P_RM] * p[P_Z] * _sign(s1)
+        tc2 = 0.0 if (lock2 or f2 == 0.0) else f2 * mu_dyn(p, h_e - h_co2) * p[P_RM] * p[P_Z] * _sign(s2)
+        a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
         for _it in range(2):           # break-away of a locked clutch (eq. 3.23)
             broke = False
             if lock1 and abs(tc1) > cap1:
@@ -397,27 +435,27 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
                 out[O_UNLOCK2_T] = x[X_T]
             if not broke:
                 break
-            a_e, a_co1, a_co2, tc1, tc2 = _engine_side(x, p, t_e, tc1, tc2, tk1, tk2, lock1, lock2)
+            a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
 
         # --- primary shafts, differential (eq. 3.36-3.44 with the ramp reaction)
         jd = p[P_JFIX]
-        td = -tk3 - p[P_CD] * w_d
+        td = -tk3 - p[P_CD] * h_d
         a_p1 = 0.0
         a_p2 = 0.0
         if r1 != 0.0:
             jd += p[P_JP1] * r1 * r1
-            td += r1 * (tk1 - p[P_CG] * w_p1 - p[P_JP1] * rdot1 * w_d)
+            td += r1 * (tk1 - p[P_CG] * h_p1 - p[P_JP1] * rdot1 * w_d)
         else:
-            a_p1 = (tk1 - p[P_CG] * w_p1) / p[P_JP1]
+            a_p1 = (tk1 - p[P_CG] * h_p1) / p[P_JP1]
         if r2 != 0.0:
             jd += p[P_JP2] * r2 * r2
-            td += r2 * (tk2 - p[P_CG] * w_p2 - p[P_JP2] * rdot2 * w_d)
+            td += r2 * (tk2 - p[P_CG] * h_p2 - p[P_JP2] * rdot2 * w_d)
         else:
-            a_p2 = (tk2 - p[P_CG] * w_p2) / p[P_JP2]
+            a_p2 = (tk2 - p[P_CG] * h_p2) / p[P_JP2]
         a_d = td / jd
 
         # --- wheel and vehicle (eq. 3.45-3.54), wheel brake and park pawl with stiction
-        v = w_w * r_t
+        v = h_w * r_t
         fade = v / p[P_V_FADE]
         if fade > 1.0:
             fade = 1.0
@@ -469,6 +507,16 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
                 nw_co2 = 0.0
         nw_p1 = r1 * nw_d if r1 != 0.0 else w_p1 + a_p1 * dt
         nw_p2 = r2 * nw_d if r2 != 0.0 else w_p2 + a_p2 * dt
+        # the step's accelerations, stops included (a speed held at zero has none)
+        for i in range(7):
+            x[X_ACC_BEFORE + i] = x[X_ACC + i]
+        x[X_ACC] = (nw_e - w_e) * inv_dt
+        x[X_ACC + 1] = (nw_co1 - w_co1) * inv_dt
+        x[X_ACC + 2] = (nw_co2 - w_co2) * inv_dt
+        x[X_ACC + 3] = (nw_p1 - w_p1) * inv_dt
+        x[X_ACC + 4] = (nw_p2 - w_p2) * inv_dt
+        x[X_ACC + 5] = (nw_d - w_d) * inv_dt
+        x[X_ACC + 6] = (nw_w - w_w) * inv_dt
 
         # --- power accounting with midpoint velocities
         m_e = 0.5 * (w_e + nw_e)
@@ -479,14 +527,14 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         m_d = 0.5 * (w_d + nw_d)
         m_w = 0.5 * (w_w + nw_w)
         x[X_E_ENGINE] += t_e * m_e * dt
-        x[X_E_ACC] += p[P_CE] * w_e * m_e * dt
+        x[X_E_ACC] += loss_e * m_e * dt
         pf1 = tc1 * (m_e - m_co1) * dt
         pf2 = tc2 * (m_e - m_co2) * dt
         x[X_E_FRIC1] += pf1
         x[X_E_FRIC2] += pf2
-        x[X_E_DAMP] += (p[P_C1] * (dw1 * (m_co1 - m_p1) + dw2 * (m_co2 - m_p2))
-                        + p[P_C3] * dw3 * (m_d - m_w)
-                        + p[P_CG] * (w_p1 * m_p1 + w_p2 * m_p2) + p[P_CD] * w_d * m_d) * dt
+        x[X_E_DAMP] += (p[P_C1] * (dh1 * (m_co1 - m_p1) + dh2 * (m_co2 - m_p2))
+                        + p[P_C3] * dh3 * (m_d - m_w)
+                        + p[P_CG] * (h_p1 * m_p1 + h_p2 * m_p2) + p[P_CD] * h_d * m_d) * dt
         x[X_E_ROLL] += f_roll * r_t * m_w * dt
         x[X_E_AERO] += f_aero * r_t * m_w * dt
         x[X_E_GRADE] += f_grade * r_t * m_w * dt
@@ -562,7 +610,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         # --- aggregates
         out[O_TC1_MEAN] += tc1
         out[O_TC2_MEAN] += tc2
-        out[O_TE_MEAN] += t_e - p[P_CE] * w_e
+        out[O_TE_MEAN] += t_e - loss_e
         out[O_TK3_MEAN] += tk3
         if tc1 < out[O_TC1_MIN]:
             out[O_TC1_MIN] = tc1

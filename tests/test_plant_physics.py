@@ -348,6 +348,42 @@ def test_slipping_stretch_matches_independent_ode(f2_n, app):
     print(f"slip stretch F2={f2_n}: worst speed error {worst * 100:.5f} %")
 
 
+def test_kernel_is_second_order_against_the_independent_ode():
+    """Halving the step quarters the kernel's error on a slipping stretch (engine and both clutch
+    output sides free, the driveline on its springs) against the thesis ODE written out again
+    above: the mid-step speeds and the torque lag's mean make the step second order (plant.kernel).
+    A first-order step (forces at the speeds at the start of the step) halves it only."""
+    g1, g2, f1_n, f2_n, app = 1, 2, 1500.0, 400.0, 0.6
+    w_e0 = 3000.0 / RPM_PER_RAD_S
+    sol = None
+    errors = []
+    for dt in (DT, DT / 2):
+        ps = PS.with_overrides({"sim.step_s": dt})
+        v0 = 150.0 / hand_overall_ratio(ps, g1) * ps["vehicle.tyre_radius_m"]
+        pt = Powertrain(ps, gear_p1=g1, gear_p2=g2, v0_m_s=v0)
+        x = pt.x
+        x[K.X_WE] = w_e0
+        x[K.X_F1], x[K.X_F2] = f1_n, f2_n
+        x[K.X_TE] = app * full_load_gross_nm(ps, w_e0)
+        pt.set_inputs(Inputs(app=app, force_c1_set_n=f1_n, force_c2_set_n=f2_n, sync_p1=g1, sync_p2=g2))
+        if sol is None:
+            y0 = [x[K.X_WE], x[K.X_WCO1], x[K.X_WCO2], x[K.X_WD], x[K.X_WW],
+                  x[K.X_PHI1], x[K.X_PHI2], x[K.X_PHI3], x[K.X_TE]]
+            sol = solve_ivp(_thesis_rhs(ps, g1, g2, f1_n, f2_n, app), (0.0, 0.3), y0,
+                            method="DOP853", t_eval=[0.1, 0.2, 0.3], rtol=1e-12, atol=1e-12)
+        worst = 0.0
+        for j in range(3):
+            pt.advance(0.1)
+            assert not pt.locked_c1 and not pt.locked_c2 and not pt.idle_active
+            got = pt.x[[K.X_WE, K.X_WCO1, K.X_WCO2, K.X_WD, K.X_WW]]
+            worst = max(worst, float(np.max(np.abs(got - sol.y[:5, j]))))
+        errors.append(worst)
+    ratio = errors[0] / errors[1]
+    print(f"speed error at {DT * 1e3} ms: {errors[0]:.2e} rad/s, at half: {errors[1]:.2e} (ratio {ratio:.2f})")
+    assert errors[0] < 0.01, "the kernel drifted from the thesis ODE"
+    assert 3.0 < ratio < 5.0, f"halving the step divided the error by {ratio:.2f}, not ~4"
+
+
 # =================================================================================================
 # e. energy balance over an open-loop drive
 # =================================================================================================
@@ -451,12 +487,12 @@ def test_numba_and_pure_python_kernels_agree():
 
 def test_kernel_without_numba_runtime_gives_the_bits_of_the_default_compile():
     """The kernel is compiled without numba's reference counting (plant.kernel.JIT, ~30 % of a
-    step). The same source compiled with numba's defaults gives the very same bits, through
-    slip, lock-up, a force change and a synchronizer ramp (the Case 1 replay in
+    step). The same source compiled with it (the other options the same) gives the very same
+    bits, through slip, lock-up, a force change and a synchronizer ramp (the Case 1 replay in
     bench/plant_kernel.py checks 40 s of it)."""
     from numba import njit
     assert K.advance.targetoptions.get("_nrt") is False
-    adv_nrt = njit(K.advance.py_func)
+    adv_nrt = njit(**{k: v for k, v in K.JIT.items() if k != "_nrt"})(K.advance.py_func)
     pt = Powertrain(gear_p1=1, gear_p2=2)
     pt.set_inputs(Inputs(app=0.35, force_c1_set_n=1800.0, sync_p2=4))
     x_a, x_b = pt.x.copy(), pt.x.copy()
@@ -517,9 +553,13 @@ def test_locked_clutch_breaks_away_when_force_drops_below_carried_torque():
         tc1, f1 = pt.out[K.O_TC1], pt.x[K.X_F1]
         assert abs(tc1) <= f1 * cap_per_n * (1 + 1e-12) + 1e-12, f"|T_C1| {tc1} above F mu_st Rm Z at F={f1}"
         if x0[K.X_LOCK1] and pt.x[K.X_LOCK1]:
-            # engaged-clutch torque of eq. 3.21 (other clutch open: T_C,dis = 0), from the state
-            t_kc1 = k1 * x0[K.X_PHI1] + c1 * (x0[K.X_WCO1] - x0[K.X_WP1])
-            drive = pt.x[K.X_TE] - c_e * x0[K.X_WE]
+            # engaged-clutch torque of eq. 3.21 (other clutch open: T_C,dis = 0), from the state:
+            # speed terms at the mid-step speeds, the engine torque as its mean over the step
+            def mid(i):
+                a, a_before = x0[K.X_ACC + i], x0[K.X_ACC_BEFORE + i]
+                return x0[i] + DT / 2 * a + 3 * DT / 8 * (a - a_before)
+            t_kc1 = k1 * x0[K.X_PHI1] + c1 * (mid(K.X_WCO1) - mid(K.X_WP1))
+            drive = 0.5 * (x0[K.X_TE] + pt.x[K.X_TE]) - c_e * mid(K.X_WE)
             assert tc1 == pytest.approx((drive * j_co + t_kc1 * j_e) / (j_co + j_e), rel=1e-9, abs=1e-9)
             carried_before = tc1
         if broke_at is None and not pt.x[K.X_LOCK1]:
