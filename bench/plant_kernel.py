@@ -14,13 +14,16 @@
    and a 1 s launch with C1 slipping at constant force (5 DoF) -- and integrates them with
    solve_ivp LSODA and RK45 (and odeint, LSODA without solve_ivp's Python stepping loop).  The
    error of every method is the largest speed error at the 10 ms sample points against a fine
-   reference (DOP853, rtol 1e-12, cross-checked with Radau); each scipy method gets the loosest
-   rtol (scanned in steps of sqrt(10), then bisected in log rtol to within a factor 1.075) whose
-   error is no larger than the kernel's, and is then timed against the kernel, interleaved (the
-   kernel's 10 ms sampling loop compiled, as scipy samples t_eval inside its own loop).  The right-hand side is numba-compiled so scipy pays as
-   little as possible per evaluation.  Running the kernel at half its step must quarter its error
-   (second order, plant/kernel.py): that checks the ODE written here is the kernel's.  One more row restarts
-   LSODA every 10 ms, which is what the rig would need (the TCM's commands change every tick).
+   reference (DOP853, rtol 1e-13, cross-checked with Radau; DOP853 at 1e-12 was 2e-6 rad/s off
+   in the locked stretch, where Radau 1e-11 and DOP853 1e-13 agree to 9e-8, and 2e-6 is a fifth
+   of the kernel's error there); each scipy method gets the loosest rtol (scanned in steps of
+   sqrt(10), then bisected in log rtol to within a factor 1.075) whose error is no larger than
+   the kernel's, and is then timed against the kernel, interleaved (the kernel's 10 ms sampling
+   loop compiled, as scipy samples t_eval inside its own loop).  The right-hand side is
+   numba-compiled so scipy pays as little as possible per evaluation.  Running the kernel at half
+   its step must quarter its error (second order, plant/kernel.py): that checks the ODE written
+   here is the kernel's.  One more row restarts LSODA every 10 ms, which is what the rig would
+   need (the TCM's commands change every tick).
 3. The kernel with numba off: ``kernel.advance.py_func`` (the Python loop, inner helpers still
    compiled) and a subprocess with NUMBA_DISABLE_JIT=1 (all Python), on 0.2 s of the replay,
    scaled to simulated seconds per wall second.
@@ -306,7 +309,7 @@ def max_err(a, b) -> float:
 
 
 def compare_stretch(st: Stretch, reps: int, quick: bool) -> dict:
-    ref, _ = st.ivp("DOP853", 1e-12, 1e-12)
+    ref, _ = st.ivp("DOP853", 1e-13, 1e-13)
     ref2, _ = st.ivp("Radau", 1e-11, 1e-11)
     ker = st.kernel()
     e_ker = max_err(ker, ref)
@@ -419,7 +422,7 @@ def main(argv=None) -> int:
     ]
     print("\n2. the same ODE in scipy, each method at the loosest rtol (atol = 1e-3 rtol) whose "
           "error is <= the kernel's;\n   error = largest speed error at the 10 ms samples against "
-          "DOP853 rtol 1e-12 [rad/s]")
+          "DOP853 rtol 1e-13 [rad/s]")
     vs_lsoda = []
     for st in stretches:
         st.kernel()      # compile the RHS and warm up
