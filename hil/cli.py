@@ -144,7 +144,8 @@ def cmd_run(args) -> int:
           f"({summary['realtime_factor']}x real time), {summary['frames']['sent']} frames, "
           f"{format_frames_line(summary['frames'])}")
     launch = summary["launch"] or {}
-    print(f"launch: {launch.get('duration_s')} s, engagement force {launch.get('engagement_force_n')} N; "
+    print(f"launch: {launch.get('duration_s')} s, engagement force {launch.get('engagement_force_n')} N, "
+          f"lock jerk {launch.get('lock_jerk_m_s3')} m/s^3; "
           f"0-100 km/h: {summary['time_0_100_kmh_s']} s (gear {summary['gear_at_100_kmh']}); "
           f"v_max {summary['v_max_kmh']} km/h; stalled: {summary['stalled']}; "
           f"energy balance error {summary['energy_balance_error']:.2e}")

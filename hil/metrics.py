@@ -9,6 +9,8 @@ Definitions (also in the README):
 - ``max_abs_jerk_m_s3`` and ``min_accel_m_s2``: over the shift and the JERK_TAIL_S after lock, from
   the vehicle acceleration averaged over each 10 ms frame.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
+- launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
+  JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
 - ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
   it still had force, in the overlap: from the on-coming clutch's first force to the moment the
   off-going clutch's actual force reached zero (a tie-up; fig. 5.6 of the thesis).
@@ -23,6 +25,7 @@ import numpy as np
 POWER_ON_CLUTCH_TORQUE_NM = 10.0
 NEG_TORQUE_TOL_NM = 1.0
 JERK_TAIL_S = 0.3
+LOCK_LEAD_S = 0.3
 LAUNCH_PHASE = 5
 GEARS = range(1, 8)
 
@@ -100,13 +103,18 @@ def launch_event(tr: dict[str, np.ndarray]) -> dict[str, Any] | None:
     c = _shaft(gear)
     end = _first(tr[f"locked_c{c}"] == 1, start)
     if end is None:
-        return {"duration_s": None, "engagement_force_n": None, "friction_energy_j": None}
+        return {"duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
+                "lock_jerk_m_s3": None}
     dt = float(t[1] - t[0])
     after = min(len(t), end + int(round(0.5 / dt)) + 1)
     e = tr[f"friction_energy_c{c}_j"]
+    jerk = np.gradient(tr["accel_m_s2"], dt) if len(t) > 2 else np.zeros(len(t))
+    lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
+    tail = min(len(t), end + int(round(JERK_TAIL_S / dt)) + 1)
     return {"duration_s": round(float(t[end] - t[start]), 3),
             "engagement_force_n": round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
-            "friction_energy_j": round(float(e[end] - e[start]), 1)}
+            "friction_energy_j": round(float(e[end] - e[start]), 1),
+            "lock_jerk_m_s3": round(float(np.max(np.abs(jerk[lead:tail]))), 3)}
 
 
 def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:

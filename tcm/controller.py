@@ -89,6 +89,7 @@ class TcmState:
     w_ref: float = 0.0
     slip_ref: float = 0.0
     slip_rate: float = 0.0
+    launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
@@ -595,7 +596,14 @@ class TcmController:
 
         if closing:
             s.w_ref = inp.omega_in(shaft_of(g)) + s.slip_ref
-        accel_ref = (s.w_ref - w_ref_prev) / dt if not closing else s.shaft_accel[shaft_of(g) - 1]
+            # the engine is to follow the shaft's mean acceleration, not the ringing of the driveline
+            # (which the clutch command would feed back through this term): low-passed from the
+            # reference's own acceleration of the cycle before
+            s.launch_accel = laws.low_pass(s.launch_accel, s.shaft_accel[shaft_of(g) - 1], dt,
+                                           cal.launch.close_accel_filter_s)
+            accel_ref = s.launch_accel
+        else:
+            accel_ref = s.launch_accel = (s.w_ref - w_ref_prev) / dt
         err = inp.omega_engine_rad_s - s.w_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
         torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref

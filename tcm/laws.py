@@ -25,6 +25,11 @@ def filtered_derivative(accel: float, w: float, w_prev: float, gap_s: float, fil
     return accel + gap_s / (filter_s + gap_s) * ((w - w_prev) / gap_s - accel)
 
 
+def low_pass(y: float, x: float, dt_s: float, tau_s: float) -> float:
+    """One step of a first-order low-pass of x with time constant tau_s (exact for x held)."""
+    return x + (y - x) * math.exp(-dt_s / tau_s) if tau_s > 0.0 else x
+
+
 def pi_step(err: float, integ: float, kp: float, ki: float, dt_s: float, limit: float) -> tuple[float, float]:
     """One PI step with the integrator clamped to +-limit (anti-windup). Returns (output, integ)."""
     integ = min(max(integ + ki * err * dt_s, -limit), limit)

@@ -91,6 +91,22 @@ def test_invariants(runs, name):
     assert np.all(tr["force_c2_n"][moving2] <= 100.0)
 
 
+@pytest.mark.parametrize("name", ["case1", "case2", "case3"])
+def test_launch_engages_without_chatter(runs, name):
+    """The launch's final approach brings the slip to zero with a command that does not chatter,
+    and the lock-up is felt as no shock. Before the final approach's feed-forward was low-passed
+    (launch.close_accel_filter_s) the command swung by up to 995 N from one 10 ms cycle to the next
+    on the input shaft's ringing, and the lock jerk was 21.6 m/s^3 in Case 1 (20.9 in Case 3)."""
+    r, s = runs(name)
+    tr = r.trace
+    assert s["launch"]["lock_jerk_m_s3"] < 15.0, s["launch"]
+    start = int(np.argmax(tr["shift_phase"] == 5))
+    lock = start + int(np.argmax(tr["locked_c1"][start:] == 1))
+    assert tr["locked_c1"][lock] == 1, "the launch never locked"
+    cmd = tr["force_c1_set_n"][lock - 30:lock + 1]              # the last 0.3 s before the lock
+    assert np.max(np.abs(np.diff(cmd))) < 300.0, np.round(np.diff(cmd))
+
+
 def test_same_scenario_twice_is_byte_identical(tmp_path, runs):
     first, _ = runs("case1")
     second = run_lockstep(load_scenario("case1"))
@@ -113,7 +129,7 @@ def test_cli_run_writes_results(tmp_path):
     for key in ("scenario", "duration_s", "wall_s", "realtime_factor", "time_0_100_kmh_s", "gear_at_100_kmh",
                 "v_max_kmh", "stalled", "energy_balance_error", "launch", "shifts", "frames"):
         assert key in s
-    assert set(s["launch"]) == {"duration_s", "engagement_force_n", "friction_energy_j"}
+    assert set(s["launch"]) == {"duration_s", "engagement_force_n", "friction_energy_j", "lock_jerk_m_s3"}
     for sh in s["shifts"]:
         assert set(sh) >= {"from_gear", "to_gear", "kind", "t_start_s", "duration_s", "max_abs_jerk_m_s3",
                            "friction_energy_j", "min_accel_m_s2", "negative_offgoing_torque"}
