@@ -204,7 +204,10 @@ def _check_realtime_summary(s, reference, processes):
     # most one slot per message a node sends (plant 6, TCM 3) per tick it skipped (and per tick
     # whose frames went out more than 0.9 cycle late, which the bus monitor counts in the next
     # slot: two such ticks allowed)
-    assert 0 <= rt["overruns"] <= rt["ticks"]["plant"]["ticks"]
+    # overruns: a count over every node's ticks (ready after the release; on a loaded VM most of a
+    # second process's ticks can be), so no more than all of them
+    assert 0 <= rt["overruns"] <= sum(t["ticks"] for t in rt["ticks"].values())
+    assert rt["overruns"] == sum(t["overruns"] for t in rt["ticks"].values())
     skipped = sum(t["skipped_ticks"] for t in rt["ticks"].values())
     assert skipped <= 0.03 * 900, rt["ticks"]
     assert rt["lost_frames"] <= 9 * (skipped + 2) and rt["send_errors"] == 0, (rt["lost_frames"], rt["ticks"])
