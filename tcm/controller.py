@@ -558,8 +558,7 @@ class TcmController:
             self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
         if pedal and inp.engine_valid and inp.engine_running and not s.overheated \
                 and (not s.limp or self._slip_known(inp, g)):
-            s.w_ref = inp.omega_engine_rad_s
-            s.slip_ref = 0.0
+            self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)
             return
         # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
@@ -572,6 +571,14 @@ class TcmController:
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
                                            cal.shift.release_rate_n_s, dt))
 
+    def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
+        """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's
+        (what a final approach begun at once would follow)."""
+        s = self.s
+        s.w_ref = inp.omega_engine_rad_s
+        s.slip_ref = 0.0
+        s.launch_accel = s.shaft_accel[shaft_of(gear) - 1]
+
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
         g = s.gear
@@ -583,8 +590,7 @@ class TcmController:
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
             # is brought down along the reference when the actuator is back, not by a wound-up PI
             # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
-            s.w_ref = inp.omega_engine_rad_s
-            s.slip_ref = 0.0
+            self._restart_launch_reference(inp, g)
             s.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
@@ -645,8 +651,7 @@ class TcmController:
         s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
         if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not s.limp and inp.engine_valid:
             if inp.app * 100.0 > cal.launch.app_min_pct:
-                s.w_ref = inp.omega_engine_rad_s
-                s.slip_ref = 0.0
+                self._restart_launch_reference(inp, g)
                 self._enter(Phase.LAUNCH)
             else:
                 self._enter(Phase.STANDSTILL)
