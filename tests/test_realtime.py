@@ -320,7 +320,10 @@ def test_tcm_stops_and_restarts_mid_drive(tmp_path):
     long = [(a, b) for a, b in outages if b is None or b - a > 1.0]
     assert len(long) == 1 and long[0][1] is not None, ev
     lost, back = long[0]
-    assert 1.5 < back - lost < 6.0, ev
+    # the outage: the 2 s sleep plus the new process's start to its first frame (imports of
+    # python-can, numba, the TCM: 1.4 s on an idle machine, 4.2 s measured in a clean-clone CI
+    # with the plant's real-time loop on the other core)
+    assert 1.5 < back - lost < 8.0, ev
     tr = np.genfromtxt(tmp_path / "trace.csv", delimiter=",", names=True)
     t, v = tr["t_s"], tr["v_kmh"]
     i_lost, i_back = np.searchsorted(t, lost), np.searchsorted(t, back)
