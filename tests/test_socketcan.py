@@ -154,11 +154,16 @@ def test_candump_capture_of_our_plant_decodes_to_sensible_values(tmp_path):
     assert 60 <= num(dec["ECM_EngineTemp"]["EngineCoolantTemp"]).min() <= 110
     assert set(num(dec["ECM_EngineTemp"]["AmbientAirTemp"])) == {20.0}
     assert np.all(num(dec["HIL_ShaftSpeeds"]["OutputShaftSpeed"]) < 5.0)
-    # the capture's own timestamps: ECM_EngineData every 10 ms, ECM_EngineTemp every 100 ms (median)
+    # the capture's own timestamps: ECM_EngineData every 10 ms, ECM_EngineTemp every 100 ms (median).
+    # Their ratio is the schedule's, whatever the clock; each alone is held to 10 %: a UML guest
+    # under host load once stamped ECM_EngineData at a median 10.57 ms in CI (passing on rerun)
     frames = read_frames(cap)
+    medians = {}
     for fid, cycle in ((0x100, 0.01), (0x300, 0.1)):
         t = frames.t[frames.can_id == fid]
-        assert np.median(np.diff(t)) == pytest.approx(cycle, rel=0.05)
+        medians[fid] = float(np.median(np.diff(t)))
+        assert medians[fid] == pytest.approx(cycle, rel=0.10), (hex(fid), medians[fid])
+    assert medians[0x300] / medians[0x100] == pytest.approx(10.0, rel=0.05), medians
 
 
 def _gear_changes(frames, t0: float) -> list[tuple[float, int, int]]:
