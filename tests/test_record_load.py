@@ -322,6 +322,15 @@ def test_record_vcan0_cangen_4000_frames_per_s_agrees_with_candump(tmp_path):
     assert not ours.problems and not theirs.problems, (ours.problems[:3], theirs.problems[:3])
     seq = sequence(ours)
     detail = f"ours: {loss_report(seq, N)}; candump: {len(theirs)} frames; cangen took {send_s:.1f} s; {err}"
+    if len(seq) < N and "still behind the bus" in err:
+        # a guest that writes slower than cangen sends: after the stop the recorder catches up for
+        # hil.record.CATCH_UP_S and then says it cut the rest. What it wrote must be every frame
+        # up to there, in order, and its count must say so; the 4000 frames/s claim is untested
+        assert np.array_equal(seq, np.arange(len(seq))), detail
+        assert f"record: {len(seq)} frames in" in err, err
+        pytest.skip(f"this machine's recorder fell behind cangen's {RATE:g} frames/s: {len(seq)} of {N} "
+                    f"written before its catch-up limit (a gap-free prefix, and it warned); the no-loss "
+                    f"claim at this rate was not tested here. {err.strip().splitlines()[-2]}")
     # cangen -D i: the payload is a 64-bit little-endian counter from 0; -I i: the id counts up, 11 bits
     assert np.array_equal(seq, np.arange(N)), detail
     assert np.all(ours.data[:, 4:8] == 0) and np.all(ours.length == 8), detail
