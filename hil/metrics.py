@@ -39,11 +39,16 @@ def _first(mask: np.ndarray, start: int = 0) -> int | None:
     return int(idx[0]) + start if idx.size else None
 
 
+def _jerk(accel: np.ndarray, dt: float) -> np.ndarray:
+    """Vehicle jerk from the frame-averaged acceleration (zero for a trace too short to tell)."""
+    return np.gradient(accel, dt) if len(accel) > 2 else np.zeros_like(accel)
+
+
 def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     t, gear, tgt = tr["t_s"], tr["gear"], tr["target_gear"]
     dt = float(t[1] - t[0]) if len(t) > 1 else 0.01
     accel = tr["accel_m_s2"]
-    jerk = np.gradient(accel, dt) if len(t) > 2 else np.zeros_like(accel)
+    jerk = _jerk(accel, dt)
     shifts = []
     i = 1
     n = len(t)
@@ -108,7 +113,7 @@ def launch_event(tr: dict[str, np.ndarray]) -> dict[str, Any] | None:
     dt = float(t[1] - t[0])
     after = min(len(t), end + int(round(0.5 / dt)) + 1)
     e = tr[f"friction_energy_c{c}_j"]
-    jerk = np.gradient(tr["accel_m_s2"], dt) if len(t) > 2 else np.zeros(len(t))
+    jerk = _jerk(tr["accel_m_s2"], dt)
     lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
     tail = min(len(t), end + int(round(JERK_TAIL_S / dt)) + 1)
     return {"duration_s": round(float(t[end] - t[start]), 3),
