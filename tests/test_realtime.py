@@ -364,7 +364,7 @@ def test_plant_restarts_under_a_running_tcm(tmp_path):
     if not same and (stalls or tcm["ticks"]["descheduled_over_timeout"]):
         pytest.skip(f"the drives were not compared: the machine held the rig off the CPU ({stalls[:3]}, "
                     f"TCM {tcm['ticks']['descheduled_max_ms']} ms); shifts {a['shifts']} / {b['shifts']}")
-    assert same, (a["shifts"], b["shifts"])
+    assert same, (shift_agreement(b["shifts"], a["shifts"]), a["shifts"], b["shifts"])
     assert b["realtime"]["startup_s"] >= 0.9        # waited for the TCM to leave limp-home (1 s of data)
     assert tcm["errors_total"] < 20                 # a new plant's counters restart: a jump per message at most
     assert math.isfinite(tcm["cpu_pct"])
