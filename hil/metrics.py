@@ -11,6 +11,12 @@ Definitions (also in the README):
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
+- ``ended_at_rest``: the car came to rest (|v| <= REST_KMH) before the on-coming clutch locked (a
+  downshift while braking to a stop, the TCM waiting in the new gear with its clutches open). Such a
+  shift ends at rest: ``duration_s`` and the friction energy run to the first frame at rest, the
+  minimum acceleration is taken over the frames before it, and the jerk over the frames before the
+  last one before it (whose central difference holds half the stop). The stop itself (the brakes
+  take the car from ~-10 m/s^2 to rest within a frame, ~500 m/s^3) is the brakes', not the shift's.
 - ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
   it still had force, in the overlap: from the on-coming clutch's first force to the moment the
   off-going clutch's actual force reached zero (a tie-up; fig. 5.6 of the thesis).
@@ -27,6 +33,8 @@ NEG_TORQUE_TOL_NM = 1.0
 JERK_TAIL_S = 0.3
 LOCK_LEAD_S = 0.3
 LAUNCH_PHASE = 5
+#: the car counts as at rest at or below this speed [km/h] (the plant holds a stopped car at 0)
+REST_KMH = 0.05
 GEARS = range(1, 8)
 
 
@@ -69,14 +77,22 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         if end is None:
             shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "incomplete", "t_start_s": float(t[i]),
                            "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
-                           "min_accel_m_s2": None, "negative_offgoing_torque": None})
+                           "min_accel_m_s2": None, "negative_offgoing_torque": None, "ended_at_rest": None})
             break
+        # the car stopped before the on-coming clutch locked: the shift ends at rest
+        rest = _first(np.abs(tr["v_kmh"][:end]) <= REST_KMH, i) if abs(tr["v_kmh"][i]) > REST_KMH else None
+        at_rest = rest is not None
+        if at_rest:
+            end = rest
         w0 = slice(i, min(i + 5, n))
         t_off = float(np.mean(tr[f"torque_c{off}_nm"][w0]))
         up = g_to > g_from
         power_on = t_off > POWER_ON_CLUTCH_TORQUE_NM
         kind = ("power_on_" if power_on else "power_off_") + ("upshift" if up else "downshift")
-        tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+        tail = end if at_rest else min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+        # the stopping frame's mean acceleration is partly the stop: its neighbours' central
+        # differences (np.gradient) carry half of it
+        jerk_end = end - 1 if at_rest else tail
         free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
         free = end if free is None else min(free, end)
         # the overlap: from the on-coming clutch's first force to the off-going one's release
@@ -90,12 +106,13 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         shifts.append({
             "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),
             "duration_s": round(float(t[end] - t[i]), 3),
-            "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:tail]))), 3),
+            "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:jerk_end]))), 3) if jerk_end > i else None,
             "friction_energy_j": round(float(e[end] - e[i]), 1),
             "min_accel_m_s2": round(float(np.min(accel[i:tail])), 3),
             "negative_offgoing_torque": neg,
+            "ended_at_rest": at_rest,
         })
-        i = max(end, done or end) + 1
+        i = end + 1 if at_rest else max(end, done or end) + 1
     return shifts
 
 
@@ -137,13 +154,14 @@ def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 def format_shift_table(shifts: list[dict[str, Any]]) -> str:
-    head = f"{'shift':>6} {'kind':<20} {'t_start_s':>9} {'dur_s':>6} {'jerk_m_s3':>9} {'E_fric_kJ':>9} {'a_min':>6} {'neg_T':>5}"
+    head = f"{'shift':>6} {'kind':<23} {'t_start_s':>9} {'dur_s':>6} {'jerk_m_s3':>9} {'E_fric_kJ':>9} {'a_min':>6} {'neg_T':>5}"
     lines = [head, "-" * len(head)]
     for s in shifts:
         def f(key, fmt, scale=1.0):
             val = s.get(key)
             return format(val * scale, fmt) if isinstance(val, (int, float)) and val is not None else "-"
-        lines.append(f"{s['from_gear']}-{s['to_gear']:<4} {s['kind']:<20} {f('t_start_s', '9.2f')} "
+        kind = s["kind"] + (" rest" if s.get("ended_at_rest") else "")
+        lines.append(f"{s['from_gear']}-{s['to_gear']:<4} {kind:<23} {f('t_start_s', '9.2f')} "
                      f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} "
                      f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
                      f"{'yes' if s.get('negative_offgoing_torque') else 'no':>5}")

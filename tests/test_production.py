@@ -434,3 +434,27 @@ def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
     assert healthy is None
     assert dead is not None and dead <= 0.01 * round((2 * CAL.clutch.actuator_lag_margin_n / rate) / 0.01) \
         + CAL.clutch.actuator_lost_s + 0.02, dead
+
+
+def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
+    """hill_launches brakes to a stop in 2nd after each launch: the TCM decides a 2-1 and waits in
+    1st with both clutches open. That shift ends when the car comes to rest, not at the next
+    launch's lock-up, and the stop's own shock (the brakes' ~500 m/s^3) is not its jerk."""
+    r, s = run("hill_launches")
+    tr = r.trace
+    t, v = tr["t_s"], tr["v_kmh"]
+    jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
+    rest = [x for x in s["shifts"] if x["ended_at_rest"]]
+    assert len(rest) >= 8 and all((x["from_gear"], x["to_gear"]) == (2, 1) for x in rest), s["shifts"]
+    for x in rest:
+        i = int(np.searchsorted(t, x["t_start_s"] - 1e-9))
+        stop = i + int(np.flatnonzero(np.abs(v[i:]) <= 0.05)[0])       # found here, independently
+        assert x["t_start_s"] + x["duration_s"] == pytest.approx(t[stop], abs=1e-6), x
+        assert np.max(np.abs(jerk[stop - 1:stop + 2])) > 300.0          # the stop is in the trace...
+        assert x["max_abs_jerk_m_s3"] < 100.0, x                        # ...and not in the shift
+        assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[i:stop - 1])), abs=1e-3)
+        assert x["friction_energy_j"] < 1000.0, x                       # not the next launch's ~40 kJ
+    later = [x for x in s["shifts"] if not x["ended_at_rest"]]
+    assert later and all(x["ended_at_rest"] is False for x in later if x["kind"] != "incomplete")
+    _, c1 = run("case1")
+    assert not any(x["ended_at_rest"] for x in c1["shifts"])
