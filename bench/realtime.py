@@ -56,8 +56,10 @@ class LoadSampler(threading.Thread):
         return {"mean_1min": round(sum(s) / len(s), 2), "max_1min": round(max(s), 2), "n": len(s)}
 
 
-def run_one(where: str, scenario: str, out: Path, fifo: int, idle_poll: bool) -> dict:
+def run_one(where: str, scenario: str, out: Path, fifo: int, idle_poll: bool, lead_ms: float | None = None) -> dict:
     argv = [sys.executable, "-m", "hil", "run", scenario, "--realtime", "--out", str(out)]
+    if lead_ms is not None:
+        argv += ["--lead-ms", str(lead_ms)]
     env = dict(os.environ)
     env["DCT_HIL_RT_PRIORITY"] = str(fifo)
     env["DCT_HIL_IDLE_POLL"] = "1" if idle_poll else "0"
@@ -129,7 +131,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="case1")
     ap.add_argument("--where", help="comma list of udp, vcan0, uml, virtual (default udp, and vcan0 where native)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of both nodes (0: SCHED_OTHER)")
-    ap.add_argument("--lead-ms", type=float, default=None)
+    ap.add_argument("--lead-ms", type=float, default=None,
+                    help="each node's step starts this long before its release (dct-hil run's default: 1 ms)")
     ap.add_argument("--idle-poll", action="store_true",
                     help="hold cpu_dma_latency at 0 in both nodes (CPUs poll instead of idling; burns the cores)")
     ap.add_argument("--out", default=str(ROOT / "runs" / "bench-realtime"))
@@ -141,13 +144,13 @@ def main(argv=None) -> int:
     ref = run_summary(run_lockstep(load_scenario(a.scenario)), load_params())
     print(f"real-time bench, scenario {a.scenario}, {os.cpu_count()} CPUs, SCHED_FIFO {a.fifo or 'off'}, "
           f"idle polling {'on' if a.idle_poll else 'off'}, CPU pinning plant {os.environ.get('DCT_HIL_PLANT_CPU', 'none')} "
-          f"tcm {os.environ.get('DCT_HIL_TCM_CPU', 'none')}; {GOALS}")
+          f"tcm {os.environ.get('DCT_HIL_TCM_CPU', 'none')}, lead {a.lead_ms if a.lead_ms is not None else 1.0:g} ms; {GOALS}")
     out = Path(a.out)
     results = []
     for w in where:
-        d = out / f"{w}-fifo{a.fifo}{'-poll' if a.idle_poll else ''}"
+        d = out / f"{w}-fifo{a.fifo}{'-poll' if a.idle_poll else ''}{f'-lead{a.lead_ms:g}' if a.lead_ms is not None else ''}"
         d.mkdir(parents=True, exist_ok=True)
-        res = run_one(w, a.scenario, d, a.fifo, a.idle_poll)
+        res = run_one(w, a.scenario, d, a.fifo, a.idle_poll, a.lead_ms)
         results.append(res)
         print("\n".join(report(res, ref["shifts"])), flush=True)
         if w == "uml":

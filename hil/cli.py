@@ -129,7 +129,8 @@ def cmd_run(args) -> int:
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
-    if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network:
+    if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network \
+            or args.lead_ms is not None:
         from .realtime import run_from_args          # wall-clock paced, on a python-can bus
         result = run_from_args(args, scenario, params, cal)
     else:
@@ -199,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--channel", "-c", help="with --realtime: channel (vcan0, can0, a multicast group)")
     r.add_argument("--bitrate", "-b", type=int, help="with --realtime: bit rate in bit/s")
     r.add_argument("--tcm-command", metavar="CMD", help="with --realtime: start this TCM instead of ours")
+    r.add_argument("--lead-ms", type=float, metavar="MS",
+                   help="with --realtime: each node's step starts this long before its frames' release (default 3 ms, "
+                        "hil.rt_clock.LEAD_S)")
     r.add_argument("--allow-network", action="store_true",
                    help="with --realtime: allow udp_multicast on a group not routed via loopback")
     r.set_defaults(func=cmd_run)

@@ -31,6 +31,7 @@ import threading
 from pathlib import Path
 
 from .buses import BusError, bus_settings
+from .rt_clock import LEAD_S
 
 __all__ = ["add_subparser", "cmd_plant", "cmd_tcm"]
 
@@ -45,8 +46,8 @@ def _bus_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats-out", metavar="FILE", help="write the node's counters as JSON at the end")
     p.add_argument("--status-interval", type=float, default=2.0, metavar="S",
                    help="live status line every S seconds (0: events only; default 2)")
-    p.add_argument("--lead-ms", type=float, default=1.0, metavar="MS",
-                   help="a tick's step starts this long before its frames' release time (default 1 ms)")
+    p.add_argument("--lead-ms", type=float, default=LEAD_S * 1e3, metavar="MS",
+                   help=f"a tick's step starts this long before its frames' release time (default {LEAD_S * 1e3:g} ms)")
     p.add_argument("--rt-priority", type=int, metavar="N", help="SCHED_FIFO priority N (when permitted)")
     p.add_argument("--cpu", type=int, metavar="N", help="pin the process to CPU N (when permitted)")
     p.add_argument("--idle-poll", action="store_true",

@@ -18,6 +18,14 @@ from .runner import TICK_S
 
 #: the last part of a wait to a release time is spun, not slept (a sleep wakes late)
 SPIN_S = 0.0003
+#: a tick's step starts this long before its release. What fits in it is a step's cost *after a
+#: sleep*, not in lockstep: on the 2-vCPU VM this was measured on, a Case 1 tick's work costs
+#: 0.2 ms back to back and 1.2 ms after sleeping the rest of the tick (``python bench/wake.py``:
+#: the idle vCPU comes back with cold caches), and each real-time node's step, its bus drain
+#: included, takes 0.7-1.0 ms median. With 1 ms the TCM overran 2800 of 4000 ticks of Case 1,
+#: the plant 1700; with 3 ms, 7-14 each (``python bench/realtime.py --lead-ms 1`` / ``3``). The
+#: price: frames that arrive in the last 3 ms before a release wait for the next tick.
+LEAD_S = 0.003
 
 _clock = time.perf_counter           # CLOCK_MONOTONIC on Linux
 
@@ -67,7 +75,7 @@ def arrival_times(frames: Sequence[Any], real_of_node_s: float, prev_s: float, n
 class Ticker:
     """Absolute deadlines ``t0 + k * period``; a tick starts ``lead`` before its release time."""
 
-    def __init__(self, period_s: float = TICK_S, lead_s: float = 0.001, spin_s: float = SPIN_S,
+    def __init__(self, period_s: float = TICK_S, lead_s: float = LEAD_S, spin_s: float = SPIN_S,
                  clock: Callable[[], float] = _clock, sleep: Callable[[float], None] = time.sleep):
         if not 0.0 <= lead_s < period_s:
             raise ValueError(f"lead {lead_s} s must be in [0, period {period_s} s)")

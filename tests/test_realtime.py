@@ -22,6 +22,7 @@ from hil.buses import BusError, check_multicast_local, netns_argv, netns_availab
 from hil.cli import main, run_summary
 from hil.logs import read_frames
 from hil.realtime import Ticker, TxLog, analyse_arrivals, error_stats, shift_agreement
+from hil.rt_clock import LEAD_S
 from hil.runner import run_lockstep
 from hil.scenario import parse_scenario
 from plant.params import load_params
@@ -180,6 +181,11 @@ def test_run_options_need_realtime(short, tmp_path, capsys):
     assert "need --realtime" in capsys.readouterr().err
     assert main(["run", str(path), "--realtime", "-i", "virtual", "-c", "x", "--tcm-command", "true",
                  "--out", str(tmp_path)]) == 2
+    assert main(["run", str(path), "--lead-ms", "2", "--out", str(tmp_path)]) == 2
+    assert "need --realtime" in capsys.readouterr().err
+    assert main(["run", str(path), "--realtime", "-i", "virtual", "-c", "x", "--lead-ms", "10",
+                 "--out", str(tmp_path)]) == 2
+    assert "--lead-ms 10.0: must be in [0, 10)" in capsys.readouterr().err
 
 
 # ---- closed loop in real time -------------------------------------------------------------------
@@ -264,8 +270,9 @@ def test_realtime_virtual_one_process_matches_lockstep(short, tmp_path):
     path, ref = short
     out = tmp_path / "out"
     r, s = _undisturbed_run([PY, "-m", "hil", "run", path, "--realtime", "--interface", "virtual",
-                             "--channel", "rt-test"], out)
+                             "--channel", "rt-test", "--lead-ms", "2.5"], out)
     assert "real time on virtual rt-test (1 process" in r.stdout
+    assert s["realtime"]["lead_ms"] == 2.5
     _check_realtime_summary(s, ref, processes=1)
     assert s["realtime"]["tcm"] == "ours (in-process)"
     assert s["realtime"]["per_message"]["TCM_ClutchCmd"]["measured_by"] == "sender (tcm)"
@@ -289,6 +296,7 @@ def test_realtime_two_processes_on_udp_multicast_match_lockstep(short, tmp_path)
                              "--channel", GROUP], out, netns=True)
     _check_realtime_summary(s, ref, processes=2)
     rt = s["realtime"]
+    assert rt["lead_ms"] == LEAD_S * 1e3                    # the default
     assert rt["tcm"] == "ours (process)" and rt["tcm_exit_code"] == 0
     assert rt["per_message"]["TCM_Status"]["measured_by"] == "sender (tcm)"
     assert rt["cpu_pct"]["tcm"] > 0
