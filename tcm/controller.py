@@ -90,6 +90,8 @@ class TcmState:
     slip_ref: float = 0.0
     slip_rate: float = 0.0
     launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
+    launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
+    tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
@@ -562,14 +564,19 @@ class TcmController:
             self._enter(Phase.LAUNCH)
             return
         # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
-        allowed = (not pedal and not inp.brake_pressed and inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh
+        # the speed limit has a hysteresis (a car rolling at max_kmh made the creep force chatter on
+        # and off, 0-180 N every 0.18 s), and a creep that ends by speed alone ramps out as gently
+        # as it came in; braking or the pedal release it at once
+        slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if s.creeping else 0.0)
+        allowed = (not pedal and not inp.brake_pressed and slow
                    and not s.limp and not s.overheated and inp.engine_running)
         # start only while the shaft is well below the engine (never drag a locked engine below
         # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
         s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
         target = cal.creep.torque_nm / cal.clutch.torque_per_force_slip_nm_n if s.creeping else 0.0
+        by_speed = not slow and not pedal and not inp.brake_pressed
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
-                                           cal.shift.release_rate_n_s, dt))
+                                           cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
 
     def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
         """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's
@@ -578,6 +585,8 @@ class TcmController:
         s.w_ref = inp.omega_engine_rad_s
         s.slip_ref = 0.0
         s.launch_accel = s.shaft_accel[shaft_of(gear) - 1]
+        s.launch_app = inp.app
+        s.tip_out = False
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -596,9 +605,9 @@ class TcmController:
         w_ref_prev = s.w_ref
         warm = self._warm()
         app_eff = inp.app
+        factor = cal.thermal.warning_launch_speed_factor if warm else 1.0
         s.w_ref, s.slip_ref, closing = laws.launch_speed_reference(
-            s.w_ref, slip, app_eff, s.slip_ref, dt, cal,
-            cal.thermal.warning_launch_speed_factor if warm else 1.0)
+            s.w_ref, slip, app_eff, s.slip_ref, dt, cal, factor)
 
         if closing:
             s.w_ref = inp.omega_in(shaft_of(g)) + s.slip_ref
@@ -608,8 +617,22 @@ class TcmController:
             s.launch_accel = laws.low_pass(s.launch_accel, s.shaft_accel[shaft_of(g) - 1], dt,
                                            cal.launch.close_accel_filter_s)
             accel_ref = s.launch_accel
-        else:
+        # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
+        # engine comes down by its own falling torque; the reference follows it (not ahead of it,
+        # which the PI and the feed-forward would answer by clamping the clutch harder: the car
+        # surged as the driver lifted off, +1.6 m/s^2 in 40 ms in the reverse launch). Not after a
+        # restart: a flared engine is brought down along the reference, by the clutch.
+        if inp.app < s.launch_app:
+            s.tip_out = True
+        s.launch_app = inp.app
+        if closing or w_ref_prev <= laws.launch_target_speed_rad_s(app_eff, cal) * factor:
+            s.tip_out = False
+        tip_out = s.tip_out and s.w_ref < w_ref_prev
+        if tip_out:
+            s.w_ref = min(w_ref_prev, max(s.w_ref, inp.omega_engine_rad_s))
+        if not closing:
             accel_ref = s.launch_accel = (s.w_ref - w_ref_prev) / dt
+        integ_prev = s.integ
         err = inp.omega_engine_rad_s - s.w_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
         torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref
@@ -618,6 +641,9 @@ class TcmController:
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
         torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal))
         force = laws.force_for_torque_n(torque, slip, cal)
+        if tip_out and force > self._force(g):
+            force = self._force(g)                       # the clutch never clamps harder in a tip-out
+            s.integ = integ_prev
         if closing and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))           # at lock: never let go again
         self._set_force(g, force)

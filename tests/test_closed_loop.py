@@ -11,7 +11,7 @@ import pytest
 from hil.cli import run_summary
 from hil.metrics import summarize
 from hil.runner import run_lockstep, write_can_log, write_trace_csv
-from hil.scenario import load_scenario
+from hil.scenario import load_scenario, parse_scenario
 from plant.params import load_params
 
 
@@ -105,6 +105,26 @@ def test_launch_engages_without_chatter(runs, name):
     assert tr["locked_c1"][lock] == 1, "the launch never locked"
     cmd = tr["force_c1_set_n"][lock - 30:lock + 1]              # the last 0.3 s before the lock
     assert np.max(np.abs(np.diff(cmd))) < 300.0, np.round(np.diff(cmd))
+
+
+@pytest.mark.parametrize("lift_to_pct", [8.0, 0.0])
+def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
+    """A launch at 40 % APP; at 1.5 s, while the clutch still slips, the driver lifts off (to 8 %,
+    or off the pedal) over 0.2 s. The car must not pull harder as the pedal falls. The law used to
+    bring the engine down to eq. 4.1's lower target with the clutch, feed-forward J_e x a included:
+    the command rose 534 N in a cycle, the acceleration from 2.1 to 3.6 m/s^2."""
+    sc = parse_scenario(f'name = "tip_out"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
+                        f'app_pct = [[0.0, 0.0], [0.5, 40.0], [1.5, 40.0], [1.7, {lift_to_pct}]]\n')
+    tr = run_lockstep(sc).trace
+    t, a, cmd = tr["t_s"], tr["accel_m_s2"], tr["force_c1_set_n"]
+    lift = int(np.searchsorted(t, 1.5))
+    assert tr["shift_phase"][lift] == 5 and tr["locked_c1"][lift] == 0      # still slipping
+    window = slice(lift, int(np.searchsorted(t, 2.0)))
+    assert np.max(a[window]) <= a[lift] + 0.05, np.round(a[window], 2)
+    assert np.max(np.diff(cmd[window])) <= 20.0, np.round(np.diff(cmd[window]))
+    locked = np.flatnonzero((tr["locked_c1"] == 1) & (t > 1.5))
+    assert locked.size and t[locked[0]] < 3.0                               # and it still engages
+    assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
 
 
 def test_same_scenario_twice_is_byte_identical(tmp_path, runs):

@@ -458,3 +458,47 @@ def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
     assert later and all(x["ended_at_rest"] is False for x in later if x["kind"] != "incomplete")
     _, c1 = run("case1")
     assert not any(x["ended_at_rest"] for x in c1["shifts"])
+
+
+def _creep_inputs(t_s, v_kmh, brake=False):
+    from tcm.inputs import RAD_S_PER_RPM, TcmInputs
+    return TcmInputs(t_s=t_s, omega_engine_rad_s=800 * RAD_S_PER_RPM, omega_in1_rad_s=300 * RAD_S_PER_RPM,
+                     omega_out_rad_s=100.0, v_vehicle_m_s=v_kmh / 3.6, brake_pressed=brake, sync_p1=1,
+                     engine_valid=True, shafts_valid=True, feedback_valid=True, vehicle_valid=True,
+                     lever_valid=True, engine_running=True)
+
+
+def test_creep_does_not_chatter_at_its_speed_limit():
+    """A car rolling at creep.max_kmh (after a lift-off in a reverse launch it hovered at 7.9-8.0
+    km/h): the creep force used to ramp up and drop to 0 every 60 ms. Once creeping it creeps on up
+    to max_kmh + hysteresis_kmh; above that it ramps out at the creep ramp; the brake releases it
+    at the release rate."""
+    from tcm.controller import Phase, TcmController
+    c = TcmController(CAL)
+    c.s.phase, c.s.gear = Phase.STANDSTILL, 1
+    target = CAL.creep.torque_nm / CAL.clutch.torque_per_force_slip_nm_n
+    step = CAL.creep.ramp_n_s * 0.01
+    forces = []
+    for k in range(60):
+        c._standstill(_creep_inputs(0.01 * k, CAL.creep.max_kmh + (0.05 if k % 6 < 3 else -0.05)), 0.01)
+        forces.append(c._force(1))
+    assert np.all(np.diff(forces) >= 0.0) and forces[-1] == pytest.approx(target), np.round(forces)
+    for k in range(3):                                     # faster than the hysteresis: ramps out
+        c._standstill(_creep_inputs(0.6 + 0.01 * k, CAL.creep.max_kmh + CAL.creep.hysteresis_kmh + 0.5), 0.01)
+        assert c._force(1) == pytest.approx(target - (k + 1) * step)
+    before = c._force(1)
+    c._standstill(_creep_inputs(0.7, 5.0, brake=True), 0.01)
+    assert c._force(1) == pytest.approx(max(0.0, before - CAL.shift.release_rate_n_s * 0.01))   # braking: released
+
+
+def test_reverse_lift_off_mid_launch_is_smooth(run):
+    """The reverse scenario lifts the pedal while the reverse launch still slips (6.0-6.3 s), then
+    rolls back at ~8 km/h. The lift used to clamp the clutch (+549 N in a cycle, 39.9 m/s^3); now
+    it hands over to creep without a shock."""
+    r, _ = run("reverse")
+    tr = r.trace
+    t = tr["t_s"]
+    w = (t >= 5.9) & (t < 7.0)
+    jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
+    assert np.max(np.abs(jerk[w])) < 15.0
+    assert np.max(np.abs(np.diff(tr["force_c2_set_n"][w]))) <= 100.0
