@@ -92,6 +92,7 @@ class TcmState:
     launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
     launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
     tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
+    rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
@@ -587,6 +588,7 @@ class TcmController:
         s.launch_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
+        s.rollback_nm = 0.0
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -639,7 +641,8 @@ class TcmController:
                   + cal.launch.kp_nm_s_rad * err + s.integ)
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
-        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal))
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
+        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm))
         force = laws.force_for_torque_n(torque, slip, cal)
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out

@@ -80,13 +80,24 @@ def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: floa
     return w_ref, max(slip_ref, 1e-6), True
 
 
-def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration) -> float:
+def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0) -> float:
     """Least launch clutch torque: the creep torque while the car is slow, plus a correction for
-    rolling against the selected direction (a hill start); nothing once it moves off."""
+    rolling against the selected direction (a hill start): proportional to the roll-back speed, and
+    ``rollback_nm``, its integral (:func:`rollback_hold_step`); nothing once it moves off."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     if v_fwd * 3.6 >= cal.launch.hold_kmh:
         return 0.0
-    return cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
+    return cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd) + rollback_nm
+
+
+def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, dt_s: float,
+                       cal: Calibration) -> float:
+    """The roll-back correction's integral, one step: it grows with the distance rolled against the
+    selected direction (faster than rollback_deadband_kmh) and keeps what it reached, so the launch floor ends up holding the slope.
+    The proportional term alone holds it only while the car rolls (at ~1 km/h on a 15 % climb)."""
+    v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
+    back = -v_fwd - cal.launch.rollback_deadband_kmh / 3.6
+    return rollback_nm + cal.launch.rollback_ki_nm_m * back * dt_s if back > 0.0 else rollback_nm
 
 
 def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibration) -> tuple[float, float]:

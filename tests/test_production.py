@@ -502,3 +502,18 @@ def test_reverse_lift_off_mid_launch_is_smooth(run):
     jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
     assert np.max(np.abs(jerk[w])) < 15.0
     assert np.max(np.abs(np.diff(tr["force_c2_set_n"][w]))) <= 100.0
+
+
+def test_hill_start_stops_rolling_back(run):
+    """hill_launches: brake released on a 0.15 rad climb, 55 % pedal 0.2 s later. The launch floor's
+    roll-back correction has an integral (launch.rollback_ki_nm_m): the floor keeps the torque the
+    slope needs. Proportional alone, the car rolled back at ~0.95 km/h until the engine reached its
+    launch speed, 23 cm in all."""
+    r, _ = run("hill_launches")
+    tr = r.trace
+    t, v = tr["t_s"], tr["v_kmh"] / 3.6
+    for k in range(10):                                    # every launch of the ten
+        w = (t >= 1.0 + 12 * k) & (t < 4.0 + 12 * k)
+        rolled_m = -np.sum(np.minimum(v[w], 0.0)) * (t[1] - t[0])
+        assert rolled_m < 0.12 and np.min(v[w]) * 3.6 > -0.6, (k, rolled_m, np.min(v[w]) * 3.6)
+        assert np.any(v[w] * 3.6 > 5.0)                    # and it pulls away
