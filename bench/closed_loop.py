@@ -14,10 +14,14 @@
 3. cProfile of one run: the top functions by tottime, and tottime summed per part of the code.
    cProfile charges a fixed cost to every Python call, so it inflates parts made of many small
    calls (python-can, copy, queue) against numba and C code -- read it next to the budget.
+4. The same run with the TCM's control cycle frozen after 5 s (``TcmController.update`` returns its
+   last outputs; everything else, frames included, runs as before), interleaved with the full run:
+   the real-time factor the rest of the loop allows, whatever the control laws cost.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import os
 import pstats
@@ -132,6 +136,30 @@ PARTS = (  # (label, path fragment) in order: the first match names the part of 
     ("hil runner / rig", "hil/"),
     ("numpy", "numpy"),
 )
+
+
+FREEZE_AFTER_S = 5.0
+
+
+@contextlib.contextmanager
+def frozen_tcm_control(after_s: float):
+    """TcmController.update returns the outputs it last computed once the drive passes ``after_s``
+    (the launch and the first shift ran for real): what the loop costs without the control laws."""
+    from tcm.controller import TcmController
+    orig = TcmController.update
+    last = {}
+
+    def update(self, inp):
+        out = last.get(id(self))
+        if out is None or inp.t_s < after_s:
+            out = last[id(self)] = orig(self, inp)
+        return out
+
+    TcmController.update = update
+    try:
+        yield
+    finally:
+        TcmController.update = orig
 
 
 def part_of(filename: str, funcname: str) -> str:
@@ -249,6 +277,20 @@ def main(argv=None) -> int:
     print("   tottime per part of the code (C functions charged to their callers):")
     for part, tt in sorted(by_part.items(), key=lambda kv: -kv[1]):
         print(f"   {part:44s} {tt:7.3f} s {100 * tt / total_tt:6.1f} %")
+
+    # ---- 4. the loop without the TCM's control ----------------------------------------------
+    full, frozen = [], []
+    for _ in range(args.runs):       # interleaved: the same machine state for both
+        full.append(run_lockstep(sc).wall_s)
+        with frozen_tcm_control(FREEZE_AFTER_S):
+            frozen.append(run_lockstep(sc).wall_s)
+    print(f"\n4. what the rest of the loop costs: the TCM's control cycle (TcmController.update) "
+          f"frozen after {FREEZE_AFTER_S:g} s")
+    print("   (it returns its last outputs: the frames are still built, encoded, sent, received and decoded;")
+    print("   the drive itself is then meaningless, only its cost counts)")
+    print(f"   {'full loop':34s} {min(full):8.3f} s  {sim / min(full):7.1f}x real time")
+    print(f"   {'control cycle frozen':34s} {min(frozen):8.3f} s  {sim / min(frozen):7.1f}x real time   "
+          f"(the control cycle: {100 * (1 - min(frozen) / min(full)):.0f} % of the loop)")
     print(f"\nload average after: {load()}")
     return 0
 
