@@ -642,7 +642,7 @@ class TcmController:
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
         s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
-        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm))
+        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm))
         force = laws.force_for_torque_n(torque, slip, cal)
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out

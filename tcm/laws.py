@@ -80,24 +80,35 @@ def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: floa
     return w_ref, max(slip_ref, 1e-6), True
 
 
-def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0) -> float:
+def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0,
+                         engine_torque_nm: float = math.inf) -> float:
     """Least launch clutch torque: the creep torque while the car is slow, plus a correction for
     rolling against the selected direction (a hill start): proportional to the roll-back speed, and
-    ``rollback_nm``, its integral (:func:`rollback_hold_step`); nothing once it moves off."""
+    ``rollback_nm``, its integral (:func:`rollback_hold_step`), which raises the floor only up to
+    ``engine_torque_nm``: taking more than the engine gives would pull it down towards a stall
+    (a limp-home launch in 2nd on a 15 % climb dragged it to 580 rpm). Nothing once it moves off."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     if v_fwd * 3.6 >= cal.launch.hold_kmh:
         return 0.0
-    return cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd) + rollback_nm
+    floor = cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
+    return max(floor, min(floor + rollback_nm, engine_torque_nm))
 
 
 def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, dt_s: float,
                        cal: Calibration) -> float:
-    """The roll-back correction's integral, one step: it grows with the distance rolled against the
-    selected direction (faster than rollback_deadband_kmh) and keeps what it reached, so the launch floor ends up holding the slope.
-    The proportional term alone holds it only while the car rolls (at ~1 km/h on a 15 % climb)."""
+    """The roll-back correction's integral, one step: the integral of the speed against the
+    selected direction beyond +-rollback_deadband_kmh, never below 0. It grows while the car rolls
+    back, so the launch floor comes to hold the slope (the proportional term alone holds it only
+    while the car rolls: at ~1 km/h on a 15 % climb); it shrinks as the car moves off, so a floor
+    grown while the car rolled back freely before the launch (the torque that stopped it, not the
+    slope's) does not hold the engine down, nor vanish in a step at hold_kmh."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
-    back = -v_fwd - cal.launch.rollback_deadband_kmh / 3.6
-    return rollback_nm + cal.launch.rollback_ki_nm_m * back * dt_s if back > 0.0 else rollback_nm
+    db = cal.launch.rollback_deadband_kmh / 3.6
+    if -v_fwd > db:
+        return rollback_nm + cal.launch.rollback_ki_nm_m * (-v_fwd - db) * dt_s
+    if v_fwd > db:
+        return max(0.0, rollback_nm - cal.launch.rollback_ki_nm_m * (v_fwd - db) * dt_s)
+    return rollback_nm
 
 
 def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibration) -> tuple[float, float]:

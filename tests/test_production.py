@@ -517,3 +517,22 @@ def test_hill_start_stops_rolling_back(run):
         rolled_m = -np.sum(np.minimum(v[w], 0.0)) * (t[1] - t[0])
         assert rolled_m < 0.12 and np.min(v[w]) * 3.6 > -0.6, (k, rolled_m, np.min(v[w]) * 3.6)
         assert np.any(v[w] * 3.6 > 5.0)                    # and it pulls away
+
+
+def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engine():
+    """laws.rollback_hold_step integrates the speed against the gear beyond the deadband (both
+    ways, never below 0); laws.launch_min_torque_nm lets it raise the floor only up to the engine's
+    torque, never below the proportional floor."""
+    from tcm import laws
+    db = CAL.launch.rollback_deadband_kmh / 3.6
+    ki = CAL.launch.rollback_ki_nm_m
+    i = laws.rollback_hold_step(0.0, -(db + 0.1), False, 0.01, CAL)            # rolling back in D
+    assert i == pytest.approx(ki * 0.1 * 0.01)
+    assert laws.rollback_hold_step(0.0, db + 0.1, True, 0.01, CAL) == pytest.approx(i)   # in R: forward is back
+    assert laws.rollback_hold_step(i, 0.5 * db, False, 0.01, CAL) == i           # inside the deadband: kept
+    assert laws.rollback_hold_step(i, db + 1.0, False, 0.01, CAL) == 0.0         # moving off: shrinks, not below 0
+    p_floor = CAL.launch.min_torque_nm + CAL.launch.rollback_gain_nm_s_m * 0.2
+    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0) == pytest.approx(p_floor + 30.0)
+    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=p_floor + 10.0) == pytest.approx(p_floor + 10.0)
+    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=0.0) == pytest.approx(p_floor)
+    assert laws.launch_min_torque_nm(1.0, False, CAL, 30.0) == 0.0               # moving off: no floor
