@@ -216,7 +216,8 @@ def _check_realtime_summary(s, reference, processes):
     assert rt["overruns"] == sum(t["overruns"] for t in rt["ticks"].values())
     skipped = sum(t["skipped_ticks"] for t in rt["ticks"].values())
     assert skipped <= 0.03 * 900, rt["ticks"]
-    assert rt["lost_frames"] <= 9 * (skipped + 2) and rt["send_errors"] == 0, (rt["lost_frames"], rt["ticks"])
+    assert rt["lost_frames"] <= 9 * (skipped + 2) and rt["send_errors"] == 0, (
+        rt["lost_frames"], {name: d["lost"] for name, d in rt["bus"].items()}, rt["ticks"])
     for name, d in rt["bus"].items():
         assert d["absent"] == 0, (name, d)
     assert 0 < rt["cpu_pct"]["plant"] < 100
