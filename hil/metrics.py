@@ -18,8 +18,10 @@ Definitions (also in the README):
   last one before it (whose central difference holds half the stop). The stop itself (the brakes
   take the car from ~-10 m/s^2 to rest within a frame, ~500 m/s^3) is the brakes', not the shift's.
 - ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
-  it still had force, in the overlap: from the on-coming clutch's first force to the moment the
-  off-going clutch's actual force reached zero (a tie-up; fig. 5.6 of the thesis).
+  it still had force and the on-coming clutch carried more than the engine's positive torque (by
+  NEG_TORQUE_TOL_NM), in the overlap: from the on-coming clutch's first force to the moment the
+  off-going clutch's actual force reached zero (a tie-up; fig. 5.6 of the thesis). An off-going
+  clutch that carries the engine's drag after a tip-out, the on-coming one not engaged, is none.
 """
 from __future__ import annotations
 
@@ -100,8 +102,14 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         # while the free shaft is preselected; that is no tie-up and is not counted)
         grip = _first(tr[f"force_c{on}_n"] > 0.0, i)
         grip = free if grip is None else grip
-        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][grip:free + 1] < -NEG_TORQUE_TOL_NM)
-                          & (tr[f"force_c{off}_n"][grip:free + 1] > 0.0))) if free >= grip else False
+        # a tie-up: the two clutches fight, the on-coming one carrying more than the engine gives
+        # (an off-going clutch that carries the engine's own drag after a tip-out, the on-coming
+        # one not yet engaged, is no tie-up)
+        w = slice(grip, free + 1)
+        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][w] < -NEG_TORQUE_TOL_NM)
+                          & (tr[f"force_c{off}_n"][w] > 0.0)
+                          & (tr[f"torque_c{on}_nm"][w] > np.maximum(tr["engine_torque_nm"][w], 0.0)
+                             + NEG_TORQUE_TOL_NM))) if free >= grip else False
         e = tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"]
         shifts.append({
             "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hil.cli import run_summary
-from hil.metrics import summarize
+from hil.metrics import shift_events, summarize
 from hil.runner import run_lockstep, write_can_log, write_trace_csv
 from hil.scenario import load_scenario, parse_scenario
 from plant.params import load_params
@@ -125,6 +125,43 @@ def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     locked = np.flatnonzero((tr["locked_c1"] == 1) & (t > 1.5))
     assert locked.size and t[locked[0]] < 3.0                               # and it still engages
     assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
+
+
+def _upshift_trace(engine_nm, oncoming_nm, offgoing_min_nm, offgoing_force_n):
+    """A 1-2 on a hand-made 10 ms trace: decided at frame 10, C1 slips from 20, C2 grips from 20
+    and locks at 60; frames 30-39 carry the given engine, on-coming and off-going torques."""
+    n = 100
+    i = np.arange(n)
+    tr = {"t_s": 0.01 * i, "gear": np.where(i < 60, 1, 2), "target_gear": np.where(i < 10, 1, 2),
+          "accel_m_s2": np.full(n, 1.0), "v_kmh": np.full(n, 20.0),
+          "locked_c1": (i < 20).astype(int), "locked_c2": (i >= 60).astype(int),
+          "force_c1_n": np.where(i < 40, 1500.0, 0.0), "force_c2_n": np.where(i >= 20, 1000.0, 0.0),
+          "torque_c1_nm": np.where(i < 20, 80.0, 0.0), "torque_c2_nm": np.where(i >= 20, 80.0, 0.0),
+          "engine_torque_nm": np.full(n, 80.0),
+          "friction_energy_c1_j": np.zeros(n), "friction_energy_c2_j": np.zeros(n)}
+    w = (i >= 30) & (i < 40)
+    tr["engine_torque_nm"][w], tr["torque_c2_nm"][w] = engine_nm, oncoming_nm
+    tr["force_c1_n"][w] = offgoing_force_n
+    tr["torque_c1_min_nm"] = np.where(w, offgoing_min_nm, tr["torque_c1_nm"])
+    tr["torque_c2_min_nm"] = tr["torque_c2_nm"].copy()
+    return tr
+
+
+def test_negative_offgoing_torque_is_a_tie_up_not_the_engines_drag():
+    """The flag means the clutches fight: the off-going clutch below -1 N m with force on it while
+    the on-coming one carries more than the engine gives. After a tip-out the off-going clutch
+    may carry the engine's drag (hill_launches: -1.5 N m at 20 N, engine -12 N m, on-coming at 0),
+    which the flag used to count in every hill launch's 1-2."""
+    tie_up = shift_events(_upshift_trace(engine_nm=80.0, oncoming_nm=100.0, offgoing_min_nm=-20.0,
+                                         offgoing_force_n=500.0))
+    drag = shift_events(_upshift_trace(engine_nm=-12.0, oncoming_nm=0.0, offgoing_min_nm=-1.5,
+                                       offgoing_force_n=20.0))
+    released = shift_events(_upshift_trace(engine_nm=80.0, oncoming_nm=100.0, offgoing_min_nm=-20.0,
+                                           offgoing_force_n=0.0))
+    assert [s["to_gear"] for s in tie_up + drag + released] == [2, 2, 2]
+    assert tie_up[0]["negative_offgoing_torque"] is True
+    assert drag[0]["negative_offgoing_torque"] is False
+    assert released[0]["negative_offgoing_torque"] is False       # no force left on it: not a clutch's torque
 
 
 def test_same_scenario_twice_is_byte_identical(tmp_path, runs):
