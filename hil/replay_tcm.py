@@ -176,7 +176,6 @@ def replay_ours(frames: Frames, plant_pos: np.ndarray, ticks: np.ndarray, cal=No
     from tcm.calibration import load_calibration
     from tcm.node import TcmNode
     tcm = TcmNode(cal or load_calibration())
-    t0 = frames.t0
     stamps: dict[tuple[int, int], float] = {}
     if tcm_pos is not None and len(ticks):
         t_tcm = frames.t[tcm_pos]

@@ -11,7 +11,7 @@ call to ``now_s``, then send the frames that are due at ``now_s``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterable, Sequence
 
 import can
