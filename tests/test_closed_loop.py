@@ -127,6 +127,22 @@ def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
 
 
+@pytest.mark.xfail(strict=True, reason="known: the launch's final approach does not tolerate one tick "
+                   "more loop delay (a real-time TCM process, depending on its phase against the plant)")
+def test_launch_engages_smoothly_with_one_tick_of_command_delay():
+    """Two processes on a real bus add up to a tick of loop delay, depending on the phase of their
+    ticks; the restart-pair drives then lock the launch at 1.98-2.02 s with 38-55 m/s^3 instead of
+    2.10 s and 7.4. Here the same in lockstep: TCM_ClutchCmd delayed by 10 ms. The final approach
+    drops the command at the lock (2086 -> 1665 N), the clutch slips again, the engine flares by
+    280 rpm and the PI slams it shut at 2994 N: 2.01 s, 54.7 m/s^3."""
+    sc = parse_scenario('name = "launch_delay"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
+                        'app_pct = [[0.0, 0.0], [0.5, 80.0]]\n'
+                        '[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "delay"\nstart_s = 0.0\n'
+                        'end_s = 4.0\ndelay_s = 0.01\n')
+    launch = summarize(run_lockstep(sc).trace)["launch"]
+    assert launch["lock_jerk_m_s3"] < 15.0, launch
+
+
 def _upshift_trace(engine_nm, oncoming_nm, offgoing_min_nm, offgoing_force_n):
     """A 1-2 on a hand-made 10 ms trace: decided at frame 10, C1 slips from 20, C2 grips from 20
     and locks at 60; frames 30-39 carry the given engine, on-coming and off-going torques."""
