@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 from hil.buses import DEFAULT_UDP_GROUP, netns_argv, netns_available  # noqa: E402
 from hil.cli import run_summary  # noqa: E402
 from hil.realtime import shift_agreement  # noqa: E402
+from hil.rt_clock import LEAD_S  # noqa: E402
 from hil.runner import run_lockstep  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 from plant.params import load_params  # noqa: E402
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
     ap.add_argument("--where", help="comma list of udp, vcan0, uml, virtual (default udp, and vcan0 where native)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority of both nodes (0: SCHED_OTHER)")
     ap.add_argument("--lead-ms", type=float, default=None,
-                    help="each node's step starts this long before its release (dct-hil run's default: 1 ms)")
+                    help=f"each node's step starts this long before its release (dct-hil run's default: {LEAD_S * 1e3:g} ms)")
     ap.add_argument("--idle-poll", action="store_true",
                     help="hold cpu_dma_latency at 0 in both nodes (CPUs poll instead of idling; burns the cores)")
     ap.add_argument("--out", default=str(ROOT / "runs" / "bench-realtime"))
@@ -144,7 +145,7 @@ def main(argv=None) -> int:
     ref = run_summary(run_lockstep(load_scenario(a.scenario)), load_params())
     print(f"real-time bench, scenario {a.scenario}, {os.cpu_count()} CPUs, SCHED_FIFO {a.fifo or 'off'}, "
           f"idle polling {'on' if a.idle_poll else 'off'}, CPU pinning plant {os.environ.get('DCT_HIL_PLANT_CPU', 'none')} "
-          f"tcm {os.environ.get('DCT_HIL_TCM_CPU', 'none')}, lead {a.lead_ms if a.lead_ms is not None else 1.0:g} ms; {GOALS}")
+          f"tcm {os.environ.get('DCT_HIL_TCM_CPU', 'none')}, lead {a.lead_ms if a.lead_ms is not None else LEAD_S * 1e3:g} ms; {GOALS}")
     out = Path(a.out)
     results = []
     for w in where:

@@ -31,7 +31,7 @@ import threading
 from pathlib import Path
 
 from .buses import BusError, bus_settings
-from .rt_clock import LEAD_S
+from .rt_clock import LEAD_S, lead_s_from_ms
 
 __all__ = ["add_subparser", "cmd_plant", "cmd_tcm"]
 
@@ -85,10 +85,12 @@ def _cfg(args):
 def _opts(args, cpu_env: str):
     from .cli import UsageError
     from .realtime import RtOptions
-    if not 0.0 <= args.lead_ms < 10.0:
-        raise UsageError(f"--lead-ms {args.lead_ms}: must be in [0, 10)")
+    try:
+        lead_s = lead_s_from_ms(args.lead_ms)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     cpu = args.cpu if args.cpu is not None else (int(os.environ[cpu_env]) if os.environ.get(cpu_env) else None)
-    return RtOptions.from_env(lead_s=args.lead_ms / 1e3, status_interval_s=args.status_interval, quiet=args.quiet,
+    return RtOptions.from_env(lead_s=lead_s, status_interval_s=args.status_interval, quiet=args.quiet,
                               rt_priority=args.rt_priority, cpu=cpu, idle_poll=args.idle_poll or None)
 
 

@@ -6,11 +6,11 @@ Pacing. Every node runs 10 ms ticks on absolute deadlines: tick ``k`` releases i
 ``t0 + k * 10 ms`` (no drift: a late tick never moves the next one). A tick starts ``lead`` before
 its release (3 ms by default: ``hil.rt_clock.LEAD_S`` says why): it drains its bus, steps its node
 for time ``k * 10 ms`` (the plant integrates its physics with its fixed internal step up to that
-instant), then waits for the release time (sleep, then spin the last 0.3 ms) and sends. So frames leave at their DBC cycle times with
-the phase of the schedule, whatever the step costs, as long as it fits in the lead. A tick that
-starts late sends as soon as it is ready; a tick more than one period late is skipped: the next
-step integrates the whole gap and sends each message once, never a burst of the missed cycles
-(the receivers' 3-cycle timeouts see one longer gap, not a flood).
+instant), then waits for the release time (sleep, then spin the last 0.3 ms) and sends. So frames
+leave at their DBC cycle times with the phase of the schedule, whatever the step costs, as long as
+it fits in the lead. A tick that starts late sends as soon as it is ready; a tick more than one
+period late is skipped: the next step integrates the whole gap and sends each message once, never
+a burst of the missed cycles (the receivers' 3-cycle timeouts see one longer gap, not a flood).
 
 Health counters, like a commercial HIL's:
 
@@ -63,7 +63,8 @@ from tcm.node import TcmNode
 
 from .buses import BusError, NodeBus, bus_settings, describe
 from .faults import FaultInjector
-from .rt_clock import ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair, realtime_setup
+from .rt_clock import (ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair,
+                       lead_s_from_ms, realtime_setup)
 from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, TickLog, TxLog, analyse_arrivals, error_stats, histogram,
                        shift_agreement)
 from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
@@ -749,11 +750,10 @@ def run_from_args(args, scenario: Scenario, params: ParamSet, cal: Calibration) 
     if not getattr(args, "realtime", False):
         raise UsageError("--interface, --channel, --bitrate, --tcm-command, --lead-ms and --allow-network need "
                          "--realtime (the lockstep run uses its own virtual bus)")
-    lead_s = None
-    if args.lead_ms is not None:
-        if not 0.0 <= args.lead_ms < TICK_S * 1e3:
-            raise UsageError(f"--lead-ms {args.lead_ms}: must be in [0, {TICK_S * 1e3:g})")
-        lead_s = args.lead_ms / 1e3
+    try:
+        lead_s = None if args.lead_ms is None else lead_s_from_ms(args.lead_ms)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     try:
         cfg = bus_settings(args.interface or ("virtual" if not os.environ.get("CAN_INTERFACE") else None),
                            args.channel, args.bitrate, allow_network=bool(args.allow_network))

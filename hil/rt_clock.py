@@ -20,12 +20,19 @@ from .runner import TICK_S
 SPIN_S = 0.0003
 #: a tick's step starts this long before its release. What fits in it is a step's cost *after a
 #: sleep*, not in lockstep: on the 2-vCPU VM this was measured on, a Case 1 tick's work costs
-#: 0.2 ms back to back and 1.2 ms after sleeping the rest of the tick (``python bench/wake.py``:
+#: 0.16-0.27 ms back to back and 0.6-1.3 ms after sleeping the rest of the tick (``python bench/wake.py``:
 #: the idle vCPU comes back with cold caches), and each real-time node's step, its bus drain
 #: included, takes 0.7-1.0 ms median. With 1 ms the TCM overran 2800 of 4000 ticks of Case 1,
 #: the plant 1700; with 3 ms, 7-14 each (``python bench/realtime.py --lead-ms 1`` / ``3``). The
 #: price: frames that arrive in the last 3 ms before a release wait for the next tick.
 LEAD_S = 0.003
+
+
+def lead_s_from_ms(lead_ms: float) -> float:
+    """A ``--lead-ms`` option in seconds; ValueError outside [0, one tick)."""
+    if not 0.0 <= lead_ms < TICK_S * 1e3:
+        raise ValueError(f"--lead-ms {lead_ms}: must be in [0, {TICK_S * 1e3:g})")
+    return lead_ms / 1e3
 
 _clock = time.perf_counter           # CLOCK_MONOTONIC on Linux
 
