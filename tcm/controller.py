@@ -90,6 +90,12 @@ class TcmState:
     slip_ref: float = 0.0
     slip_rate: float = 0.0
     launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
+    launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
+    closing: bool = False              # the launch's final approach has begun (eq. 4.2)
+    close_t_s: float = 0.0             # ... this long ago,
+    close_slip0: float = 0.0           # at this slip [rad/s]
+    close_rate0: float = 0.0           # falling at this rate [rad/s^2]
+    close_duration_s: float = 0.0      # and is to bring it to zero in this time
     launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
     tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
@@ -585,10 +591,11 @@ class TcmController:
         s = self.s
         s.w_ref = inp.omega_engine_rad_s
         s.slip_ref = 0.0
-        s.launch_accel = s.shaft_accel[shaft_of(gear) - 1]
+        s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
         s.rollback_nm = 0.0
+        s.closing = False
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -608,17 +615,31 @@ class TcmController:
         warm = self._warm()
         app_eff = inp.app
         factor = cal.thermal.warning_launch_speed_factor if warm else 1.0
-        s.w_ref, s.slip_ref, closing = laws.launch_speed_reference(
-            s.w_ref, slip, app_eff, s.slip_ref, dt, cal, factor)
-
+        # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
+        # would feed back through the final approach's references)
+        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[shaft_of(g) - 1], dt,
+                                             cal.launch.close_accel_filter_s)
+        closing = s.closing or slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
         if closing:
-            s.w_ref = inp.omega_in(shaft_of(g)) + s.slip_ref
-            # the engine is to follow the shaft's mean acceleration, not the ringing of the driveline
-            # (which the clutch command would feed back through this term): low-passed from the
-            # reference's own acceleration of the cycle before
-            s.launch_accel = laws.low_pass(s.launch_accel, s.shaft_accel[shaft_of(g) - 1], dt,
-                                           cal.launch.close_accel_filter_s)
-            accel_ref = s.launch_accel
+            # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
+            # was to the shaft's along a minimum-jerk slip path, and the speed reference integrates
+            # it, drawn towards shaft + slip reference only over close_track_s. A reference that
+            # followed the measured shaft speed cycle by cycle fed its ringing on the driveline
+            # (+-40 rpm near the lock) back to the clutch through the PI, and one cycle of loop
+            # delay made that loop ring up (the lock at 54.7 m/s^3)
+            if not s.closing:
+                s.closing, s.close_t_s = True, 0.0
+                s.close_slip0 = slip
+                s.close_rate0 = s.launch_accel - s.launch_shaft_accel
+                s.close_duration_s = laws.final_approach_duration_s(slip, s.close_rate0, cal)
+            s.close_t_s += dt
+            s.slip_ref, rate = laws.final_approach_reference(
+                s.close_t_s, s.close_slip0, s.close_rate0, s.close_duration_s, cal)
+            accel_ref = s.launch_accel = s.launch_shaft_accel + rate
+            s.w_ref = laws.low_pass(w_ref_prev + accel_ref * dt, inp.omega_in(shaft_of(g)) + s.slip_ref,
+                                    dt, cal.launch.close_track_s)
+        else:
+            s.w_ref = laws.launch_speed_reference(s.w_ref, app_eff, dt, cal, factor)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
         # which the PI and the feed-forward would answer by clamping the clutch harder: the car

@@ -59,25 +59,60 @@ def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
     return interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm) * RAD_S_PER_RPM
 
 
-def launch_speed_reference(w_ref: float, slip: float, app: float, slip_ref: float, dt_s: float,
-                           cal: Calibration, speed_factor: float = 1.0) -> tuple[float, float, bool]:
-    """Engine speed reference during launch (eq. 4.1, 4.2), one step.
+def launch_speed_reference(w_ref: float, app: float, dt_s: float, cal: Calibration,
+                           speed_factor: float = 1.0) -> float:
+    """Engine speed reference of the launch's first part (eq. 4.1), one step: it rises (or falls)
+    at ``a`` to the APP-dependent constant speed and holds it. The last ``target_approach_s`` of
+    the way it eases in exponentially: a reference whose acceleration stops dead at the target
+    steps the feed-forward's J_e dw/dt (32 N m at full pedal), and the clutch torque with it
+    (48 m/s^3 at the wheels when the corner fell within 0.3 s of the lock)."""
+    target = launch_target_speed_rad_s(app, cal) * speed_factor
+    step = cal.launch.engine_accel_rad_s2 * dt_s
+    tau = cal.launch.target_approach_s
+    if tau > 0.0:
+        step = min(step, abs(target - w_ref) * -math.expm1(-dt_s / tau))
+    return min(target, w_ref + step) if w_ref < target else max(target, w_ref - step)   # eq. 4.1
 
-    Far from lock the engine rises at `a` to the APP-dependent constant speed and holds it; once
-    the clutch slip is below epsilon the reference follows the input shaft with a slip that decays
-    to zero in about close_time_s, so the engagement is gentle. Returns (w_ref, slip_ref, closing).
-    """
-    eps = cal.launch.close_slip_rpm * RAD_S_PER_RPM
-    if slip > eps and slip_ref <= 0.0:
-        target = launch_target_speed_rad_s(app, cal) * speed_factor
-        a = cal.launch.engine_accel_rad_s2 * dt_s
-        w_ref = min(target, w_ref + a) if w_ref < target else max(target, w_ref - a)   # eq. 4.1
-        return w_ref, 0.0, False                                                 # eq. 4.2: hold
-    if slip_ref <= 0.0:
-        slip_ref = slip
-    tau = cal.launch.close_time_s / 3.0
-    slip_ref = slip_ref * math.exp(-dt_s / tau) - 2.0 * RAD_S_PER_RPM * dt_s / tau
-    return w_ref, max(slip_ref, 1e-6), True
+
+def final_approach_duration_s(slip_rad_s: float, slip_rate_rad_s2: float, cal: Calibration) -> float:
+    """Duration of the launch's final approach (eq. 4.2): the time the slip takes to vanish if its
+    rate goes evenly from what it is when the approach begins to close_end_rate_rpm_s, within
+    close_time_min_s .. close_time_s. The minimum-jerk slip of :func:`final_approach_reference`
+    has about its least peak torque rate over that time, and stays monotonic."""
+    c = cal.launch
+    rates = max(-slip_rate_rad_s2, 0.0) + c.close_end_rate_rpm_s * RAD_S_PER_RPM
+    way = max(slip_rad_s - c.close_near_rpm * RAD_S_PER_RPM, 0.0)
+    return min(max(2.0 * way / rates, c.close_time_min_s), c.close_time_s)
+
+
+def final_approach_reference(t_s: float, slip0_rad_s: float, rate0_rad_s2: float, duration_s: float,
+                             cal: Calibration) -> tuple[float, float]:
+    """Slip reference of the launch's final approach ``t_s`` after it began, and its rate.
+
+    Over ``duration_s`` the minimum-jerk (quintic) path from the slip, its rate and zero slip
+    acceleration at the start to zero slip, falling at close_end_rate_rpm_s, with zero slip
+    acceleration; then on at that rate down to close_past_rpm below zero, so the clutch locks
+    whenever the shaft's ringing brings the two speeds together. The engine's acceleration
+    reference is the shaft's plus this rate: continuous as the approach begins (no step in the
+    clutch torque), and short of the shaft's at the lock only by the small end rate (the lock's
+    torque step is J_e times it: 6.6 N m at 300 rpm/s)."""
+    c = cal.launch
+    rate_end = -c.close_end_rate_rpm_s * RAD_S_PER_RPM
+    near = c.close_near_rpm * RAD_S_PER_RPM
+    if t_s >= duration_s:
+        past = -c.close_past_rpm * RAD_S_PER_RPM
+        slip = near + rate_end * (t_s - duration_s)
+        return (slip, rate_end) if slip > past else (past, 0.0)
+    big_t = duration_s
+    a = near - slip0_rad_s - rate0_rad_s2 * big_t    # to go beyond the start's rate, by the end
+    b = (rate_end - rate0_rad_s2) * big_t
+    c3 = (10.0 * a - 4.0 * b) / big_t ** 3
+    c4 = (-15.0 * a + 7.0 * b) / big_t ** 4
+    c5 = (6.0 * a - 3.0 * b) / big_t ** 5
+    t = t_s
+    slip = slip0_rad_s + t * (rate0_rad_s2 + t * t * (c3 + t * (c4 + t * c5)))
+    rate = rate0_rad_s2 + t * t * (3.0 * c3 + t * (4.0 * c4 + t * 5.0 * c5))
+    return slip, rate
 
 
 def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0,

@@ -127,20 +127,36 @@ def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
 
 
-@pytest.mark.xfail(strict=True, reason="known: the launch's final approach does not tolerate one tick "
-                   "more loop delay (a real-time TCM process, depending on its phase against the plant)")
+def _launch_with_command_delay(app_pct: float, delay_s: float) -> dict:
+    text = (f'name = "launch_delay"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
+            f'app_pct = [[0.0, 0.0], [0.5, {app_pct}]]\n')
+    if delay_s:
+        text += ('[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "delay"\nstart_s = 0.0\n'
+                 f'end_s = 4.0\ndelay_s = {delay_s}\n')
+    return summarize(run_lockstep(parse_scenario(text)).trace)["launch"]
+
+
 def test_launch_engages_smoothly_with_one_tick_of_command_delay():
     """Two processes on a real bus add up to a tick of loop delay, depending on the phase of their
-    ticks; the restart-pair drives then lock the launch at 1.98-2.02 s with 38-55 m/s^3 instead of
+    ticks; the restart-pair drives locked the launch at 1.98-2.02 s with 38-55 m/s^3 instead of
     2.10 s and 7.4. Here the same in lockstep: TCM_ClutchCmd delayed by 10 ms. The final approach
-    drops the command at the lock (2086 -> 1665 N), the clutch slips again, the engine flares by
-    280 rpm and the PI slams it shut at 2994 N: 2.01 s, 54.7 m/s^3."""
-    sc = parse_scenario('name = "launch_delay"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
-                        'app_pct = [[0.0, 0.0], [0.5, 80.0]]\n'
-                        '[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "delay"\nstart_s = 0.0\n'
-                        'end_s = 4.0\ndelay_s = 0.01\n')
-    launch = summarize(run_lockstep(sc).trace)["launch"]
+    followed the measured shaft speed, whose ringing the PI fed back to the clutch: with the delay
+    it dropped the command at the lock (2086 -> 1665 N), the clutch slipped again, the engine
+    flared by 280 rpm and the PI slammed it shut at 2994 N: 2.01 s, 54.7 m/s^3."""
+    launch = _launch_with_command_delay(80.0, 0.01)
     assert launch["lock_jerk_m_s3"] < 15.0, launch
+
+
+@pytest.mark.parametrize("app_pct", [30.0, 50.0, 100.0])
+@pytest.mark.parametrize("delay_s", [0.0, 0.01])
+def test_launch_lock_is_gentle_at_any_pedal_with_or_without_a_tick_of_delay(app_pct, delay_s):
+    """The final approach over the pedal range, in lockstep and with one more tick of loop delay.
+    Before its minimum-jerk slip path the lock jerks were 9.6 / 8.0 / 48.5 m/s^3 at 30 / 50 /
+    100 % pedal, and 32.5 / 23.2 / 54.2 with the delay (at full pedal eq. 4.1's reference stopped
+    dead at its target speed 0.3 s before the lock: a 32 N m step in the feed-forward)."""
+    launch = _launch_with_command_delay(app_pct, delay_s)
+    assert launch["duration_s"] is not None and launch["duration_s"] < 4.0, launch
+    assert launch["lock_jerk_m_s3"] < 18.0, launch
 
 
 def _upshift_trace(engine_nm, oncoming_nm, offgoing_min_nm, offgoing_force_n):

@@ -536,3 +536,50 @@ def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engi
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=p_floor + 10.0) == pytest.approx(p_floor + 10.0)
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=0.0) == pytest.approx(p_floor)
     assert laws.launch_min_torque_nm(1.0, False, CAL, 30.0) == 0.0               # moving off: no floor
+
+
+@pytest.mark.parametrize("slip_rpm, rate_rpm_s", [(250.0, -2100.0), (250.0, -270.0), (240.0, 0.0),
+                                                   (250.0, -3000.0), (120.0, -500.0)])
+def test_the_final_approach_path_starts_where_the_slip_is_and_ends_at_rest_past_zero(slip_rpm, rate_rpm_s):
+    """laws.final_approach_reference over the duration laws.final_approach_duration_s picks: the
+    slip and its rate at the start (the engine's acceleration reference continuous), the near
+    slip falling at the end rate at the end; monotonic in between, its rate the derivative of its
+    slip; then on at the end rate to close_past_rpm below zero, and held there."""
+    from tcm import laws
+    rpm = laws.RAD_S_PER_RPM
+    s0, v0 = slip_rpm * rpm, rate_rpm_s * rpm
+    big_t = laws.final_approach_duration_s(s0, v0, CAL)
+    assert CAL.launch.close_time_min_s <= big_t <= CAL.launch.close_time_s
+    assert laws.final_approach_reference(0.0, s0, v0, big_t, CAL) == pytest.approx((s0, v0))
+    end_rate = -CAL.launch.close_end_rate_rpm_s * rpm
+    near = CAL.launch.close_near_rpm * rpm
+    assert laws.final_approach_reference(big_t - 1e-9, s0, v0, big_t, CAL) == pytest.approx((near, end_rate), abs=1e-5)
+    t = np.linspace(0.0, big_t, 401)
+    path = np.array([laws.final_approach_reference(x, s0, v0, big_t, CAL) for x in t])
+    assert np.all(np.diff(path[:, 0]) <= 1e-9)                                  # never back up
+    assert np.all(path[:, 1] <= 1e-9)
+    np.testing.assert_allclose(np.gradient(path[:, 0], t), path[:, 1], atol=0.02 * max(abs(v0), 30.0))
+    past = -CAL.launch.close_past_rpm * rpm
+    t_past = big_t + (past - near) / end_rate
+    assert laws.final_approach_reference(big_t + 0.5 * (t_past - big_t), s0, v0, big_t, CAL)[1] == pytest.approx(end_rate)
+    assert laws.final_approach_reference(t_past + 0.1, s0, v0, big_t, CAL) == (past, 0.0)
+
+
+def test_the_launch_speed_reference_eases_into_its_target():
+    """eq. 4.1's reference rises at engine_accel_rad_s2 and eases into the target over
+    target_approach_s: its acceleration falls to zero over cycles, never in one step (a reference
+    stopping dead stepped the feed-forward J_e dw/dt by 32 N m at full pedal), and it reaches the
+    target, never beyond."""
+    from tcm import laws
+    dt = 0.01
+    target = laws.launch_target_speed_rad_s(1.0, CAL)
+    w, accel = 1000.0 * laws.RAD_S_PER_RPM, []
+    for _ in range(400):
+        w_new = laws.launch_speed_reference(w, 1.0, dt, CAL)
+        accel.append((w_new - w) / dt)
+        w = w_new
+    a = CAL.launch.engine_accel_rad_s2
+    assert max(accel) == pytest.approx(a)
+    assert w <= target and w == pytest.approx(target, abs=0.05)
+    assert np.max(-np.diff(accel)) < 0.15 * a, np.round(accel, 1)
+    assert laws.launch_speed_reference(target + 10.0, 1.0, dt, CAL) < target + 10.0   # and down to it
