@@ -75,13 +75,16 @@ def launch_speed_reference(w_ref: float, app: float, dt_s: float, cal: Calibrati
 
 
 def final_approach_duration_s(slip_rad_s: float, slip_rate_rad_s2: float, cal: Calibration) -> float:
-    """Duration of the launch's final approach (eq. 4.2): the time the slip takes to vanish if its
-    rate goes evenly from what it is when the approach begins to close_end_rate_rpm_s, within
-    close_time_min_s .. close_time_s. The minimum-jerk slip of :func:`final_approach_reference`
-    has about its least peak torque rate over that time, and stays monotonic."""
+    """Duration of the launch's final approach (eq. 4.2) down to close_near_rpm: the time the slip
+    takes to get there if its rate goes evenly from what it is when the approach begins to
+    -close_end_rate_rpm_s, within close_time_min_s .. close_time_s. The minimum-jerk path of
+    :func:`final_approach_reference` has about its least peak torque rate over that time, and
+    stays monotonic. 0 when the slip is at close_near_rpm or below already."""
     c = cal.launch
+    way = slip_rad_s - c.close_near_rpm * RAD_S_PER_RPM
+    if way <= 0.0:
+        return 0.0
     rates = max(-slip_rate_rad_s2, 0.0) + c.close_end_rate_rpm_s * RAD_S_PER_RPM
-    way = max(slip_rad_s - c.close_near_rpm * RAD_S_PER_RPM, 0.0)
     return min(max(2.0 * way / rates, c.close_time_min_s), c.close_time_s)
 
 
@@ -90,22 +93,23 @@ def final_approach_reference(t_s: float, slip0_rad_s: float, rate0_rad_s2: float
     """Slip reference of the launch's final approach ``t_s`` after it began, and its rate.
 
     Over ``duration_s`` the minimum-jerk (quintic) path from the slip, its rate and zero slip
-    acceleration at the start to zero slip, falling at close_end_rate_rpm_s, with zero slip
-    acceleration; then on at that rate down to close_past_rpm below zero, so the clutch locks
-    whenever the shaft's ringing brings the two speeds together. The engine's acceleration
-    reference is the shaft's plus this rate: continuous as the approach begins (no step in the
-    clutch torque), and short of the shaft's at the lock only by the small end rate (the lock's
-    torque step is J_e times it: 6.6 N m at 300 rpm/s)."""
+    acceleration at the start to close_near_rpm, falling at close_end_rate_rpm_s, with zero slip
+    acceleration; then on at that rate to close_past_rpm below zero (or the start's slip, if
+    lower), and held there: the clutch locks whenever the shaft's ringing (+-20-40 rpm) brings the
+    two speeds together. The engine's acceleration reference is the shaft's plus this rate:
+    continuous as the approach begins (no step in the clutch torque), and short of the shaft's at
+    the lock only by the end rate (the lock's torque step J_e times it: 6.3 N m at 300 rpm/s).
+    An approach that begins at close_near_rpm or below (``duration_s`` 0) is that tail alone."""
     c = cal.launch
     rate_end = -c.close_end_rate_rpm_s * RAD_S_PER_RPM
-    near = c.close_near_rpm * RAD_S_PER_RPM
+    near = min(c.close_near_rpm * RAD_S_PER_RPM, slip0_rad_s)
     if t_s >= duration_s:
-        past = -c.close_past_rpm * RAD_S_PER_RPM
+        floor = min(-c.close_past_rpm * RAD_S_PER_RPM, slip0_rad_s)
         slip = near + rate_end * (t_s - duration_s)
-        return (slip, rate_end) if slip > past else (past, 0.0)
+        return (slip, rate_end) if slip > floor else (floor, 0.0)
     big_t = duration_s
-    a = near - slip0_rad_s - rate0_rad_s2 * big_t    # to go beyond the start's rate, by the end
-    b = (rate_end - rate0_rad_s2) * big_t
+    a = near - slip0_rad_s - rate0_rad_s2 * big_t    # the way left beyond what the start's rate covers
+    b = (rate_end - rate0_rad_s2) * big_t            # and the rate's change, over big_t
     c3 = (10.0 * a - 4.0 * b) / big_t ** 3
     c4 = (-15.0 * a + 7.0 * b) / big_t ** 4
     c5 = (6.0 * a - 3.0 * b) / big_t ** 5

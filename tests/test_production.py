@@ -583,3 +583,20 @@ def test_the_launch_speed_reference_eases_into_its_target():
     assert w <= target and w == pytest.approx(target, abs=0.05)
     assert np.max(-np.diff(accel)) < 0.15 * a, np.round(accel, 1)
     assert laws.launch_speed_reference(target + 10.0, 1.0, dt, CAL) < target + 10.0   # and down to it
+
+
+@pytest.mark.parametrize("slip_rpm", [10.0, 0.5, -15.0])
+def test_a_final_approach_that_begins_nearly_locked_only_goes_down(slip_rpm):
+    """A launch from a creep with the clutch already (nearly) locked begins its final approach
+    at once, below close_near_rpm: the path is then the tail alone, from the slip down at the
+    end rate, never up (a quintic up to close_near_rpm would speed the engine away from the
+    shaft), and held at close_past_rpm below zero or the start's slip, whichever is lower."""
+    from tcm import laws
+    rpm = laws.RAD_S_PER_RPM
+    s0 = slip_rpm * rpm
+    big_t = laws.final_approach_duration_s(s0, -50.0, CAL)
+    assert big_t == 0.0
+    path = [laws.final_approach_reference(x, s0, -50.0, big_t, CAL)[0] for x in np.arange(0.0, 0.5, 0.01)]
+    assert path[0] == pytest.approx(s0)
+    assert np.all(np.diff(path) <= 0.0)
+    assert path[-1] == pytest.approx(min(-CAL.launch.close_past_rpm * rpm, s0))
