@@ -14,9 +14,13 @@ capacity F mu_st Rm Z (3.14, 3.23); a slipping clutch transmits F mu_dyn(S) Rm Z
 (3.24).
 
 A primary shaft with a gear selected turns at r * w_d, r being gear ratio times the final drive of
-the output shaft that carries the gear; a synchronizer change ramps r (section 4.5) and the ramp's
-reaction on the differential (J_P r dr/dt w_d) is kept, so the ramp is lossless like an ideal
-variator and the energy balance closes. A shaft in neutral is a free rotor on its spring.
+the output shaft that carries the gear. A synchronizer change (section 4.5) is a friction cone's:
+the shaft's speed ramps to the target gear's r_to * w_d over the change's duration (the gap to it
+closes evenly in time, as under a constant cone torque), and the torque that takes reaches the
+differential through the target gear, times r_to; the cone's slip turns the rest into heat
+(X_E_SYNC). (A ramp of r passed on like an ideal variator's was lossless: it gave the car the free
+shaft's whole kinetic energy, ~2 m/s^2 for 0.1 s in a 1-3 preselection at 6900 rpm, 1.9x what the
+cone's torque can.) A shaft in neutral is a free rotor on its spring.
 
 Integrator: semi-implicit (symplectic) Euler, made second order: velocities from the forces of the
 step, then spring angles from the new velocities. The forces that depend on a speed (dampers,
@@ -73,7 +77,8 @@ X_IDLE_ACTIVE, X_INTERV_ACTIVE = 47, 48
 # each speed's mean acceleration over the last step and over the step before [rad/s^2], in the
 # order X_WE..X_WW: they extrapolate the speed to the middle of the next step (_mid_step)
 X_ACC, X_ACC_BEFORE = 49, 56
-N_STATE = 63
+X_E_SYNC = 63                  # friction heat of the synchronizer cones [J]
+N_STATE = 64
 
 # ---- parameter vector p ---------------------------------------------------------------------
 (P_DT, P_JE, P_CE, P_W_IDLE, P_KP_IDLE, P_KI_IDLE, P_TIDLE_MAX, P_TAU_E, P_TAU_INT, P_W_STALL,
@@ -200,23 +205,26 @@ def _sync_at_rest(x, h, target):
 
 @njit(**JIT)
 def _sync_update(x, p, h, target, dt):
-    """Synchronizer of half h (0: P1/C1, 1: P2/C2): ramp the effective ratio toward target.
+    """Synchronizer of half h (0: P1/C1, 1: P2/C2): a change toward target, one step.
 
-    Returns (r, dr/dt). Moves only while the half's clutch is open (section 4.5).
+    Returns (r, q): the effective ratio (ramping from r_from to r_to over the change) and the share
+    of the shaft's speed gap to r_to * w_d that this step closes (dt over the time left; 1 in the
+    change's last step, 0 when no change runs). Moves only while the half's clutch is open
+    (section 4.5).
     """
     b = X_SYN + 6 * h
     f_act = x[X_F1 + h]
     w_d = x[X_WD]
     if x[b + S_DUR] > 0.0:                      # ramp in progress
+        left = x[b + S_DUR] - x[b + S_EL]
         x[b + S_EL] += dt
         frac = x[b + S_EL] / x[b + S_DUR]
-        if frac >= 1.0:
+        if frac >= 1.0 - 1e-12:
             x[b + S_ENG] = x[b + S_TGT]
             x[b + S_DUR] = 0.0
             x[b + S_EL] = 0.0
-            return x[b + S_RTO], 0.0
-        rdot = (x[b + S_RTO] - x[b + S_RFROM]) / x[b + S_DUR]
-        return x[b + S_RFROM] + frac * (x[b + S_RTO] - x[b + S_RFROM]), rdot
+            return x[b + S_RTO], 1.0
+        return x[b + S_RFROM] + frac * (x[b + S_RTO] - x[b + S_RFROM]), dt / left
     r_now = x[X_R1 + h]
     if _sync_at_rest(x, h, target) or f_act > p[P_SYNC_OPEN]:
         return r_now, 0.0
@@ -238,7 +246,7 @@ def _sync_update(x, p, h, target, dt):
     x[b + S_EL] = dt
     x[b + S_DUR] = dur
     x[b + S_ENG] = 8.0                          # "synchronizing" on the bus
-    return r_from + (r_to - r_from) * dt / dur, (r_to - r_from) / dur
+    return r_from + (r_to - r_from) * dt / dur, dt / dur
 
 
 @njit(**JIT)
@@ -358,13 +366,13 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         r1_prev = x[X_R1]
         r2_prev = x[X_R2]
         # a synchronizer at rest on its target: nothing to do, and no call (it costs ~25 ns)
-        r1, rdot1 = (r1_prev, 0.0) if _sync_at_rest(x, 0, u[U_SYNC1]) else _sync_update(x, p, 0, u[U_SYNC1], dt)
-        r2, rdot2 = (r2_prev, 0.0) if _sync_at_rest(x, 1, u[U_SYNC2]) else _sync_update(x, p, 1, u[U_SYNC2], dt)
-        if r1_prev == 0.0 and r1 != 0.0:   # dog into a free shaft: it takes the geared speed
+        r1, q1 = (r1_prev, 0.0) if _sync_at_rest(x, 0, u[U_SYNC1]) else _sync_update(x, p, 0, u[U_SYNC1], dt)
+        r2, q2 = (r2_prev, 0.0) if _sync_at_rest(x, 1, u[U_SYNC2]) else _sync_update(x, p, 1, u[U_SYNC2], dt)
+        if r1_prev == 0.0 and r1 != 0.0 and q1 == 0.0:   # dog into a free shaft with no change:
             w_new = r1 * x[X_WD]
             x[X_E_JUMP] += 0.5 * p[P_JP1] * (x[X_WP1] ** 2 - w_new ** 2)
             x[X_WP1] = w_new
-        if r2_prev == 0.0 and r2 != 0.0:
+        if r2_prev == 0.0 and r2 != 0.0 and q2 == 0.0:     # it takes the geared speed at once
             w_new = r2 * x[X_WD]
             x[X_E_JUMP] += 0.5 * p[P_JP2] * (x[X_WP2] ** 2 - w_new ** 2)
             x[X_WP2] = w_new
@@ -442,14 +450,25 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         td = -tk3 - p[P_CD] * h_d
         a_p1 = 0.0
         a_p2 = 0.0
-        if r1 != 0.0:
+        # a synchronizing shaft: its speed closes the share q of its gap to g w_d this step
+        # (nw_p = w_p + q (g nw_d - w_p)); the torque that takes, tk - c_G w - J_P dw/dt, reaches
+        # the differential times g = r_to (the cone), its q g^2 J_P part implicit through nw_d
+        g1 = x[X_SYN + S_RTO]
+        g2 = x[X_SYN + 6 + S_RTO]
+        if q1 > 0.0:
+            jd += p[P_JP1] * q1 * g1 * g1
+            td += g1 * (tk1 - p[P_CG] * h_p1 - p[P_JP1] * q1 * inv_dt * (g1 * w_d - w_p1))
+        elif r1 != 0.0:
             jd += p[P_JP1] * r1 * r1
-            td += r1 * (tk1 - p[P_CG] * h_p1 - p[P_JP1] * rdot1 * w_d)
+            td += r1 * (tk1 - p[P_CG] * h_p1)
         else:
             a_p1 = (tk1 - p[P_CG] * h_p1) / p[P_JP1]
-        if r2 != 0.0:
+        if q2 > 0.0:
+            jd += p[P_JP2] * q2 * g2 * g2
+            td += g2 * (tk2 - p[P_CG] * h_p2 - p[P_JP2] * q2 * inv_dt * (g2 * w_d - w_p2))
+        elif r2 != 0.0:
             jd += p[P_JP2] * r2 * r2
-            td += r2 * (tk2 - p[P_CG] * h_p2 - p[P_JP2] * rdot2 * w_d)
+            td += r2 * (tk2 - p[P_CG] * h_p2)
         else:
             a_p2 = (tk2 - p[P_CG] * h_p2) / p[P_JP2]
         a_d = td / jd
@@ -505,8 +524,14 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
                 nw_co1 = 0.0
             if lock2:
                 nw_co2 = 0.0
-        nw_p1 = r1 * nw_d if r1 != 0.0 else w_p1 + a_p1 * dt
-        nw_p2 = r2 * nw_d if r2 != 0.0 else w_p2 + a_p2 * dt
+        if q1 > 0.0:
+            nw_p1 = w_p1 + q1 * (g1 * nw_d - w_p1)
+        else:
+            nw_p1 = r1 * nw_d if r1 != 0.0 else w_p1 + a_p1 * dt
+        if q2 > 0.0:
+            nw_p2 = w_p2 + q2 * (g2 * nw_d - w_p2)
+        else:
+            nw_p2 = r2 * nw_d if r2 != 0.0 else w_p2 + a_p2 * dt
         # the step's accelerations, stops included (a speed held at zero has none)
         for i in range(7):
             x[X_ACC_BEFORE + i] = x[X_ACC + i]
@@ -539,6 +564,12 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         x[X_E_AERO] += f_aero * r_t * m_w * dt
         x[X_E_GRADE] += f_grade * r_t * m_w * dt
         x[X_E_BRAKE] += t_brake * m_w * dt
+        if q1 > 0.0:                   # cone heat: the torque the shaft took x the cone's slip
+            x[X_E_SYNC] += ((tk1 - p[P_CG] * h_p1 - p[P_JP1] * (nw_p1 - w_p1) * inv_dt)
+                            * (m_p1 - g1 * m_d) * dt)
+        if q2 > 0.0:
+            x[X_E_SYNC] += ((tk2 - p[P_CG] * h_p2 - p[P_JP2] * (nw_p2 - w_p2) * inv_dt)
+                            * (m_p2 - g2 * m_d) * dt)
         x[X_POS] += m_w * r_t * dt
 
         # --- clutch heat: friction power in, convection to the bell-housing air out

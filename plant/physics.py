@@ -267,6 +267,7 @@ class Powertrain:
             "engine_losses": float(x[K.X_E_ACC]),
             "damping": float(x[K.X_E_DAMP]),
             "shaft_jumps": float(x[K.X_E_JUMP]),
+            "synchronizer_friction": float(x[K.X_E_SYNC]),
         }
 
     def energy_balance_error(self) -> float:

@@ -662,11 +662,43 @@ def test_synchronizer_change_1_to_3():
     pt.advance(0.2)
     assert pt.sync_engaged(1) == 3
     assert pt.omega_p1_rad_s == pytest.approx(r3 * pt.omega_diff_rad_s, rel=1e-9)
-    # the ramp is meant to be lossless (the cone's work goes back to the differential): whatever the
-    # balance misses over the change must be small against the kinetic energy the change moved
+    # the change is a friction cone's: its heat is booked, and whatever the balance misses over the
+    # change must be small against the kinetic energy the change moved
     moved = 0.5 * PS["gearbox.p1_inertia_kgm2"] * (r1 ** 2 - r3 ** 2) * w_d_start ** 2
     miss = _residue_j(pt) - residue_start
     assert abs(miss) < 0.005 * moved, f"ramp energy residue {miss:.3f} J of {moved:.0f} J moved"
+
+
+@pytest.mark.parametrize("gear_from, gear_to", [(1, 3), (3, 1)])
+def test_synchronizer_is_a_friction_cone_half_the_relative_energy_is_heat(gear_from, gear_to):
+    """A cone synchronizer brings the free shaft (P1 + clutch output, J) from w0 to the target
+    gear's speed w1 = r_to w_d as a slipping clutch does: at w_d nearly constant its torque T
+    works on the output at r_to w_d for J |w0 - w1| / T, so the output gets J (w0 - w1) w1 and
+    the cone turns the rest of the shaft's energy change, J (w0 - w1)^2 / 2, into heat -- either
+    way, up or down. (An ideal variator would give the output all of the change and heat none:
+    what the plant did before, the car pushed by 1.9x the cone's torque in a 1-3.) The shafts'
+    bearing drag is set to 0 here: it would share the cone's work (0.004 N m s/rad x ~470 rad/s
+    is ~5 % of it), and it is booked as damping."""
+    v0 = 50.0 / KMH_PER_M_S
+    pt = Powertrain(gear_p1=gear_from, gear_p2=2, v0_m_s=v0)
+    pt.p[K.P_CG] = 0.0
+    pt.set_inputs(Inputs(sync_p1=gear_from))
+    pt.advance(0.05)
+    j_free = PS["gearbox.p1_inertia_kgm2"] + PS["clutch.output_inertia_kgm2"]
+    w0 = pt.omega_p1_rad_s
+    heat0 = pt.energy_terms_j()["synchronizer_friction"]
+    pt.set_inputs(Inputs(sync_p1=gear_to))
+    _step(pt)
+    assert pt.sync_engaged(1) == 8
+    while pt.sync_engaged(1) == 8:
+        _step(pt)
+    w1 = pt.omega_p1_rad_s
+    assert w1 == pytest.approx(hand_overall_ratio(PS, gear_to) * pt.omega_diff_rad_s, rel=1e-9)
+    heat = pt.energy_terms_j()["synchronizer_friction"] - heat0
+    expected = 0.5 * j_free * (w0 - w1) ** 2
+    assert heat > 0.0
+    assert heat == pytest.approx(expected, rel=0.025), (heat, expected)     # w_d moves 0.5-1.8 %
+    assert _residue_j(pt) == pytest.approx(0.0, abs=1e-3 * expected)
 
 
 # =================================================================================================
