@@ -31,9 +31,9 @@ those forces at the start-of-step speeds instead, the scheme is first order: on 
 stretches (bench/plant_kernel.py) the speed error was 1.5e-3 rad/s locked in 1st and 0.11 rad/s in
 a launch; now it is 9e-6 and 1e-3, and halving the step quarters it (tests/test_plant_physics.py).
 Every power term is accumulated as the force used times the midpoint velocity of the step, which
-makes the kinetic-energy bookkeeping exact; the discrete residues are O(k dphi^2) in the springs
-and O(dt) in a synchronizer ramp (~0.07 % of the energy the ramp moves), so the energy balance is a
-real check of the equations.
+makes the kinetic-energy bookkeeping exact; the discrete residue is O(k dphi^2) in the springs (a
+synchronizer change is exact too: the torque it books is the one its speed step takes), so the
+energy balance is a real check of the equations (~1e-9 of the engine work over the scenarios).
 """
 from __future__ import annotations
 
