@@ -600,3 +600,26 @@ def test_a_final_approach_that_begins_nearly_locked_only_goes_down(slip_rpm):
     assert path[0] == pytest.approx(s0)
     assert np.all(np.diff(path) <= 0.0)
     assert path[-1] == pytest.approx(min(-CAL.launch.close_past_rpm * rpm, s0))
+
+
+@pytest.mark.parametrize("rate_rad_s2", [300.0, 456.7, 871.9])
+@pytest.mark.parametrize("offset", [0.1, 0.5, 0.9])
+def test_the_inertia_phase_slip_path_does_not_stall_where_its_ease_begins(rate_rad_s2, offset):
+    """laws.slip_reference_step ramps the slip down at ``rate`` and eases it below ease_slip_rpm.
+    The step in which the ramp reaches the ease point falls between the ramp's rate and the
+    ease's: it used to stop at the ease point, the rest of the cycle lost, so the engine's
+    deceleration reference (and the on-coming clutch's command) dipped for one cycle (Case 1's
+    1-2: -641, -530, -751 rad/s^2; commands 2408 -> 1998 -> 2742 N in a hill launch's 1-2)."""
+    from tcm import laws
+    dt = 0.01
+    ease = CAL.shift.ease_slip_rpm * laws.RAD_S_PER_RPM
+    slip = ease + (4.0 + offset) * rate_rad_s2 * dt         # the crossing falls inside step 5
+    rates = []
+    for _ in range(8):
+        slip, d = laws.slip_reference_step(slip, rate_rad_s2, dt, CAL)
+        rates.append(-d)
+    ramp, crossing, eased = rates[3], rates[4], rates[5]
+    assert ramp == pytest.approx(rate_rad_s2)
+    ease_rate = (ease + 20.0 * laws.RAD_S_PER_RPM) / CAL.shift.ease_time_s   # the ease's own start
+    lo, hi = min(ramp, eased), max(ramp, ease_rate)
+    assert lo - 1e-6 <= crossing <= hi + 1e-6, np.round(rates, 1)
