@@ -95,7 +95,7 @@ class TcmState:
     close_t_s: float = 0.0             # ... this long ago,
     close_slip0: float = 0.0           # at this slip [rad/s]
     close_rate0: float = 0.0           # falling at this rate [rad/s^2]
-    close_duration_s: float = 0.0      # and is to bring it to zero in this time
+    close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
     launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
     tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]

@@ -99,7 +99,10 @@ def final_approach_reference(t_s: float, slip0_rad_s: float, rate0_rad_s2: float
     two speeds together. The engine's acceleration reference is the shaft's plus this rate:
     continuous as the approach begins (no step in the clutch torque), and short of the shaft's at
     the lock only by the end rate (the lock's torque step J_e times it: 6.3 N m at 300 rpm/s).
-    An approach that begins at close_near_rpm or below (``duration_s`` 0) is that tail alone."""
+    An approach that begins at close_near_rpm or below (``duration_s`` 0) is that tail alone.
+    (The thesis's review, section 1.2.5, cites the same aim: an engine speed "accelerating with a
+    linearly increasing acceleration in the last part of launching to obtain low jerk intensity at
+    the synchronization moment", Zhao, Chen, Zhen and Yang 2014.)"""
     c = cal.launch
     rate_end = -c.close_end_rate_rpm_s * RAD_S_PER_RPM
     near = min(c.close_near_rpm * RAD_S_PER_RPM, slip0_rad_s)
