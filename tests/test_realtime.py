@@ -189,8 +189,17 @@ def test_run_options_need_realtime(short, tmp_path, capsys):
 
 
 # ---- closed loop in real time -------------------------------------------------------------------
+def _shift_outline(shifts):
+    keys = ("from_gear", "to_gear", "kind", "t_start_s", "duration_s", "max_abs_jerk_m_s3")
+    return [{k: x.get(k) for k in keys} for x in shifts]
+
+
 def _check_realtime_summary(s, reference, processes):
-    assert shift_agreement(s["shifts"], reference["shifts"]) == []
+    # on a failure, the shifts' kinds and starts: a 1-2 once came out 90 ms short here (not
+    # reproduced), and the durations alone could not say whether it had become another kind of shift
+    assert shift_agreement(s["shifts"], reference["shifts"]) == [], \
+        {"real time": _shift_outline(s["shifts"]), "lockstep": _shift_outline(reference["shifts"]),
+         "overruns": s["realtime"].get("overruns")}
     assert s["frames"]["errors"] == 0
     assert not s["stalled"]
     rt = s["realtime"]
