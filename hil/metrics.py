@@ -7,7 +7,8 @@ Definitions (also in the README):
 - ``kind``: upshift or downshift from the gears; power-on when the off-going clutch carried more than
   POWER_ON_CLUTCH_TORQUE_NM (mean over the first 50 ms after the decision), power-off otherwise.
 - ``max_abs_jerk_m_s3`` and ``min_accel_m_s2``: over the shift and the JERK_TAIL_S after lock, from
-  the vehicle acceleration averaged over each 10 ms frame.
+  the vehicle acceleration averaged over each 10 ms frame; a car that comes to rest within that
+  tail ends it there, as a shift that ends at rest does (below): the stop is the brakes'.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
@@ -95,6 +96,12 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         # the stopping frame's mean acceleration is partly the stop: its neighbours' central
         # differences (np.gradient) carry half of it
         jerk_end = end - 1 if at_rest else tail
+        if not at_rest and abs(tr["v_kmh"][end]) > REST_KMH:
+            # locked, then the car stopped within the tail: the tail ends at the stop, as above
+            # (a 2-1 locking 0.25 s before a stop at 60 % brake read 258.7 m/s^3: the brakes')
+            stop = _first(np.abs(tr["v_kmh"][:tail]) <= REST_KMH, end)
+            if stop is not None:
+                tail, jerk_end = stop, stop - 1
         free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
         free = end if free is None else min(free, end)
         # the overlap: from the on-coming clutch's first force to the off-going one's release

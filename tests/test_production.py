@@ -460,6 +460,34 @@ def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
     assert not any(x["ended_at_rest"] for x in c1["shifts"])
 
 
+BRAKE_TO_REST = """name = "brake_to_rest"
+duration_s = 9.0
+lever = [[0.0, "D"]]
+app_pct = [[0.0, 0.0], [0.5, 40.0], [5.0, 40.0], [5.1, 0.0], [7.5, 40.0]]
+brake_pct = [[0.0, 0.0], [5.2, 0.0], [5.5, 60.0]]
+"""
+
+
+def test_a_downshift_that_locks_just_before_a_stop_leaves_the_stop_out_of_its_jerk(run):
+    """Braking at 60 % from 2nd with the pedal coming back (both feet): the 2-1's on-coming clutch
+    locks ~0.1 s before the car stops, inside the 0.3 s tail after the lock. The tail ends at the
+    stop, as a shift that ends at rest does; it read 249 m/s^3, the brakes' stop."""
+    r, s = run("brake_to_rest", BRAKE_TO_REST)
+    tr = r.trace
+    t, v = tr["t_s"], tr["v_kmh"]
+    jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
+    down = [x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (2, 1)]
+    assert len(down) == 1 and down[0]["ended_at_rest"] is False, s["shifts"]
+    x = down[0]
+    i = int(np.searchsorted(t, x["t_start_s"] - 1e-9))
+    lock = int(np.searchsorted(t, x["t_start_s"] + x["duration_s"] - 1e-9))
+    stop = lock + int(np.flatnonzero(np.abs(v[lock:]) <= 0.05)[0])          # found here, independently
+    assert 0.0 < t[stop] - t[lock] < 0.3                                       # inside the tail
+    assert np.max(np.abs(jerk[stop - 1:stop + 2])) > 150.0                     # the stop is in the trace...
+    assert x["max_abs_jerk_m_s3"] < 100.0, x                                   # ...and not in the shift
+    assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[i:stop - 1])), abs=1e-3)
+
+
 def _creep_inputs(t_s, v_kmh, brake=False):
     from tcm.inputs import RAD_S_PER_RPM, TcmInputs
     return TcmInputs(t_s=t_s, omega_engine_rad_s=800 * RAD_S_PER_RPM, omega_in1_rad_s=300 * RAD_S_PER_RPM,
