@@ -870,12 +870,7 @@ class TcmController:
                 self._abort()
             return
         # the on-coming clutch brings the engine to its shaft speed
-        # the slip rate ramps in over shift.inertia_ramp_in_s: the controlling clutch's force cannot
-        # step (the actuator rises at 20 kN/s), and a stepped deceleration reference left the PI
-        # chasing the lag with extra torque (Case 1's 1-2: 240-250 N m on C2 against 130 before)
-        ramp_in = cal.shift.inertia_ramp_in_s
-        rate = s.slip_rate * min(1.0, s.t_phase_s / ramp_in) if ramp_in > 0.0 else s.slip_rate
-        s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, rate, dt, cal)
+        s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
         accel_ref = dslip + s.shaft_accel[h_on]
         if (cal.intervention.enabled or self._warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
             # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own

@@ -127,24 +127,6 @@ def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
 
 
-@pytest.mark.parametrize("name", ["case1", "case2"])
-def test_the_inertia_phase_does_not_step_the_on_coming_command(runs, name):
-    """The inertia phase's slip rate ramps in over shift.inertia_ramp_in_s: the on-coming clutch's
-    actuator rises at 20 kN/s (200 N a cycle), and a deceleration reference that stepped had the
-    command jump by up to 2110 N in one cycle (Case 1's 1-2), the PI then chasing the lag with
-    extra torque (240-250 N m on C2 against the engine's 130). Within the first 0.1 s of every
-    inertia phase the command now rises by less than 1000 N a cycle."""
-    r, _ = runs(name)
-    tr = r.trace
-    ph, tg = tr["shift_phase"], tr["target_gear"]
-    starts = np.flatnonzero((ph[1:] == 3) & (ph[:-1] != 3)) + 1
-    assert len(starts) >= 4
-    for i in starts:
-        c = 1 if tg[i] % 2 == 1 else 2
-        steps = np.diff(tr[f"force_c{c}_set_n"][i - 1:i + 10])
-        assert np.max(steps) < 1000.0, (float(tr["t_s"][i]), np.round(steps))
-
-
 def _launch_with_command_delay(app_pct: float, delay_s: float) -> dict:
     text = (f'name = "launch_delay"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
             f'app_pct = [[0.0, 0.0], [0.5, {app_pct}]]\n')

@@ -436,26 +436,16 @@ def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
         + CAL.clutch.actuator_lost_s + 0.02, dead
 
 
-BRAKE_TO_REST_IN_2ND = """name = "brake_to_rest_in_2nd"
-duration_s = 12.0
-lever = [[0.0, "D"]]
-app_pct = [[0.0, 0.0], [0.5, 40.0], [5.0, 40.0], [5.1, 0.0], [8.0, 0.0], [8.2, 30.0]]
-brake_pct = [[0.0, 0.0], [5.2, 0.0], [5.5, 60.0], [7.6, 60.0], [7.7, 0.0]]
-"""
-
-
 def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
-    """Braking to a stop in 2nd after a launch and a 1-2: the TCM decides a 2-1 and waits in 1st
-    with both clutches open. That shift ends when the car comes to rest, not at the next launch's
-    lock-up, and the stop's own shock (the brakes' ~500 m/s^3) is not its jerk. (hill_launches did
-    this after each of its launches until the inertia phase's slip rate ramped in: its 1-2s now
-    end later, and the car stops in 2nd with the clutch open, no 2-1 decided.)"""
-    r, s = run("brake_to_rest_in_2nd", BRAKE_TO_REST_IN_2ND)
+    """hill_launches brakes to a stop in 2nd after each launch: the TCM decides a 2-1 and waits in
+    1st with both clutches open. That shift ends when the car comes to rest, not at the next
+    launch's lock-up, and the stop's own shock (the brakes' ~500 m/s^3) is not its jerk."""
+    r, s = run("hill_launches")
     tr = r.trace
     t, v = tr["t_s"], tr["v_kmh"]
     jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
     rest = [x for x in s["shifts"] if x["ended_at_rest"]]
-    assert len(rest) == 1 and all((x["from_gear"], x["to_gear"]) == (2, 1) for x in rest), s["shifts"]
+    assert len(rest) >= 8 and all((x["from_gear"], x["to_gear"]) == (2, 1) for x in rest), s["shifts"]
     for x in rest:
         i = int(np.searchsorted(t, x["t_start_s"] - 1e-9))
         stop = i + int(np.flatnonzero(np.abs(v[i:]) <= 0.05)[0])       # found here, independently
