@@ -388,8 +388,24 @@ class TcmController:
         # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
         # the speed alone decides, else the last pedal seen would hold the clutch into a stall
         pedal = inp.engine_valid and inp.app * 100.0 > cal.launch.app_min_pct
-        if pedal or inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
+        if inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
             return False
+        if pedal:
+            # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at
+            # a stop: a power-on 2-1 locked C1 at 2443 N at 2 km/h against 60 % brake and stalled
+            # the engine): the start gear's clutch slips under engine-speed control, as in a launch
+            g = self._start_gear(inp.app, inp)
+            if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
+                    or not self._slip_known(inp, g):
+                return False
+            keep = self._force(g)
+            s.force_n = [0.0, 0.0]
+            self._set_force(g, keep)
+            s.gear = s.target = g
+            s.kind = ShiftType.NONE
+            self._restart_launch_reference(inp, g)
+            self._enter(Phase.LAUNCH)
+            return True
         s.force_n = [0.0, 0.0]
         s.gear = self._start_gear(0.0, inp)
         s.target = s.gear
@@ -619,7 +635,10 @@ class TcmController:
         # would feed back through the final approach's references)
         s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[shaft_of(g) - 1], dt,
                                              cal.launch.close_accel_filter_s)
-        closing = s.closing or slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
+        # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
+        # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
+        closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
+                                and inp.omega_in(shaft_of(g)) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
         if closing:
             # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
             # was to the shaft's along a minimum-jerk slip path, and the speed reference integrates

@@ -460,6 +460,40 @@ def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
     assert not any(x["ended_at_rest"] for x in c1["shifts"])
 
 
+def _downshift_locking_before_a_stop():
+    """A 2-1 on a hand-made 10 ms trace: decided at frame 10, C1 locks at frame 40, the car
+    (braked at -3 m/s^2 with a gentle 5 m/s^3 ramp) stops at frame 50, inside the 0.3 s tail."""
+    n = 100
+    i = np.arange(n)
+    t = 0.01 * i
+    accel = np.where(i < 50, -3.0 - 0.05 * np.minimum(i, 20), 0.0)
+    v = np.where(i < 50, 0.108 * (50 - i), 0.0)                          # km/h, -3 m/s^2
+    return {"t_s": t, "gear": np.where(i < 40, 2, 1), "target_gear": np.where(i < 10, 2, 1),
+            "accel_m_s2": accel, "v_kmh": v,
+            "locked_c1": (i >= 40).astype(int), "locked_c2": (i < 10).astype(int),
+            "force_c1_n": np.where(i >= 20, 800.0, 0.0), "force_c2_n": np.where(i < 20, 600.0, 0.0),
+            "torque_c1_nm": np.where(i >= 20, 20.0, 0.0), "torque_c2_nm": np.where(i < 20, 20.0, 0.0),
+            "torque_c1_min_nm": np.where(i >= 20, 20.0, 0.0), "torque_c2_min_nm": np.where(i < 20, 20.0, 0.0),
+            "engine_torque_nm": np.full(n, 20.0),
+            "friction_energy_c1_j": np.zeros(n), "friction_energy_c2_j": np.zeros(n)}
+
+
+def test_a_downshift_that_locks_just_before_a_stop_leaves_the_stop_out_of_its_jerk():
+    """The on-coming clutch locks 0.1 s before the car stops, inside the 0.3 s tail after the lock:
+    the tail ends at the stop, as a shift that ends at rest does (a both-feet stop's 2-1 read
+    249 m/s^3, the brakes taking the car to rest within a frame)."""
+    from hil.metrics import _jerk, shift_events
+    tr = _downshift_locking_before_a_stop()
+    jerk = _jerk(tr["accel_m_s2"], 0.01)
+    (x,) = shift_events(tr)
+    assert (x["from_gear"], x["to_gear"], x["ended_at_rest"]) == (2, 1, False)
+    assert x["duration_s"] == pytest.approx(0.30)
+    assert np.max(np.abs(jerk[48:52])) > 100.0                                # the stop is in the trace...
+    assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[10:49])), abs=1e-9)   # ...not in the shift
+    assert x["max_abs_jerk_m_s3"] < 10.0
+    assert x["min_accel_m_s2"] == pytest.approx(np.min(tr["accel_m_s2"][10:50]))
+
+
 BRAKE_TO_REST = """name = "brake_to_rest"
 duration_s = 9.0
 lever = [[0.0, "D"]]
@@ -468,24 +502,22 @@ brake_pct = [[0.0, 0.0], [5.2, 0.0], [5.5, 60.0]]
 """
 
 
-def test_a_downshift_that_locks_just_before_a_stop_leaves_the_stop_out_of_its_jerk(run):
-    """Braking at 60 % from 2nd with the pedal coming back (both feet): the 2-1's on-coming clutch
-    locks ~0.1 s before the car stops, inside the 0.3 s tail after the lock. The tail ends at the
-    stop, as a shift that ends at rest does; it read 249 m/s^3, the brakes' stop."""
+def test_both_feet_at_a_stop_do_not_stall_the_engine(run):
+    """Braking at 60 % from 2nd with the pedal coming back: the power-on 2-1 locked C1 at 2443 N at
+    2 km/h and dragged the engine to a stall. The engine pulled below the disengage speed at a
+    crawl with the pedal pressed hands the start gear to engine-speed control (as a launch), and the
+    launch's final approach waits for its shaft to turn 700 rpm: the car stands on the brake with
+    the clutch slipping and the engine at the pedal's launch speed."""
     r, s = run("brake_to_rest", BRAKE_TO_REST)
     tr = r.trace
-    t, v = tr["t_s"], tr["v_kmh"]
-    jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
-    down = [x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (2, 1)]
-    assert len(down) == 1 and down[0]["ended_at_rest"] is False, s["shifts"]
-    x = down[0]
-    i = int(np.searchsorted(t, x["t_start_s"] - 1e-9))
-    lock = int(np.searchsorted(t, x["t_start_s"] + x["duration_s"] - 1e-9))
-    stop = lock + int(np.flatnonzero(np.abs(v[lock:]) <= 0.05)[0])          # found here, independently
-    assert 0.0 < t[stop] - t[lock] < 0.3                                       # inside the tail
-    assert np.max(np.abs(jerk[stop - 1:stop + 2])) > 150.0                     # the stop is in the trace...
-    assert x["max_abs_jerk_m_s3"] < 100.0, x                                   # ...and not in the shift
-    assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[i:stop - 1])), abs=1e-3)
+    t = tr["t_s"]
+    after = t > 5.5
+    assert not s["stalled"]
+    assert np.min(tr["engine_rpm"][after]) > 700.0
+    stood = (t > 8.0) & (np.abs(tr["v_kmh"]) < 0.05)
+    assert stood.sum() > 50                                                   # held by the brake
+    assert np.all(tr["shift_phase"][stood] == 5) and np.all(tr["locked_c1"][stood] == 0)
+    assert np.all(tr["engine_rpm"][stood] > 1500.0)                           # at the launch speed
 
 
 def _creep_inputs(t_s, v_kmh, brake=False):
