@@ -398,9 +398,7 @@ class TcmController:
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self._slip_known(inp, g):
                 return False
-            keep = self._force(g)
-            s.force_n = [0.0, 0.0]
-            self._set_force(g, keep)
+            s.force_n[2 - shaft_of(g)] = 0.0       # the other clutch opens; g's keeps its force
             s.gear = s.target = g
             s.kind = ShiftType.NONE
             self._restart_launch_reference(inp, g)
@@ -631,14 +629,16 @@ class TcmController:
         warm = self._warm()
         app_eff = inp.app
         factor = cal.thermal.warning_launch_speed_factor if warm else 1.0
+        target = laws.launch_target_speed_rad_s(app_eff, cal) * factor
+        h = shaft_of(g)
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
         # would feed back through the final approach's references)
-        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[shaft_of(g) - 1], dt,
+        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,
                                              cal.launch.close_accel_filter_s)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
         closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
-                                and inp.omega_in(shaft_of(g)) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
+                                and inp.omega_in(h) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
         if closing:
             # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
             # was to the shaft's along a minimum-jerk slip path, and the speed reference integrates
@@ -655,10 +655,10 @@ class TcmController:
             s.slip_ref, rate = laws.final_approach_reference(
                 s.close_t_s, s.close_slip0, s.close_rate0, s.close_duration_s, cal)
             accel_ref = s.launch_accel = s.launch_shaft_accel + rate
-            s.w_ref = laws.low_pass(w_ref_prev + accel_ref * dt, inp.omega_in(shaft_of(g)) + s.slip_ref,
+            s.w_ref = laws.low_pass(w_ref_prev + accel_ref * dt, inp.omega_in(h) + s.slip_ref,
                                     dt, cal.launch.close_track_s)
         else:
-            s.w_ref = laws.launch_speed_reference(s.w_ref, app_eff, dt, cal, factor)
+            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
         # which the PI and the feed-forward would answer by clamping the clutch harder: the car
@@ -667,7 +667,7 @@ class TcmController:
         if inp.app < s.launch_app:
             s.tip_out = True
         s.launch_app = inp.app
-        if closing or w_ref_prev <= laws.launch_target_speed_rad_s(app_eff, cal) * factor:
+        if closing or w_ref_prev <= target:
             s.tip_out = False
         tip_out = s.tip_out and s.w_ref < w_ref_prev
         if tip_out:

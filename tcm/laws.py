@@ -59,14 +59,13 @@ def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
     return interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm) * RAD_S_PER_RPM
 
 
-def launch_speed_reference(w_ref: float, app: float, dt_s: float, cal: Calibration,
-                           speed_factor: float = 1.0) -> float:
+def launch_speed_reference(w_ref: float, target: float, dt_s: float, cal: Calibration) -> float:
     """Engine speed reference of the launch's first part (eq. 4.1), one step: it rises (or falls)
-    at ``a`` to the APP-dependent constant speed and holds it. The last ``target_approach_s`` of
+    at ``a`` to ``target``, the APP-dependent constant speed (:func:`launch_target_speed_rad_s`),
+    and holds it. The last ``target_approach_s`` of
     the way it eases in exponentially: a reference whose acceleration stops dead at the target
     steps the feed-forward's J_e dw/dt (32 N m at full pedal), and the clutch torque with it
     (48 m/s^3 at the wheels when the corner fell within 0.3 s of the lock)."""
-    target = launch_target_speed_rad_s(app, cal) * speed_factor
     step = cal.launch.engine_accel_rad_s2 * dt_s
     tau = cal.launch.target_approach_s
     if tau > 0.0:

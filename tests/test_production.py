@@ -635,14 +635,14 @@ def test_the_launch_speed_reference_eases_into_its_target():
     target = laws.launch_target_speed_rad_s(1.0, CAL)
     w, accel = 1000.0 * laws.RAD_S_PER_RPM, []
     for _ in range(400):
-        w_new = laws.launch_speed_reference(w, 1.0, dt, CAL)
+        w_new = laws.launch_speed_reference(w, target, dt, CAL)
         accel.append((w_new - w) / dt)
         w = w_new
     a = CAL.launch.engine_accel_rad_s2
     assert max(accel) == pytest.approx(a)
     assert w <= target and w == pytest.approx(target, abs=0.05)
     assert np.max(-np.diff(accel)) < 0.15 * a, np.round(accel, 1)
-    assert laws.launch_speed_reference(target + 10.0, 1.0, dt, CAL) < target + 10.0   # and down to it
+    assert laws.launch_speed_reference(target + 10.0, target, dt, CAL) < target + 10.0   # and down to it
 
 
 @pytest.mark.parametrize("slip_rpm", [10.0, 0.5, -15.0])
