@@ -17,7 +17,8 @@ from typing import Any, Sequence
 from plant.params import ParamError, derived_figures, load_params
 from tcm.calibration import CalibrationError, load_calibration
 
-from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_shift_table,
+from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_launch_table,
+                      format_shift_table,
                       refused_requests, summarize)
 from .runner import run_lockstep, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
@@ -98,6 +99,7 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "energy_balance_error": float(f"{pt.energy_balance_error():.3e}"),
         "energy_j": {k: round(v, 1) for k, v in pt.energy_terms_j().items()},
         "launch": m["launch"],
+        "launches": m["launches"],
         "shifts": m["shifts"],
         "frames": frames_summary(result),
         "clutch_temp_max_c": temps,
@@ -150,6 +152,8 @@ def cmd_run(args) -> int:
           f"0-100 km/h: {summary['time_0_100_kmh_s']} s (gear {summary['gear_at_100_kmh']}); "
           f"v_max {summary['v_max_kmh']} km/h; stalled: {summary['stalled']}; "
           f"energy balance error {summary['energy_balance_error']:.2e}")
+    if len(summary["launches"]) > 1:
+        print(format_launch_table(summary["launches"]))
     print(format_shift_table(summary["shifts"]))
     if "realtime" in summary:
         from .realtime import format_realtime

@@ -131,39 +131,83 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     return shifts
 
 
-def launch_event(tr: dict[str, np.ndarray]) -> dict[str, Any] | None:
+def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Every launch of the drive, in order: from the TCM's entry into its launch phase (the status's
+    ShiftPhase) to the lock of the launch clutch in the plant; a launch that never locks ends the
+    list (its figures None). A new entry into the launch phase before the lock is the same launch.
+    Keys: ``t_start_s``, ``gear``, ``v_start_kmh`` (a launch from rest, or a rolling re-engagement
+    the TCM runs as a launch: lever N to D while rolling, actuators back), ``duration_s``, ``engagement_force_n``, ``friction_energy_j``,
+    ``lock_jerk_m_s3`` (see the module's definitions), ``rollback_kmh`` (the largest backward
+    speed from the start to the lock, 0 if none: a hill start) and ``engine_rpm_min`` (the lowest
+    engine speed over the same span: the stall margin)."""
     t = tr["t_s"]
-    start = _first(tr["shift_phase"] == LAUNCH_PHASE)
-    if start is None:
-        return None
-    gear = int(tr["gear"][start]) or 1
-    c = _shaft(gear)
-    end = _first(tr[f"locked_c{c}"] == 1, start)
-    if end is None:
-        return {"duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
-                "lock_jerk_m_s3": None}
+    n = len(t)
+    if n < 2:
+        return []
     dt = float(t[1] - t[0])
-    after = min(len(t), end + int(round(0.5 / dt)) + 1)
-    e = tr[f"friction_energy_c{c}_j"]
-    jerk = _jerk(tr["accel_m_s2"], dt)
-    lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
-    tail = min(len(t), end + int(round(JERK_TAIL_S / dt)) + 1)
-    return {"duration_s": round(float(t[end] - t[start]), 3),
-            "engagement_force_n": round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
-            "friction_energy_j": round(float(e[end] - e[start]), 1),
-            "lock_jerk_m_s3": round(float(np.max(np.abs(jerk[lead:tail]))), 3)}
+    in_launch = tr["shift_phase"] == LAUNCH_PHASE
+    jerk = None
+    out: list[dict[str, Any]] = []
+    i = 0
+    while True:
+        start = _first(in_launch, i)
+        if start is None:
+            return out
+        gear = int(tr["gear"][start]) or 1
+        c = _shaft(gear)
+        end = _first(tr[f"locked_c{c}"] == 1, start)
+        reverse = gear == 7
+        v = tr["v_kmh"][start:n if end is None else end + 1]
+        back = -v if not reverse else v          # reverse: a roll-back is forward
+        ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
+                              "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
+                              "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
+                              "lock_jerk_m_s3": None,
+                              "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
+                              "engine_rpm_min": round(float(np.min(
+                                  tr["engine_rpm"][start:n if end is None else end + 1])), 1)}
+        out.append(ev)
+        if end is None:
+            return out
+        if jerk is None:
+            jerk = _jerk(tr["accel_m_s2"], dt)
+        after = min(n, end + int(round(0.5 / dt)) + 1)
+        e = tr[f"friction_energy_c{c}_j"]
+        lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
+        tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+        ev.update(duration_s=round(float(t[end] - t[start]), 3),
+                  engagement_force_n=round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
+                  friction_energy_j=round(float(e[end] - e[start]), 1),
+                  lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3))
+        # the next launch begins after this one locked and its launch phase ended
+        nxt = _first(~in_launch, end)
+        if nxt is None:
+            return out
+        i = nxt
+
+
+#: the keys of summary["launch"] (the first launch), as the spine's summary.json gives them
+LAUNCH_KEYS = ("duration_s", "engagement_force_n", "friction_energy_j", "lock_jerk_m_s3")
+
+
+def launch_event(tr: dict[str, np.ndarray]) -> dict[str, Any] | None:
+    """The first launch (:func:`launch_events`) with the keys of LAUNCH_KEYS, None if none."""
+    evs = launch_events(tr)
+    return {k: evs[0][k] for k in LAUNCH_KEYS} if evs else None
 
 
 def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
     t, v = tr["t_s"], tr["v_kmh"]
     pedal = _first(tr["app_pct"] > 0.0)
     hit = _first(v >= 100.0)
+    launches = launch_events(tr)
     return {
         "time_0_100_kmh_s": None if hit is None or pedal is None else round(float(t[hit] - t[pedal]), 3),
         "gear_at_100_kmh": None if hit is None else int(tr["gear"][hit]),
         "v_max_kmh": round(float(np.max(v)), 3),
         "engine_rpm_min_in_gear": round(float(np.min(tr["engine_rpm"])), 1),
-        "launch": launch_event(tr),
+        "launch": {k: launches[0][k] for k in LAUNCH_KEYS} if launches else None,
+        "launches": launches,
         "shifts": shift_events(tr),
     }
 
@@ -180,6 +224,21 @@ def format_shift_table(shifts: list[dict[str, Any]]) -> str:
                      f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} "
                      f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
                      f"{'yes' if s.get('negative_offgoing_torque') else 'no':>5}")
+    return "\n".join(lines)
+
+
+def format_launch_table(launches: list[dict[str, Any]]) -> str:
+    head = (f"{'launch':>6} {'t_start_s':>9} {'v0_kmh':>6} {'dur_s':>6} {'jerk_m_s3':>9} {'E_fric_kJ':>9} "
+            f"{'F_eng_N':>7} {'back_kmh':>8} {'rpm_min':>7}")
+    lines = [head, "-" * len(head)]
+    for lc in launches:
+        def f(key, fmt, scale=1.0):
+            val = lc.get(key)
+            return format(val * scale, fmt) if isinstance(val, (int, float)) else "-"
+        gear = "R" if lc["gear"] == 7 else str(lc["gear"])
+        lines.append(f"{gear:>6} {f('t_start_s', '9.2f')} {f('v_start_kmh', '6.1f')} {f('duration_s', '6.2f')} "
+                     f"{f('lock_jerk_m_s3', '9.1f')} {f('friction_energy_j', '9.2f', 1e-3)} "
+                     f"{f('engagement_force_n', '7.0f')} {f('rollback_kmh', '8.2f')} {f('engine_rpm_min', '7.0f')}")
     return "\n".join(lines)
 
 

@@ -196,6 +196,55 @@ def test_negative_offgoing_torque_is_a_tie_up_not_the_engines_drag():
     assert released[0]["negative_offgoing_torque"] is False       # no force left on it: not a clutch's torque
 
 
+def _two_launch_trace():
+    """Two launches in 1st on a hand-made 10 ms trace: the TCM in its launch phase over frames
+    10-59 (C1 locks at 50; a re-entry into the phase at 40-44 is the same launch) and 110-139 (a
+    roll-back to -1.5 km/h at 112; C1 locks at 130); in 2nd locked between them, then at rest."""
+    n = 200
+    i = np.arange(n)
+    phase = np.where(((i >= 10) & (i < 40)) | ((i >= 45) & (i < 60)) | ((i >= 110) & (i < 140)), 5, 0)
+    locked = ((i >= 50) & (i < 100)) | (i >= 130)
+    v = np.where((i >= 50) & (i < 100), 10.0, 0.0)
+    v[112] = -1.5
+    accel = np.zeros(n)
+    accel[50] = 0.5                                   # the first lock's shock: jerk 25 m/s^3 at 49, 51
+    tr = {"t_s": 0.01 * i, "gear": np.ones(n, dtype=int), "shift_phase": phase,
+          "locked_c1": locked.astype(int), "locked_c2": np.zeros(n, dtype=int), "v_kmh": v,
+          "accel_m_s2": accel, "engine_rpm": np.where((i >= 110) & (i < 130), 750.0, 1500.0),
+          "force_c1_n": np.where(locked, 2000.0, 500.0), "force_c2_n": np.zeros(n),
+          "friction_energy_c1_j": np.cumsum(np.where(phase == 5, 100.0, 0.0)),
+          "friction_energy_c2_j": np.zeros(n)}
+    return tr
+
+
+def test_every_launch_is_reported_the_first_as_the_spine_gives_it():
+    """``launches`` lists each launch from the entry into the launch phase to the lock; ``launch``
+    keeps the first with the spine's keys. (Only the first was reported before: hill_launches' ten
+    launches, the hot ones included, were one.)"""
+    from hil.metrics import LAUNCH_KEYS, launch_event, launch_events
+    tr = _two_launch_trace()
+    first, second = launch_events(tr)
+    assert first == {"t_start_s": 0.1, "gear": 1, "v_start_kmh": 0.0, "duration_s": 0.4,
+                     "engagement_force_n": 2000.0, "friction_energy_j": 3500.0, "lock_jerk_m_s3": 25.0,
+                     "rollback_kmh": 0.0, "engine_rpm_min": 1500.0}
+    assert second["t_start_s"] == 1.1 and second["duration_s"] == 0.2 and second["rollback_kmh"] == 1.5
+    assert second["engine_rpm_min"] == 750.0 and second["friction_energy_j"] == 2000.0
+    assert second["lock_jerk_m_s3"] == 0.0
+    assert launch_event(tr) == {k: first[k] for k in LAUNCH_KEYS}
+    tr["locked_c1"][130:] = 0                        # the second never locks: the list ends with it
+    assert launch_events(tr)[1]["duration_s"] is None and launch_events(tr)[1]["rollback_kmh"] == 1.5
+
+
+def test_hill_launches_reports_its_ten_launches_and_the_hot_ones_shorter(runs):
+    _, s = runs("hill_launches")
+    ls = s["launches"]
+    assert len(ls) == 10 and all(lc["gear"] == 1 and lc["duration_s"] for lc in ls), ls
+    assert s["launch"]["duration_s"] == ls[0]["duration_s"]
+    # from the clutch-temperature warning on (launch 9) the launch target speed is lower: shorter
+    assert ls[-1]["duration_s"] < ls[0]["duration_s"] - 0.3, [lc["duration_s"] for lc in ls]
+    assert all(lc["rollback_kmh"] < 2.0 and lc["engine_rpm_min"] > 700.0 for lc in ls), ls
+
+
 def test_same_scenario_twice_is_byte_identical(tmp_path, runs):
     first, _ = runs("case1")
     second = run_lockstep(load_scenario("case1"))
@@ -219,6 +268,7 @@ def test_cli_run_writes_results(tmp_path):
                 "v_max_kmh", "stalled", "energy_balance_error", "launch", "shifts", "frames"):
         assert key in s
     assert set(s["launch"]) == {"duration_s", "engagement_force_n", "friction_energy_j", "lock_jerk_m_s3"}
+    assert s["launches"][0].items() >= s["launch"].items()
     for sh in s["shifts"]:
         assert set(sh) >= {"from_gear", "to_gear", "kind", "t_start_s", "duration_s", "max_abs_jerk_m_s3",
                            "friction_energy_j", "min_accel_m_s2", "negative_offgoing_torque"}
