@@ -9,6 +9,8 @@ Fixtures:
 * ``scenario`` -- a fresh :class:`hil.testing.ScenarioBuilder` named after the test.
 * ``shift_limits`` -- the :class:`hil.testing.ShiftLimits` from ``--hil-limits`` (a TOML file) or
   the defaults of this plugin.
+* ``launch_limits`` -- the :class:`hil.testing.LaunchLimits` from the ``[launch]`` table of the
+  same file, or the defaults of this plugin.
 
 Artifacts: when a test that drove the rig fails (or always, with ``--hil-artifacts-always``), each
 of its drives writes ``trace.csv``, ``can.log``, ``summary.json``, ``scenario.toml`` and
@@ -138,20 +140,52 @@ DEFAULT_LIMITS = {"max_duration_s": 0.8, "max_jerk_m_s3": 60.0, "max_friction_en
                   "no_negative_offgoing_torque": False}
 
 
+#: the launch_limits fixture's defaults: our TCM's launches lock at 4-11 m/s^3 in lockstep (the
+#: built-in scenarios) and ~14 m/s^3 in real time with a tick of loop delay; 20 m/s^3 leaves margin
+#: and still fails a slammed clutch (35-55 m/s^3). 700 rpm and 2 km/h are the published suite's
+#: stall warning and hill-start roll-back bounds. Duration and energy depend on pedal and grade:
+#: a test sets them for its drive.
+DEFAULT_LAUNCH_LIMITS = {"max_lock_jerk_m_s3": 20.0, "min_engine_rpm": 700.0, "max_rollback_kmh": 2.0}
+
+
+def _limits_file(request) -> tuple[str | None, dict]:
+    path = request.config.getoption("--hil-limits")
+    if not path:
+        return None, {}
+    try:
+        return path, tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise pytest.UsageError(f"--hil-limits {path}: {e}") from None
+
+
 @pytest.fixture
 def shift_limits(request):
-    """ShiftLimits from --hil-limits (keys of hil.testing.ShiftLimits) or DEFAULT_LIMITS."""
+    """ShiftLimits from --hil-limits (keys of hil.testing.ShiftLimits at the top level of the
+    file) or DEFAULT_LIMITS."""
     from .testing import ShiftLimits
-    path = request.config.getoption("--hil-limits")
+    path, doc = _limits_file(request)
     data = dict(DEFAULT_LIMITS)
-    if path:
-        try:
-            data.update(tomllib.loads(Path(path).read_text(encoding="utf-8")))
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise pytest.UsageError(f"--hil-limits {path}: {e}") from None
+    data.update({k: v for k, v in doc.items() if k != "launch"})
     try:
         if "kinds" in data:
             data["kinds"] = tuple(data["kinds"])
         return ShiftLimits(**data)
     except TypeError as e:
         raise pytest.UsageError(f"--hil-limits {path}: {e}") from None
+
+
+@pytest.fixture
+def launch_limits(request):
+    """LaunchLimits from the ``[launch]`` table of --hil-limits (keys of hil.testing.LaunchLimits)
+    or DEFAULT_LAUNCH_LIMITS."""
+    from .testing import LaunchLimits
+    path, doc = _limits_file(request)
+    table = doc.get("launch", {})
+    if not isinstance(table, dict):
+        raise pytest.UsageError(f"--hil-limits {path}: 'launch' must be a table ([launch]), not {table!r}")
+    data = dict(DEFAULT_LAUNCH_LIMITS)
+    data.update(table)
+    try:
+        return LaunchLimits(**data)
+    except TypeError as e:
+        raise pytest.UsageError(f"--hil-limits {path}: [launch]: {e}") from None

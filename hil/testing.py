@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "Drive", "LiveDrive", "Rig", "Signals"]
+__all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "LaunchLimits", "Drive", "LiveDrive", "Rig", "Signals"]
 
 
 class HilAssertion(AssertionError):
@@ -202,6 +202,57 @@ class ShiftLimits:
         return out
 
 
+@dataclass(frozen=True)
+class LaunchLimits:
+    """Launch-quality limits (the launches of ``hil.metrics.launch_events``); None leaves a figure
+    unchecked. A launch that never locks violates any limits. ``max_v_start_kmh`` checks only
+    launches that start at or below that speed (None: every launch, a rolling re-engagement the
+    TCM runs as a launch included)."""
+
+    max_duration_s: float | None = None
+    max_lock_jerk_m_s3: float | None = None
+    max_friction_energy_j: float | None = None
+    max_engagement_force_n: float | None = None
+    max_rollback_kmh: float | None = None
+    min_engine_rpm: float | None = None
+    max_v_start_kmh: float | None = None
+
+    def applies(self, launch: dict[str, Any]) -> bool:
+        return self.max_v_start_kmh is None or abs(launch["v_start_kmh"]) <= self.max_v_start_kmh
+
+    def violations(self, launch: dict[str, Any]) -> list[str]:
+        if not self.applies(launch):
+            return []
+        out = []
+        if launch["duration_s"] is None:
+            out.append("the launch clutch never locked")
+        for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
+                                     ("lock_jerk_m_s3", self.max_lock_jerk_m_s3, "m/s^3", "lock jerk"),
+                                     ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy"),
+                                     ("engagement_force_n", self.max_engagement_force_n, "N", "engagement force"),
+                                     ("rollback_kmh", self.max_rollback_kmh, "km/h", "roll-back")):
+            v = launch.get(key)
+            if lim is not None and v is not None and v > lim:
+                out.append(f"{word} {v:g} {unit} > max {lim:g} {unit}")
+        v = launch.get("engine_rpm_min")
+        if self.min_engine_rpm is not None and v is not None and v < self.min_engine_rpm:
+            out.append(f"engine speed down to {v:g} rpm < min {self.min_engine_rpm:g} rpm")
+        return out
+
+
+def describe_launch(lc: dict[str, Any]) -> str:
+    fig = []
+    for key, fmt in (("duration_s", "{:.3f} s"), ("lock_jerk_m_s3", "lock jerk {:.1f} m/s^3"),
+                     ("friction_energy_j", "{:.0f} J"), ("engagement_force_n", "{:.0f} N"),
+                     ("rollback_kmh", "roll-back {:.2f} km/h"), ("engine_rpm_min", "engine min {:.0f} rpm")):
+        if lc.get(key) is not None:
+            fig.append(fmt.format(lc[key]))
+    if lc.get("duration_s") is None:
+        fig.insert(0, "never locked")
+    return (f"launch in {'R' if lc['gear'] == 7 else lc['gear']} at {lc['t_start_s']:.2f} s from "
+            f"{lc['v_start_kmh']:.1f} km/h ({', '.join(fig)})")
+
+
 def describe_shift(s: dict[str, Any]) -> str:
     fig = []
     for key, fmt in (("duration_s", "{:.3f} s"), ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"),
@@ -244,6 +295,8 @@ class Drive:
         self.summary = summary
         self.shifts: list[dict[str, Any]] = summary["shifts"]
         self.launch = summary.get("launch")
+        #: every launch (``hil.metrics.launch_events``): from rest, or rolling re-engagements
+        self.launches: list[dict[str, Any]] = summary.get("launches") or []
         self.fault_events = list(result.fault_events)
         self.mode = mode
         self._bus: dict[str, np.ndarray] | None = None
@@ -362,6 +415,42 @@ class Drive:
                 bad.append(f"{describe_shift(s)}: {'; '.join(v)}")
         if bad:
             raise HilAssertion(f"{len(bad)} shift(s) outside the shift-quality limits:\n  " + "\n  ".join(bad))
+
+    # ---- expectations on launches
+    def expect_launch(self, within_s: float | None = None, after_s: float = 0.0,
+                      max_duration_s: float | None = None) -> dict[str, Any]:
+        """The first launch starting at or after ``after_s`` (and within ``within_s`` of it) whose
+        clutch locked, optionally within ``max_duration_s``."""
+        hi = math.inf if within_s is None else after_s + within_s
+        when = f"between {after_s:g} s and {hi:g} s" if within_s is not None else f"after {after_s:g} s"
+        seen = "; ".join(describe_launch(lc) for lc in self.launches) or "none"
+        for lc in self.launches:
+            if lc["t_start_s"] < after_s - 1e-9:
+                continue
+            if lc["t_start_s"] > hi + 1e-9:
+                break
+            if lc["duration_s"] is None:
+                raise HilAssertion(f"expected a launch {when}: {describe_launch(lc)}")
+            if max_duration_s is not None and lc["duration_s"] > max_duration_s:
+                raise HilAssertion(f"expected a launch {when} within {max_duration_s:g} s: {describe_launch(lc)}")
+            return lc
+        raise HilAssertion(f"expected a launch {when}; launches seen: {seen}")
+
+    def check_launch_quality(self, limits: LaunchLimits, launches: Iterable[dict[str, Any]] | None = None) -> None:
+        """Every launch (or those given) within ``limits``; the message names each offending one.
+        A drive with no launch at all among those the limits apply to fails too: a limit that
+        checked nothing would pass a TCM that never pulled away."""
+        todo = [lc for lc in (self.launches if launches is None else launches) if limits.applies(lc)]
+        if not todo:
+            raise HilAssertion(f"no launch to check the launch-quality limits on; launches seen: "
+                               f"{'; '.join(describe_launch(lc) for lc in self.launches) or 'none'}")
+        bad = []
+        for lc in todo:
+            v = limits.violations(lc)
+            if v:
+                bad.append(f"{describe_launch(lc)}: {'; '.join(v)}")
+        if bad:
+            raise HilAssertion(f"{len(bad)} launch(es) outside the launch-quality limits:\n  " + "\n  ".join(bad))
 
     # ---- expectations on signals
     def _first_bad(self, mask: np.ndarray, win: np.ndarray) -> int | None:

@@ -13,7 +13,7 @@ import pytest
 
 from hil.pytest_plugin import RT_LOST
 from hil.scenario import load_scenario
-from hil.testing import HilAssertion, Rig, ScenarioBuilder, ShiftLimits
+from hil.testing import HilAssertion, LaunchLimits, Rig, ScenarioBuilder, ShiftLimits
 
 from test_realtime import GROUP, NETNS_SKIP, _in_netns
 
@@ -115,6 +115,42 @@ def test_no_shift_while(drive):
         drive.expect_no_shift(while_=lambda s: s["app_pct"] > 50, what="while the pedal is down")
 
 
+def test_launch_quality_passes_ours_and_fails_a_slammed_clutch(drive):
+    """Our launch keeps the plugin's default launch limits; the same drive with a final approach
+    that still closes at 6000 rpm/s from 150 rpm of slip on (a slammed clutch) fails them, and the
+    message names the launch and its lock jerk."""
+    from hil.pytest_plugin import DEFAULT_LAUNCH_LIMITS
+    limits = LaunchLimits(**DEFAULT_LAUNCH_LIMITS)
+    lc = drive.expect_launch(within_s=1.0)
+    assert lc is drive.launches[0] and lc["gear"] == 1 and lc["lock_jerk_m_s3"] < 15.0
+    drive.check_launch_quality(limits)
+    with pytest.raises(HilAssertion, match=r"launch in 1 at 0\.\d\d s from 0\.\d km/h \(1\.\d+ s, .*\): "
+                                           r"duration 1\.\d+ s > max 1 s"):
+        drive.check_launch_quality(LaunchLimits(max_duration_s=1.0))
+    with pytest.raises(HilAssertion, match="expected a launch between 1 s and 2 s; launches seen: launch in 1 at 0.5"):
+        drive.expect_launch(after_s=1.0, within_s=1.0)
+    slam = Rig().run(ScenarioBuilder("slam", duration_s=5).pedal(0.5, 50),
+                     launch__close_end_rate_rpm_s="6000", launch__close_near_rpm="150")
+    with pytest.raises(HilAssertion, match=r"(?s)1 launch\(es\) outside .*: lock jerk \d\d\.\d+ m/s\^3 > max 20 m/s\^3"):
+        slam.check_launch_quality(limits)
+
+
+def test_launch_limits_need_a_launch_to_check():
+    """A drive without a launch fails the launch check instead of passing it unchecked; rolling
+    re-engagements (lever N to D at 22 km/h) are launches the TCM runs, left out by max_v_start_kmh."""
+    still = Rig().run(ScenarioBuilder("no_pedal", duration_s=2).brake(0.0, 100))
+    assert still.launches == []
+    with pytest.raises(HilAssertion, match="no launch to check .*launches seen: none"):
+        still.check_launch_quality(LaunchLimits(max_lock_jerk_m_s3=20.0))
+    d = Rig().run("lever_pnd")
+    rolling = [lc for lc in d.launches if lc["v_start_kmh"] > 10.0]
+    assert len(d.launches) == 2 and len(rolling) == 1 and rolling[0]["gear"] == 2
+    with pytest.raises(HilAssertion, match="1 launch"):
+        d.check_launch_quality(LaunchLimits(max_duration_s=3.0, max_v_start_kmh=1.0))   # the first: 3.5 s
+    with pytest.raises(HilAssertion, match="no launch to check"):
+        d.check_launch_quality(LaunchLimits(max_duration_s=3.0, max_v_start_kmh=1.0), launches=rolling)
+
+
 # ---- the plugin in a user's repository ------------------------------------------------------------
 USER_TESTS = textwrap.dedent("""
     from hil.testing import ShiftLimits
@@ -128,14 +164,16 @@ USER_TESTS = textwrap.dedent("""
         d = rig.run(scenario.pedal(0.5, 80))
         d.check_shift_quality(ShiftLimits(max_duration_s=0.2))
 
-    def test_limits_fixture(shift_limits):
+    def test_limits_fixture(shift_limits, launch_limits):
         assert shift_limits.max_duration_s == 0.5 and shift_limits.kinds == ("power_on_upshift",)
+        assert launch_limits.max_lock_jerk_m_s3 == 12.0 and launch_limits.min_engine_rpm == 700.0
 """)
 
 
 def test_plugin_writes_artifacts_of_failing_drives_next_to_the_junit_xml(pytester):
     pytester.makepyfile(test_user=USER_TESTS)
-    pytester.makefile(".toml", limits='max_duration_s = 0.5\nkinds = ["power_on_upshift"]\n')
+    pytester.makefile(".toml", limits='max_duration_s = 0.5\nkinds = ["power_on_upshift"]\n'
+                                     '[launch]\nmax_lock_jerk_m_s3 = 12.0\n')
     res = pytester.runpytest("-p", "no:cacheprovider", "--junitxml=reports/junit.xml", "--hil-limits=limits.toml")
     res.assert_outcomes(passed=2, failed=1)
     out = res.stdout.str()
@@ -152,6 +190,16 @@ def test_plugin_writes_artifacts_of_failing_drives_next_to_the_junit_xml(pyteste
     xml = ET.parse(pytester.path / "reports" / "junit.xml")
     props = {p.get("name"): p.get("value") for p in xml.iter("property")}
     assert props["hil_artifacts"] == str(dirs[0])
+
+
+def test_plugin_launch_limits_file_errors_are_usage_errors(pytester):
+    pytester.makepyfile(test_l="def test_l(launch_limits):\n    pass\n")
+    pytester.makefile(".toml", bad='[launch]\nmax_lock_jerk = 12.0\n', flat='launch = 3\n')
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-limits=bad.toml")
+    assert res.ret != 0 and "[launch]" in res.stderr.str() + res.stdout.str()
+    assert "max_lock_jerk" in res.stderr.str() + res.stdout.str()
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-limits=flat.toml")
+    assert res.ret != 0 and "'launch' must be a table" in res.stderr.str() + res.stdout.str()
 
 
 def test_plugin_artifacts_always_and_explicit_dir(pytester):

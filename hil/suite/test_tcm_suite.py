@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.testing import ShiftLimits
+from hil.testing import LaunchLimits, ShiftLimits
 
 pytestmark = pytest.mark.hil
 
@@ -23,14 +23,18 @@ POWER_ON_UPSHIFT = ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=T
 #: power-off shifts are quick and light: no driver demand, the engine follows on its own
 POWER_OFF = ShiftLimits(max_duration_s=0.6, max_friction_energy_j=5000.0,
                         kinds=("power_off_upshift", "power_off_downshift"))
+#: launches from rest: no stall, no shock at the lock-up (a slammed launch clutch reads 35-65
+#: m/s^3; ours 4-11 in lockstep, ~14 in real time), and on a hill no roll-back over 2 km/h
+LAUNCH = LaunchLimits(max_lock_jerk_m_s3=20.0, min_engine_rpm=MIN_ENGINE_RPM, max_rollback_kmh=2.0,
+                      max_v_start_kmh=8.0)
 
 
 def test_full_load_launch_and_upshifts(rig, scenario):
     """Thesis case 1: 80 % pedal from rest. Launch, then power-on 1-2, 2-3, 3-4 within the limits."""
     scenario.duration_s = 16.0
     drive = rig.run(scenario.pedal(0.5, 80, ramp_s=0.0))
-    assert drive.launch and drive.launch["duration_s"] is not None, "the launch clutch never locked"
-    assert drive.launch["duration_s"] < 3.0, f"launch took {drive.launch['duration_s']} s"
+    drive.expect_launch(within_s=1.0, max_duration_s=3.0)
+    drive.check_launch_quality(LAUNCH)
     s12 = drive.expect_shift(1, 2, within_s=6.0, kind="power_on_upshift")
     drive.expect_shift(2, 3, after_s=s12["t_start_s"], within_s=6.0, kind="power_on_upshift")
     drive.expect_shift(3, 4, within_s=16.0, kind="power_on_upshift")
@@ -45,6 +49,7 @@ def test_gentle_launch_no_stall_no_hunting(rig, scenario):
     downshift at a steady pedal on the flat (hunting)."""
     scenario.duration_s = 30.0
     drive = rig.run(scenario.pedal(0.5, 25, ramp_s=0.5))
+    drive.check_launch_quality(LAUNCH)
     drive.expect_shift(1, 2, within_s=8.0)
     drive.expect_always(lambda s: s["engine_rpm"] > MIN_ENGINE_RPM, during=(0.5, 30.0), what="no stall",
                         show=["engine_rpm", "gear", "v_kmh"])
@@ -128,11 +133,13 @@ def test_reverse_is_refused_at_speed(rig, scenario):
 
 def test_hill_launch_does_not_roll_back(rig, scenario):
     """Brake held on a +0.12 rad (12 %) climb, released, 40 % pedal 0.3 s later: the car may roll
-    back a little while the clutch closes, never faster than 2 km/h, and pulls away."""
-    scenario.duration_s = 8.0
+    back a little while the clutch closes, never faster than 2 km/h, and pulls away; the launch
+    clutch locks (ours after ~7 s: 40 % on 12 % is a slow start) without a shock or a stall."""
+    scenario.duration_s = 10.0
     drive = rig.run(scenario.grade(0.0, 0.12).brake(0.0, 100).brake(1.0, 0.0, ramp_s=0.2).pedal(1.3, 40, ramp_s=0.2))
     drive.expect_always(lambda s: s["v_kmh"] > -2.0, what="roll-back under 2 km/h", show=["v_kmh", "force_c1_n"])
     drive.expect_eventually(lambda s: s["v_kmh"] > 10.0, within=(1.0, 8.0), what="pulled away")
+    drive.check_launch_quality(LAUNCH)
 
 
 def test_creep_at_walking_pace(rig, scenario):
