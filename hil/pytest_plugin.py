@@ -21,7 +21,9 @@ named in the failure report.
 
 Real time: when a failing test's real-time drive lost real time (a node held off the CPU past the
 receive timeouts, ``realtime.descheduled`` of its summary), the report gets a ``dct-hil real
-time`` section saying so: such a failure may be the machine's, not the TCM's.
+time`` section saying so: such a failure may be the machine's, not the TCM's. When the TCM's
+own frames stopped for more than 2.5 cycles while the rig ran on time (``realtime.tcm_silences``),
+a ``dct-hil TCM silent`` section says when and for how long.
 """
 from __future__ import annotations
 
@@ -105,6 +107,9 @@ def rig(request, record_property):
         lost = realtime_lost(r.drives)
         if lost:
             rep.sections.append(("dct-hil real time", lost))
+        quiet = tcm_went_quiet(r.drives)
+        if quiet:
+            rep.sections.append(("dct-hil TCM silent", quiet))
 
 
 def realtime_lost(drives) -> str | None:
@@ -121,6 +126,17 @@ def realtime_lost(drives) -> str | None:
             f"t={worst['t_s']:.2f} s of {name}): frames missed their slots and receivers may have timed out, "
             "so this failure may be the machine's, not the TCM's. Rerun on a quieter machine (see the "
             "drive's summary.json, realtime.descheduled).")
+
+
+def tcm_went_quiet(drives) -> str | None:
+    """What to tell the user when the TCM's frames stopped during a real-time drive while the rig
+    ran on time (``realtime.tcm_silences`` episodes of cause ``tcm``), else None."""
+    from .realtime import format_silences
+    for d in drives:
+        text = format_silences(d.summary.get("realtime") or {})
+        if text:
+            return f"{d.scenario.name}: {text} (see the drive's summary.json, realtime.tcm_silences)"
+    return None
 
 
 #: how :func:`realtime_lost` starts (what a wrapper looks for in pytest's output)

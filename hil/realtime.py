@@ -65,7 +65,8 @@ from .buses import BusError, NodeBus, bus_settings, describe
 from .faults import FaultInjector
 from .rt_clock import (ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair,
                        lead_s_from_ms, realtime_setup)
-from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, TickLog, TxLog, analyse_arrivals, error_stats, histogram,
+from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, SILENCE_CYCLES, TickLog, TxLog, analyse_arrivals, error_stats,
+                       histogram, merge_silences, silences,
                        shift_agreement)
 from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
 from .scenario import Scenario
@@ -655,6 +656,7 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         desched += [{"node": "tcm", **e} for e in tcm_ticklog.episodes(DESCHED_BREAKS_S)
                     if lo_w - 1e-9 <= e["t_s"] <= hi_w + 1e-9]
     desched.sort(key=lambda e: e["t_s"])
+    quiet = tcm_silences(arrivals, cycle_by_id, desched, scenario.faults if scenario else ())
     rt = {
         "interface": cfg["interface"], "channel": str(cfg["channel"]),
         "processes": 1 if inproc is not None or tcm is None else 2,
@@ -676,6 +678,9 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                         "max_ms": max([plant_ticks["descheduled_max_ms"]]
                                       + ([tcm_tick_summary["descheduled_max_ms"]] if tcm_tick_summary else [])),
                         "episodes": desched},
+        # the TCM's frames stopped for more than SILENCE_CYCLES cycles, and why as far as the rig
+        # can tell: an injected fault, a node the machine held off the CPU, or the TCM itself
+        "tcm_silences": {"min_gap_cycles": SILENCE_CYCLES, "episodes": quiet},
         "send_errors": send_errors,
         "cpu_pct": {"plant": cpu_plant, **({"tcm": tcm_cpu} if tcm_cpu is not None else {})},
         "ticks": {"plant": plant_ticks, **({"tcm": tcm_tick_summary} if tcm_tick_summary else {})},
@@ -710,6 +715,48 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
                           by_kind, realtime=rt)
 
 
+def tcm_silences(arrivals: dict[int, list[float]], cycle_by_id: dict[int, tuple[float, str, str]],
+                 desched: list[dict[str, Any]], faults=()) -> list[dict[str, Any]]:
+    """Where the TCM's periodic frames stopped on the bus for more than SILENCE_CYCLES cycles
+    (``hil.rt_stats.merge_silences`` episodes over its messages), each with its ``cause``:
+    ``injected fault`` (a fault of the scenario on one of those messages was active),
+    ``rig descheduled`` / ``tcm descheduled`` (the machine held that node off the CPU then, for
+    at least half the silence: the tick logs' episodes) or ``tcm`` (none of these: the TCM under test went quiet on its own)."""
+    quiet = {}
+    for fid, ts in arrivals.items():
+        cyc, name, sender = cycle_by_id[fid]
+        if sender == "TCM" and cyc:
+            quiet[name] = silences(ts, cyc)
+    eps = merge_silences(quiet)
+    for ep in eps:
+        lo, hi = ep["t_s"], ep["t_s"] + ep["gap_ms"] * 1e-3
+        hit = [f for f in faults if (f.message is None or f.message in ep["messages"])
+               and f.start_s < hi and f.end_s > lo]
+        # a node off the CPU explains the silence only if for a good part of it (a new process's
+        # start-up holding the plant off for 25 ms is no cause of a 3 s silence)
+        held = [d for d in desched if lo - TICK_S <= d["t_s"] <= hi + TICK_S and d["desched_ms"] >= 0.5 * ep["gap_ms"]]
+        if hit:
+            ep["cause"] = "injected fault"
+        elif held:
+            ep["cause"] = "tcm descheduled" if all(d["node"] == "tcm" for d in held) else "rig descheduled"
+        else:
+            ep["cause"] = "tcm"
+    return eps
+
+
+def format_silences(rt: dict[str, Any]) -> str | None:
+    """One line on the TCM's own silences (cause ``tcm``), None if none."""
+    q = rt.get("tcm_silences") or {}
+    own = [e for e in q.get("episodes", []) if e["cause"] == "tcm"]
+    if not own:
+        return None
+    worst = max(own, key=lambda e: e["gap_ms"])
+    return (f"the TCM went quiet on the bus {len(own)} time(s) for more than {q['min_gap_cycles']:g} cycles "
+            f"while the rig ran on time (worst: {worst['gap_ms']:.0f} ms after t={worst['t_s']:.2f} s, "
+            f"{', '.join(worst['messages'])}): its frames stopped, so a failure after it may be the TCM's "
+            "cycle (a stall, a restart), not its logic")
+
+
 def format_realtime(rt: dict[str, Any]) -> str:
     pe = rt["period_error_ms"]
     lines = [f"real time on {rt['interface']} {rt['channel']} ({rt['processes']} process"
@@ -734,6 +781,9 @@ def format_realtime(rt: dict[str, Any]) -> str:
                      f"{rt['descheduled']['limit_ms']:.0f} ms (worst: {worst['node']} {worst['desched_ms']} ms at "
                      f"t={worst['t_s']:.2f} s): its frames missed their slots and receivers may have timed out; "
                      "from there on the run is not a measure of the TCM")
+    quiet = format_silences(rt)
+    if quiet:
+        lines.append(f" warning: {quiet}")
     for who, n in rt["sched"].items():
         for note in n:
             if "not" in note:

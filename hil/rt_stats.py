@@ -22,6 +22,9 @@ LATE_FRAME_S = 0.001
 DESCHED_BREAKS_S = 0.02
 #: a sender silent for longer than this (or 20 cycles) is "absent", not losing frames
 ABSENT_GAP_S = 0.5
+#: a sender silent for longer than this many cycles (two slots or more without a frame) went quiet:
+#: an external TCM that stalls, restarts or is held off its CPU (``tcm_silences`` of the summary)
+SILENCE_CYCLES = 2.5
 HIST_EDGES_MS = (0.0, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, math.inf)
 
 
@@ -94,6 +97,37 @@ def analyse_arrivals(t_s, cycle_s: float) -> dict[str, Any]:
     out["lost"] = lost
     if jit:
         out["jitter_ms"] = error_stats(np.concatenate(jit))
+    return out
+
+
+def silences(t_s, cycle_s: float, min_cycles: float = SILENCE_CYCLES) -> list[tuple[float, float]]:
+    """Where a periodic sender went quiet: ``(t_last_s, gap_s)`` for each gap between consecutive
+    frames longer than ``min_cycles`` cycles, ``t_last_s`` being the last frame before it."""
+    t = np.sort(np.asarray(t_s, dtype=float))
+    if t.size < 2 or cycle_s <= 0:
+        return []
+    gaps = np.diff(t)
+    idx = np.flatnonzero(gaps > min_cycles * cycle_s)
+    return [(float(t[i]), float(gaps[i])) for i in idx]
+
+
+def merge_silences(per_message: dict[str, list[tuple[float, float]]]) -> list[dict[str, Any]]:
+    """One episode per time the sender went quiet, over all its messages (a stalled node silences
+    them together): ``t_s`` (first message's last frame), ``gap_ms`` (the longest message gap),
+    ``messages`` (those that went quiet), in time order; intervals that overlap are one episode."""
+    spans = sorted((t, t + g, name) for name, lst in per_message.items() for t, g in lst)
+    out: list[dict[str, Any]] = []
+    end = -math.inf
+    for lo, hi, name in spans:
+        if out and lo <= end:
+            ep = out[-1]
+            ep["gap_ms"] = max(ep["gap_ms"], round((hi - lo) * 1e3, 1))
+            if name not in ep["messages"]:
+                ep["messages"].append(name)
+            end = max(end, hi)
+        else:
+            out.append({"t_s": round(lo, 3), "gap_ms": round((hi - lo) * 1e3, 1), "messages": [name]})
+            end = hi
     return out
 
 

@@ -202,6 +202,23 @@ def test_plugin_launch_limits_file_errors_are_usage_errors(pytester):
     assert res.ret != 0 and "'launch' must be a table" in res.stderr.str() + res.stdout.str()
 
 
+def test_a_failing_tests_report_names_the_tcms_worst_silence():
+    """The plugin's "TCM silent" text: only silences of the TCM's own (cause tcm), the worst named."""
+    from types import SimpleNamespace
+    from hil.pytest_plugin import tcm_went_quiet
+    eps = [{"t_s": 2.18, "gap_ms": 156.9, "messages": ["TCM_ClutchCmd", "TCM_Status"], "cause": "tcm"},
+           {"t_s": 4.0, "gap_ms": 900.0, "messages": ["TCM_ClutchCmd"], "cause": "injected fault"},
+           {"t_s": 5.33, "gap_ms": 160.6, "messages": ["TCM_ClutchCmd"], "cause": "tcm"}]
+    d = SimpleNamespace(scenario=SimpleNamespace(name="drive"),
+                        summary={"realtime": {"tcm_silences": {"min_gap_cycles": 2.5, "episodes": eps}}})
+    text = tcm_went_quiet([d])
+    assert text.startswith("drive: the TCM went quiet on the bus 2 time(s) for more than 2.5 cycles")
+    assert "worst: 161 ms after t=5.33 s, TCM_ClutchCmd)" in text
+    d.summary["realtime"]["tcm_silences"]["episodes"] = eps[1:2]
+    assert tcm_went_quiet([d]) is None
+    assert tcm_went_quiet([SimpleNamespace(scenario=d.scenario, summary={})]) is None      # lockstep
+
+
 def test_plugin_artifacts_always_and_explicit_dir(pytester):
     pytester.makepyfile(test_user=USER_TESTS)
     res = pytester.runpytest("-p", "no:cacheprovider", "-k", "test_passes", "--hil-artifacts=art",

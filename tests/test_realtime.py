@@ -146,6 +146,39 @@ def test_analyse_arrivals_lost_frames_absence_and_jitter():
     assert analyse_arrivals(drift, 0.01)["jitter_ms"]["max"] < 1e-6
 
 
+def test_tcm_silences_merge_its_messages_and_name_a_cause():
+    """The TCM's frames stopping for more than 2.5 cycles is an episode; its three messages going
+    quiet together are one; the cause is an injected fault, a node the machine held off the CPU,
+    or else the TCM itself. One slot missed (a late or lost frame) is no silence."""
+    from hil.faults import Fault
+    from hil.realtime import tcm_silences
+    from hil.rt_stats import merge_silences, silences
+    t = np.arange(600) * 0.01
+    one_lost = np.delete(t, [50])
+    assert silences(one_lost, 0.01) == []                   # a gap of 2 cycles
+    stall = t[(t < 2.005) | (t > 2.125)]                    # quiet from 2.00 to 2.13
+    (ep,) = silences(stall, 0.01)
+    assert ep[0] == pytest.approx(2.0) and ep[1] == pytest.approx(0.13)
+    status = np.arange(120) * 0.05                          # a 50 ms message over the same stall
+    status = status[(status < 2.005) | (status > 2.125)]
+    merged = merge_silences({"TCM_ClutchCmd": silences(stall, 0.01), "TCM_Status": silences(status, 0.05),
+                             "TCM_TorqueRequest": []})
+    assert merged == [{"t_s": 2.0, "gap_ms": 150.0, "messages": ["TCM_ClutchCmd", "TCM_Status"]}]
+    cyc = {0x100: (0.01, "TCM_ClutchCmd", "TCM"), 0x101: (0.01, "ECM_EngineData", "ECM")}
+    arrivals = {0x100: list(stall), 0x101: list(stall)}     # the ECM's gap is the plant's, not counted
+    (own,) = tcm_silences(arrivals, cyc, [])
+    assert own["cause"] == "tcm" and own["messages"] == ["TCM_ClutchCmd"]
+    held = [{"node": "plant", "t_s": 2.05, "desched_ms": 90.0, "late_ms": 95.0}]
+    assert tcm_silences(arrivals, cyc, held)[0]["cause"] == "rig descheduled"
+    assert tcm_silences(arrivals, cyc, [{**held[0], "node": "tcm"}])[0]["cause"] == "tcm descheduled"
+    short = [{**held[0], "desched_ms": 25.0}]               # off the CPU for a sixth of it: no cause
+    assert tcm_silences(arrivals, cyc, short)[0]["cause"] == "tcm"
+    drop = [Fault(message="TCM_ClutchCmd", kind="drop", start_s=1.9, end_s=2.1)]
+    assert tcm_silences(arrivals, cyc, held, drop)[0]["cause"] == "injected fault"
+    other = [Fault(message="TCM_Status", kind="drop", start_s=1.9, end_s=2.1)]
+    assert tcm_silences(arrivals, cyc, [], other)[0]["cause"] == "tcm"
+
+
 def test_txlog_counts_late_frames_and_skipped_slots():
     tx = TxLog()
     ecm = 0x100
@@ -353,6 +386,34 @@ def test_tcm_stops_and_restarts_mid_drive(tmp_path):
     assert v[-1] > v[i_back] + 10, (v[i_back], v[-1])      # the new TCM drives on
     assert tr["gear"][-1] >= 2 and not s["stalled"]
     assert "tcm_commands_lost" in r.stderr and "tcm_commands_resumed" in r.stderr   # reported live
+    # the bus monitor saw the TCM go quiet, with no other cause: the TCM's own silence
+    quiet = [e for e in s["realtime"]["tcm_silences"]["episodes"] if e["gap_ms"] > 1000.0]
+    assert len(quiet) == 1 and quiet[0]["cause"] == "tcm" and "TCM_ClutchCmd" in quiet[0]["messages"], quiet
+    assert lost - 0.1 < quiet[0]["t_s"] < lost and quiet[0]["gap_ms"] > (back - lost) * 1e3 - 100.0, (quiet, ev)
+
+
+@needs_netns
+def test_a_stalling_external_tcm_is_reported_as_its_own_silence(tmp_path):
+    """An external TCM held still for 150 ms every 3 s (SIGSTOP, as a firmware that misses its
+    cycle would be): the rig's bus monitor reports the silences with the cause "tcm" (the rig ran
+    on time), prints a warning, and the plant opened the clutches meanwhile."""
+    scn = tmp_path / "drive.toml"
+    scn.write_text('name = "drive"\nduration_s = 10.0\napp_pct = [[0.0, 0.0], [0.5, 40.0]]\nlever = [[0.0, "D"]]\n')
+    tcm = f"{PY} -m hil tcm --status-interval 0"
+    cmd = (f"sh -c '{tcm} & p=$!; while kill -0 $p 2>/dev/null; do sleep 3; kill -STOP $p; sleep 0.15; "
+           f"kill -CONT $p; done'")
+    r = _in_netns([PY, "-m", "hil", "run", scn, "--realtime", "-i", "udp_multicast", "-c", GROUP,
+                   "--tcm-command", cmd, "--out", tmp_path], timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads((tmp_path / "summary.json").read_text())
+    eps = s["realtime"]["tcm_silences"]["episodes"]
+    stalls = [e for e in eps if e["cause"] == "tcm" and e["gap_ms"] >= 140.0]
+    assert stalls, eps
+    assert all({"TCM_ClutchCmd", "TCM_Status"} <= set(e["messages"]) for e in stalls), stalls
+    assert all(e["gap_ms"] < 1000.0 for e in stalls), stalls
+    assert "the TCM went quiet on the bus" in r.stdout, r.stdout[-2000:]
+    kinds = [e["kind"] for e in s["plant_events"]]
+    assert "tcm_commands_lost" in kinds and "tcm_commands_resumed" in kinds, kinds
 
 
 @needs_netns
