@@ -137,7 +137,9 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     list (its figures None). A new entry into the launch phase before the lock is the same launch.
     Keys: ``t_start_s``, ``gear``, ``v_start_kmh`` (a launch from rest, or a rolling re-engagement
     the TCM runs as a launch: lever N to D while rolling, actuators back), ``duration_s``, ``engagement_force_n``, ``friction_energy_j``,
-    ``lock_jerk_m_s3`` (see the module's definitions), ``rollback_kmh`` (the largest backward
+    ``lock_jerk_m_s3`` (see the module's definitions), ``max_abs_jerk_m_s3`` (the largest |jerk|
+    from the start to JERK_TAIL_S after the lock: the pull-away and any lurch on the way included),
+    ``rollback_kmh`` (the largest backward
     speed from the start to the lock, 0 if none: a hill start) and ``engine_rpm_min`` (the lowest
     engine speed over the same span: the stall margin)."""
     t = tr["t_s"]
@@ -162,7 +164,7 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
                               "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
                               "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
-                              "lock_jerk_m_s3": None,
+                              "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None,
                               "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
                               "engine_rpm_min": round(float(np.min(
                                   tr["engine_rpm"][start:n if end is None else end + 1])), 1)}
@@ -178,7 +180,8 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         ev.update(duration_s=round(float(t[end] - t[start]), 3),
                   engagement_force_n=round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
                   friction_energy_j=round(float(e[end] - e[start]), 1),
-                  lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3))
+                  lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3),
+                  max_abs_jerk_m_s3=round(float(np.max(np.abs(jerk[start:tail]))), 3))
         # the next launch begins after this one locked and its launch phase ended
         nxt = _first(~in_launch, end)
         if nxt is None:

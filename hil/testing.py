@@ -211,6 +211,7 @@ class LaunchLimits:
 
     max_duration_s: float | None = None
     max_lock_jerk_m_s3: float | None = None
+    max_jerk_m_s3: float | None = None
     max_friction_energy_j: float | None = None
     max_engagement_force_n: float | None = None
     max_rollback_kmh: float | None = None
@@ -228,6 +229,7 @@ class LaunchLimits:
             out.append("the launch clutch never locked")
         for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
                                      ("lock_jerk_m_s3", self.max_lock_jerk_m_s3, "m/s^3", "lock jerk"),
+                                     ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
                                      ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy"),
                                      ("engagement_force_n", self.max_engagement_force_n, "N", "engagement force"),
                                      ("rollback_kmh", self.max_rollback_kmh, "km/h", "roll-back")):
@@ -243,7 +245,7 @@ class LaunchLimits:
 def describe_launch(lc: dict[str, Any]) -> str:
     fig = []
     for key, fmt in (("duration_s", "{:.3f} s"), ("lock_jerk_m_s3", "lock jerk {:.1f} m/s^3"),
-                     ("friction_energy_j", "{:.0f} J"), ("engagement_force_n", "{:.0f} N"),
+                     ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"), ("friction_energy_j", "{:.0f} J"), ("engagement_force_n", "{:.0f} N"),
                      ("rollback_kmh", "roll-back {:.2f} km/h"), ("engine_rpm_min", "engine min {:.0f} rpm")):
         if lc.get(key) is not None:
             fig.append(fmt.format(lc[key]))

@@ -226,10 +226,13 @@ def test_every_launch_is_reported_the_first_as_the_spine_gives_it():
     first, second = launch_events(tr)
     assert first == {"t_start_s": 0.1, "gear": 1, "v_start_kmh": 0.0, "duration_s": 0.4,
                      "engagement_force_n": 2000.0, "friction_energy_j": 3500.0, "lock_jerk_m_s3": 25.0,
-                     "rollback_kmh": 0.0, "engine_rpm_min": 1500.0}
+                     "max_abs_jerk_m_s3": 25.0, "rollback_kmh": 0.0, "engine_rpm_min": 1500.0}
     assert second["t_start_s"] == 1.1 and second["duration_s"] == 0.2 and second["rollback_kmh"] == 1.5
     assert second["engine_rpm_min"] == 750.0 and second["friction_energy_j"] == 2000.0
     assert second["lock_jerk_m_s3"] == 0.0
+    tr["accel_m_s2"][12] = -0.8                      # a lurch early in the first, 0.38 s before its lock
+    lurch = launch_events(tr)[0]
+    assert lurch["lock_jerk_m_s3"] == 25.0 and lurch["max_abs_jerk_m_s3"] == 40.0
     assert launch_event(tr) == {k: first[k] for k in LAUNCH_KEYS}
     tr["locked_c1"][130:] = 0                        # the second never locks: the list ends with it
     assert launch_events(tr)[1]["duration_s"] is None and launch_events(tr)[1]["rollback_kmh"] == 1.5
