@@ -682,7 +682,15 @@ class TcmController:
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
         s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
-        torque = max(torque, laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm))
+        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm)
+        if torque < floor:
+            torque = floor
+            if err < 0.0:
+                # the floor holds the clutch, not the PI: its integral must not wind up below it
+                # (on a 12 % hill at 40 % pedal it reached -150 N m in the 1.6 s the engine lagged
+                # its reference, so the engine flared 300 rpm past its target before the clutch
+                # took it, and then the clutch took it at once: 33 -> 85 N m in 0.1 s, a lurch)
+                s.integ = integ_prev
         force = laws.force_for_torque_n(torque, slip, cal)
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out

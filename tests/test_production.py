@@ -579,6 +579,34 @@ def test_hill_start_stops_rolling_back(run):
         assert np.any(v[w] * 3.6 > 5.0)                    # and it pulls away
 
 
+HILL40 = ('name = "hill40"\nduration_s = 9.0\ngrade_rad = [[0.0, 0.12]]\nlever = [[0.0, "D"]]\n'
+          'brake_pct = [[0.0, 100.0], [1.0, 100.0], [1.2, 0.0]]\napp_pct = [[0.0, 0.0], [1.3, 0.0], [1.5, 40.0]]\n')
+
+
+@pytest.mark.parametrize("name,text,max_jerk", [("hill40", HILL40, 15.0), ("case1", None, 40.0),
+                                               ("reverse", None, 15.0)])
+def test_the_launch_floor_does_not_wind_up_the_pi(run, name, text, max_jerk):
+    """While the launch's torque floor (creep torque plus the roll-back hold) holds the clutch and
+    the engine lags its speed reference, the PI's integral must not wind up: it went to -150 N m on
+    a 12 % hill at 40 % pedal, the engine flared 300 rpm past eq. 4.1's target (2108 rpm against
+    1800) and the clutch then took it in one go (33 -> 85 N m in 0.1 s: a lurch of 28 m/s^3). The
+    engine now stays within 50 rpm of its target, and the whole launch's jerk fell: on the hill
+    28.2 -> 11.7 m/s^3, in reverse 38.8 -> 5.2, in Case 1 60.0 -> 31.8 (its pull-away at 80 %
+    pedal: the clutch now rises from 0.49 s as the engine comes up, where it used to hold at the
+    floor to 0.67 s and then jump)."""
+    from tcm import laws
+    r, s = run(name, text)
+    tr = r.trace
+    for lc in s["launches"][:1]:                     # the first (reverse: the launch in R)
+        i0 = int(round(lc["t_start_s"] / 0.01))
+        i1 = i0 + int(round(lc["duration_s"] / 0.01))
+        app = float(np.max(tr["app_pct"][i0:i1])) / 100.0
+        target_rpm = laws.launch_target_speed_rad_s(app, CAL) / laws.RAD_S_PER_RPM
+        peak = float(np.max(tr["engine_rpm"][i0:i1]))
+        assert peak < target_rpm + 50.0, (lc, peak, target_rpm)
+        assert lc["max_abs_jerk_m_s3"] < max_jerk, lc
+
+
 def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engine():
     """laws.rollback_hold_step integrates the speed against the gear beyond the deadband (both
     ways, never below 0); laws.launch_min_torque_nm lets it raise the floor only up to the engine's
