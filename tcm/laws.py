@@ -127,12 +127,16 @@ def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, 
     rolling against the selected direction (a hill start): proportional to the roll-back speed, and
     ``rollback_nm``, its integral (:func:`rollback_hold_step`), which raises the floor only up to
     ``engine_torque_nm``: taking more than the engine gives would pull it down towards a stall
-    (a limp-home launch in 2nd on a 15 % climb dragged it to 580 rpm). Nothing once it moves off."""
+    (a limp-home launch in 2nd on a 15 % climb dragged it to 580 rpm). Above ``hold_kmh`` it fades
+    out over ``hold_fade_kmh`` (a step there made the clutch chatter); nothing once it moves off."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
-    if v_fwd * 3.6 >= cal.launch.hold_kmh:
+    over_kmh = v_fwd * 3.6 - cal.launch.hold_kmh
+    fade = cal.launch.hold_fade_kmh
+    if over_kmh >= fade:
         return 0.0
     floor = cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
-    return max(floor, min(floor + rollback_nm, engine_torque_nm))
+    floor = max(floor, min(floor + rollback_nm, engine_torque_nm))
+    return floor if over_kmh <= 0.0 else floor * (1.0 - over_kmh / fade)
 
 
 def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, dt_s: float,

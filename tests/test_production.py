@@ -607,6 +607,32 @@ def test_the_launch_floor_does_not_wind_up_the_pi(run, name, text, max_jerk):
         assert lc["max_abs_jerk_m_s3"] < max_jerk, lc
 
 
+def test_a_gentle_launch_does_not_chatter_where_the_floor_ends(run):
+    """20 % pedal on the flat: the engine cannot follow eq. 4.1's reference (J_e x 160 rad/s^2 is
+    more than its 21 N m), so the PI asks for less than the creep floor. The floor used to end in a
+    step at launch.hold_kmh: the clutch chattered 0 <-> 212 N at 2 km/h (+-0.4 m/s^2 every 60 ms,
+    25 m/s^3). It fades out now, and the command moves smoothly through."""
+    text = 'name = "flat20"\nduration_s = 7.0\nlever = [[0.0, "D"]]\napp_pct = [[0.0, 0.0], [0.5, 20.0]]\n'
+    r, s = run("flat20", text)
+    tr = r.trace
+    (lc,) = s["launches"]
+    assert lc["duration_s"] is not None and lc["max_abs_jerk_m_s3"] < 10.0, lc
+    w = (tr["v_kmh"] > 1.5) & (tr["v_kmh"] < 4.5) & (tr["shift_phase"] == 5)
+    assert w.sum() > 50
+    assert np.max(np.abs(np.diff(tr["force_c1_set_n"][w]))) < 40.0
+
+
+def test_the_launch_floor_fades_out_above_its_hold_speed():
+    from tcm import laws
+    hold, fade = CAL.launch.hold_kmh / 3.6, CAL.launch.hold_fade_kmh / 3.6
+    full = laws.launch_min_torque_nm(0.5 * hold, False, CAL)
+    assert full == CAL.launch.min_torque_nm
+    assert laws.launch_min_torque_nm(hold, False, CAL) == pytest.approx(full)          # continuous at hold_kmh
+    assert laws.launch_min_torque_nm(hold + 0.5 * fade, False, CAL) == pytest.approx(0.5 * full)
+    assert laws.launch_min_torque_nm(hold + fade, False, CAL) == 0.0
+    assert laws.launch_min_torque_nm(-(hold + 0.5 * fade), True, CAL) == pytest.approx(0.5 * full)   # in R
+
+
 def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engine():
     """laws.rollback_hold_step integrates the speed against the gear beyond the deadband (both
     ways, never below 0); laws.launch_min_torque_nm lets it raise the floor only up to the engine's
@@ -623,7 +649,7 @@ def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engi
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0) == pytest.approx(p_floor + 30.0)
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=p_floor + 10.0) == pytest.approx(p_floor + 10.0)
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=0.0) == pytest.approx(p_floor)
-    assert laws.launch_min_torque_nm(1.0, False, CAL, 30.0) == 0.0               # moving off: no floor
+    assert laws.launch_min_torque_nm(1.2, False, CAL, 30.0) == 0.0               # moving off (4.3 km/h): no floor
 
 
 @pytest.mark.parametrize("slip_rpm, rate_rpm_s", [(250.0, -2100.0), (250.0, -270.0), (240.0, 0.0),
