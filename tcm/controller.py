@@ -98,6 +98,7 @@ class TcmState:
     close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
     launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
     tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
+    tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
@@ -608,6 +609,7 @@ class TcmController:
         s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
+        s.tip_in = False
         s.rollback_nm = 0.0
         s.closing = False
 
@@ -666,6 +668,12 @@ class TcmController:
         # restart: a flared engine is brought down along the reference, by the clutch.
         if inp.app < s.launch_app:
             s.tip_out = True
+            s.tip_in = False
+        elif inp.app > s.launch_app and not closing \
+                and w_ref_prev >= laws.launch_target_speed_rad_s(s.launch_app, cal) * factor - 20.0 * RAD_S_PER_RPM:
+            # a tip-in once the reference holds its target: it starts to rise again, at once at
+            # eq. 4.1's rate (while it still rises, a higher target changes nothing of its rate)
+            s.tip_in = True
         s.launch_app = inp.app
         if closing or w_ref_prev <= target:
             s.tip_out = False
@@ -695,6 +703,16 @@ class TcmController:
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out
             s.integ = integ_prev
+        if s.tip_in and not closing:
+            # a tip-in: eq. 4.1's reference speeds up towards the higher target and its feed-forward
+            # J_e x a asked the clutch to let go for the engine to follow (30 -> 70 % at 1.5 s: 640
+            # -> 245 N, the car slowed before it surged, 45 m/s^3). The clutch keeps what it has:
+            # the engine's extra torque speeds it up, until the PI asks for more than that
+            if force < self._force(g):
+                force = self._force(g)
+                s.integ = integ_prev
+            else:
+                s.tip_in = False
         if closing and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))           # at lock: never let go again
         self._set_force(g, force)

@@ -127,6 +127,26 @@ def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     assert summarize(tr)["launch"]["lock_jerk_m_s3"] < 15.0
 
 
+@pytest.mark.parametrize("ramp_s", [0.0, 0.2])
+def test_a_tip_in_during_a_launch_does_not_slow_the_car_first(ramp_s):
+    """A launch at 30 % APP; at 1.5 s, the reference holding its target and the clutch slipping,
+    the driver presses on to 70 %. Eq. 4.1's reference then rises again at once at its rate, and
+    its feed-forward J_e x a let the clutch go for the engine to follow: 640 -> 245 N (146 N with
+    a 0.2 s ramp), the car slowed from 1.2 to 0.5 (-0.15) m/s^2 before it surged; 45 (33) m/s^3.
+    The clutch now keeps its torque until the PI asks for more."""
+    sc = parse_scenario(f'name = "tip_in"\nduration_s = 5.0\nlever = [[0.0, "D"]]\n'
+                        f'app_pct = [[0.0, 0.0], [0.5, 30.0], [1.5, 30.0], [{1.5 + ramp_s}, 70.0]]\n')
+    tr = run_lockstep(sc).trace
+    t, a, cmd = tr["t_s"], tr["accel_m_s2"], tr["force_c1_set_n"]
+    tip = int(np.searchsorted(t, 1.5))
+    assert tr["shift_phase"][tip] == 5 and tr["locked_c1"][tip] == 0      # still slipping
+    window = slice(tip, int(np.searchsorted(t, 2.2)))
+    assert np.min(a[window]) >= a[tip] - 0.05, np.round(a[window], 2)
+    assert np.min(cmd[window]) >= cmd[tip] - 5.0, np.round(cmd[window])
+    (lc,) = summarize(tr)["launches"]
+    assert lc["duration_s"] is not None and lc["max_abs_jerk_m_s3"] < 25.0, lc
+
+
 def _launch_with_command_delay(app_pct: float, delay_s: float) -> dict:
     text = (f'name = "launch_delay"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
             f'app_pct = [[0.0, 0.0], [0.5, {app_pct}]]\n')
