@@ -99,6 +99,7 @@ class TcmState:
     launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
     tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
     tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
+    launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
@@ -610,6 +611,7 @@ class TcmController:
         s.launch_app = inp.app
         s.tip_out = False
         s.tip_in = False
+        s.launch_factor = self.cal.thermal.warning_launch_speed_factor if self._warm() else 1.0
         s.rollback_nm = 0.0
         s.closing = False
 
@@ -630,7 +632,13 @@ class TcmController:
         w_ref_prev = s.w_ref
         warm = self._warm()
         app_eff = inp.app
-        factor = cal.thermal.warning_launch_speed_factor if warm else 1.0
+        # the thermal warning lowers the target speed; coming on mid-launch it does so gradually: a
+        # step took the reference down at eq. 4.1's rate at once, the feed-forward's J_e x a with it
+        # (hill_launches' 9th launch: +550 N in a cycle, 45 m/s^3)
+        rate = cal.thermal.warning_factor_rate_per_s
+        s.launch_factor = laws.rate_limit(s.launch_factor, cal.thermal.warning_launch_speed_factor if warm else 1.0,
+                                          rate, rate, dt)
+        factor = s.launch_factor
         target = laws.launch_target_speed_rad_s(app_eff, cal) * factor
         h = shaft_of(g)
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command

@@ -121,6 +121,22 @@ def test_hill_launches_heat_estimate_and_protection(run):
     assert s["clutch_temp_max_c"]["c1"] > s["clutch_temp_max_c"]["c2"] + 50  # C1 does the launching
 
 
+def test_the_thermal_warning_coming_in_a_launch_lowers_its_target_gradually(run):
+    """hill_launches: the clutch-temperature warning comes on during the 9th launch. Its lower
+    target speed (thermal.warning_launch_speed_factor) used to apply in a step: the reference fell
+    at eq. 4.1's rate at once and its feed-forward put +550 N on the clutch in a cycle (45 m/s^3).
+    It is reached at thermal.warning_factor_rate_per_s now."""
+    r, s = run("hill_launches")
+    tr = r.trace
+    t, warn = tr["t_s"], tr["clutch_temp_warning"]
+    on = int(np.argmax(warn == 1))
+    hot = next(lc for lc in s["launches"] if lc["t_start_s"] <= t[on] <= lc["t_start_s"] + lc["duration_s"])
+    assert hot["max_abs_jerk_m_s3"] < 20.0, hot
+    w = slice(on - 5, on + 100)
+    assert np.max(np.abs(np.diff(tr["force_c1_set_n"][w]))) < 150.0
+    assert np.max(tr["engine_rpm"][on:on + 100]) <= tr["engine_rpm"][on] + 1.0      # and it comes down
+
+
 def test_torque_intervention_shortens_and_cools_the_1_2(run):
     _, on = run("case1")
     _, off = run("case1", None, **{"intervention.enabled": False})
