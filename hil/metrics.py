@@ -12,6 +12,9 @@ Definitions (also in the README):
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
+- ``interrupted``: the TCM gave the shift up before the on-coming clutch locked (the lever to N or P,
+  or a new target gear: TCM_Status no longer shows the pair): the shift has no figures, only
+  ``interrupted_at_s``, and the next shift is looked for from there.
 - ``ended_at_rest``: the car came to rest (|v| <= REST_KMH) before the on-coming clutch locked (a
   downshift while braking to a stop, the TCM waiting in the new gear with its clutches open). Such a
   shift ends at rest: ``duration_s`` and the friction energy run to the first frame at rest, the
@@ -77,13 +80,26 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         open_idx = _first(locked_on == 0, i)
         end = _first(locked_on == 1, open_idx) if open_idx is not None else None
         done = _first(gear == g_to, i)
-        if end is None:
+        stop = n if end is None else end
+        # the car stopped before the on-coming clutch locked (or it never locks: the TCM waits at
+        # rest in the new gear with its clutches open): the shift ends at rest
+        rest = _first(np.abs(tr["v_kmh"][:stop]) <= REST_KMH, i) if abs(tr["v_kmh"][i]) > REST_KMH else None
+        # the TCM gave the shift up before either: the lever to N or P, or a new target gear
+        limit = stop if rest is None else rest
+        given_up = _first((tgt[i:limit] != g_to) | ((gear[i:limit] != g_from) & (gear[i:limit] != g_to)))
+        if given_up is not None:
+            k = i + given_up
+            shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "interrupted", "t_start_s": round(float(t[i]), 3),
+                           "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
+                           "min_accel_m_s2": None, "negative_offgoing_torque": None, "ended_at_rest": None,
+                           "interrupted_at_s": round(float(t[k]), 3)})
+            i = k
+            continue
+        if end is None and rest is None:
             shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "incomplete", "t_start_s": float(t[i]),
                            "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
                            "min_accel_m_s2": None, "negative_offgoing_torque": None, "ended_at_rest": None})
             break
-        # the car stopped before the on-coming clutch locked: the shift ends at rest
-        rest = _first(np.abs(tr["v_kmh"][:end]) <= REST_KMH, i) if abs(tr["v_kmh"][i]) > REST_KMH else None
         at_rest = rest is not None
         if at_rest:
             end = rest
@@ -221,12 +237,13 @@ def format_shift_table(shifts: list[dict[str, Any]]) -> str:
     for s in shifts:
         def f(key, fmt, scale=1.0):
             val = s.get(key)
-            return format(val * scale, fmt) if isinstance(val, (int, float)) and val is not None else "-"
+            width = int(fmt.split(".")[0])
+            return format(val * scale, fmt) if isinstance(val, (int, float)) else "-".rjust(width)
         kind = s["kind"] + (" rest" if s.get("ended_at_rest") else "")
         lines.append(f"{s['from_gear']}-{s['to_gear']:<4} {kind:<23} {f('t_start_s', '9.2f')} "
                      f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} "
                      f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
-                     f"{'yes' if s.get('negative_offgoing_torque') else 'no':>5}")
+                     f"{'yes' if s.get('negative_offgoing_torque') else 'no' if s.get('negative_offgoing_torque') is False else '-':>5}")
     return "\n".join(lines)
 
 

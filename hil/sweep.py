@@ -51,7 +51,7 @@ __all__ = ["METRICS", "SweepSpec", "Case", "parse_grid", "parse_random", "parse_
 #: per-run metrics, in column order (None where not measured)
 METRICS: dict[str, str] = {
     "n_shifts": "completed shifts",
-    "n_incomplete_shifts": "shifts whose on-coming clutch never locked",
+    "n_incomplete_shifts": "shifts whose on-coming clutch never locked (the TCM's given-up ones included)",
     "max_shift_duration_s": "longest completed shift (decision to on-coming lock)",
     "max_jerk_m_s3": "largest |jerk| over all shifts",
     "min_accel_m_s2": "lowest vehicle acceleration over all shifts",

@@ -187,6 +187,8 @@ class ShiftLimits:
             return []
         if shift["kind"] == "incomplete":
             return ["did not complete"]
+        if shift["kind"] == "interrupted":      # given up by the TCM (lever to N, a new target): no figures
+            return []
         out = []
         for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
                                      ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
@@ -261,6 +263,8 @@ def describe_shift(s: dict[str, Any]) -> str:
                      ("friction_energy_j", "{:.0f} J"), ("min_accel_m_s2", "a_min {:.2f} m/s^2")):
         if s.get(key) is not None:
             fig.append(fmt.format(s[key]))
+    if s.get("interrupted_at_s") is not None:
+        fig.append(f"given up at {s['interrupted_at_s']:.2f} s")
     return f"shift {s['from_gear']}-{s['to_gear']} at {s['t_start_s']:.2f} s ({s['kind']}: {', '.join(fig)})"
 
 
@@ -375,6 +379,8 @@ class Drive:
                 continue
             if s["t_start_s"] > hi + 1e-9:
                 break
+            if s["kind"] == "interrupted":      # given up before the lock; a later one may be it
+                continue
             if s["kind"] == "incomplete":
                 raise HilAssertion(f"expected shift {from_gear}-{to_gear} {when}: it started at {s['t_start_s']:.2f} s "
                                    f"but the on-coming clutch never locked")

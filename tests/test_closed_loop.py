@@ -268,6 +268,31 @@ def test_hill_launches_reports_its_ten_launches_and_the_hot_ones_shorter(runs):
     assert all(lc["rollback_kmh"] < 2.0 and lc["engine_rpm_min"] > 700.0 for lc in ls), ls
 
 
+def test_a_shift_the_tcm_gives_up_is_interrupted_and_the_next_one_counts():
+    """A 1-2 decided at 0.10 s on the hand-made trace: the lever to N at 0.30 s (gear and target
+    unknown) makes it `interrupted` there, without figures, and the shift list goes on from there;
+    a new target at 0.30 s (4th) is a shift 1-4 of its own, locking at 0.60 s. lever_pnd's 2-3,
+    given up for N, used to run 10.3 s to the next 2-3's lock, with 61 m/s^3."""
+    neutral = _upshift_trace(engine_nm=80.0, oncoming_nm=80.0, offgoing_min_nm=0.0, offgoing_force_n=0.0)
+    neutral["gear"][30:] = neutral["target_gear"][30:] = 0
+    neutral["locked_c2"][:] = 0
+    (s,) = shift_events(neutral)
+    assert s["kind"] == "interrupted" and s["interrupted_at_s"] == 0.3 and s["duration_s"] is None
+    mind = _upshift_trace(engine_nm=80.0, oncoming_nm=80.0, offgoing_min_nm=0.0, offgoing_force_n=0.0)
+    mind["target_gear"][30:] = 4
+    mind["gear"][60:] = 4
+    first, second = shift_events(mind)
+    assert (first["to_gear"], first["kind"], first["interrupted_at_s"]) == (2, "interrupted", 0.3)
+    assert (second["from_gear"], second["to_gear"], second["t_start_s"]) == (1, 4, 0.3)
+    assert second["duration_s"] == 0.3 and second["kind"].endswith("_upshift")      # C1 free by then: power-off
+    stop = _upshift_trace(engine_nm=80.0, oncoming_nm=80.0, offgoing_min_nm=0.0, offgoing_force_n=0.0)
+    stop["locked_c2"][:] = 0                       # never locks: the car comes to rest at 0.50 s first
+    stop["gear"][40:] = 2
+    stop["v_kmh"][50:] = 0.0
+    (s,) = shift_events(stop)
+    assert s["ended_at_rest"] is True and s["duration_s"] == 0.4, s
+
+
 def test_same_scenario_twice_is_byte_identical(tmp_path, runs):
     first, _ = runs("case1")
     second = run_lockstep(load_scenario("case1"))

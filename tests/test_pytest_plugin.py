@@ -151,6 +151,18 @@ def test_launch_limits_need_a_launch_to_check():
         d.check_launch_quality(LaunchLimits(max_duration_s=3.0, max_v_start_kmh=1.0), launches=rolling)
 
 
+def test_a_shift_given_up_for_neutral_is_not_a_bad_shift():
+    """lever_pnd: the 2-3 under way when the lever goes to N is `interrupted`; the quality check
+    passes over it and expect_shift finds the 2-3 done after D comes back."""
+    d = Rig().run("lever_pnd")
+    kinds = [(s["from_gear"], s["to_gear"], s["kind"]) for s in d.shifts]
+    assert kinds[1] == (2, 3, "interrupted") and kinds[2][:2] == (2, 3), kinds
+    d.check_shift_quality(ShiftLimits(max_duration_s=1.0, kinds=("interrupted", "power_off_upshift")))
+    s23 = d.expect_shift(2, 3)
+    assert s23["kind"] == "power_off_upshift" and s23["t_start_s"] > 13.0
+    assert "interrupted: given up at 10.5" in d._shift_list()
+
+
 # ---- the plugin in a user's repository ------------------------------------------------------------
 USER_TESTS = textwrap.dedent("""
     from hil.testing import ShiftLimits
