@@ -151,13 +151,14 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     """Every launch of the drive, in order: from the TCM's entry into its launch phase (the status's
     ShiftPhase) to the lock of the launch clutch in the plant; a launch that never locks ends the
     list (its figures None). A new entry into the launch phase before the lock is the same launch.
-    Keys: ``t_start_s``, ``gear``, ``v_start_kmh`` (a launch from rest, or a rolling re-engagement
-    the TCM runs as a launch: lever N to D while rolling, actuators back), ``duration_s``, ``engagement_force_n``, ``friction_energy_j``,
-    ``lock_jerk_m_s3`` (see the module's definitions), ``max_abs_jerk_m_s3`` (the largest |jerk|
-    from the start to JERK_TAIL_S after the lock: the pull-away and any lurch on the way included),
-    ``rollback_kmh`` (the largest backward
-    speed from the start to the lock, 0 if none: a hill start) and ``engine_rpm_min`` (the lowest
-    engine speed over the same span: the stall margin)."""
+
+    Keys: ``t_start_s``; ``gear``; ``v_start_kmh`` (a launch from rest, or a rolling re-engagement
+    the TCM runs as a launch: lever N to D while rolling, actuators back); the spine's
+    ``duration_s``, ``engagement_force_n``, ``friction_energy_j`` and ``lock_jerk_m_s3`` (see the
+    module's definitions); ``max_abs_jerk_m_s3`` (the largest |jerk| from the start to JERK_TAIL_S
+    after the lock: the pull-away and any lurch on the way); ``rollback_kmh`` (the largest speed
+    against the gear's direction from the start to the lock, 0 if none: a hill start) and
+    ``engine_rpm_min`` (the lowest engine speed over that span: the stall margin)."""
     t = tr["t_s"]
     n = len(t)
     if n < 2:
@@ -174,16 +175,15 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         gear = int(tr["gear"][start]) or 1
         c = _shaft(gear)
         end = _first(tr[f"locked_c{c}"] == 1, start)
-        reverse = gear == 7
-        v = tr["v_kmh"][start:n if end is None else end + 1]
-        back = -v if not reverse else v          # reverse: a roll-back is forward
+        span = slice(start, n if end is None else end + 1)
+        v = tr["v_kmh"][span]
+        back = v if gear == 7 else -v            # in reverse a roll-back is forward
         ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
                               "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
                               "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
                               "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None,
                               "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
-                              "engine_rpm_min": round(float(np.min(
-                                  tr["engine_rpm"][start:n if end is None else end + 1])), 1)}
+                              "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1)}
         out.append(ev)
         if end is None:
             return out

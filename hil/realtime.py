@@ -721,7 +721,8 @@ def tcm_silences(arrivals: dict[int, list[float]], cycle_by_id: dict[int, tuple[
     (``hil.rt_stats.merge_silences`` episodes over its messages), each with its ``cause``:
     ``injected fault`` (a fault of the scenario on one of those messages was active),
     ``rig descheduled`` / ``tcm descheduled`` (the machine held that node off the CPU then, for
-    at least half the silence: the tick logs' episodes) or ``tcm`` (none of these: the TCM under test went quiet on its own)."""
+    at least half the silence: the tick logs' episodes) or ``tcm`` (none of these: the TCM under
+    test went quiet on its own)."""
     quiet = {}
     for fid, ts in arrivals.items():
         cyc, name, sender = cycle_by_id[fid]

@@ -23,7 +23,7 @@ POWER_ON_UPSHIFT = ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=T
 #: power-off shifts are quick and light: no driver demand, the engine follows on its own
 POWER_OFF = ShiftLimits(max_duration_s=0.6, max_friction_energy_j=5000.0,
                         kinds=("power_off_upshift", "power_off_downshift"))
-#: launches from rest: no stall, no shock at the lock-up (a slammed launch clutch reads 35-65
+#: launches from rest: no stall, no shock at the lock-up (a slammed launch clutch reads 28-65
 #: m/s^3; ours 4-11 in lockstep, ~14 in real time), and on a hill no roll-back over 2 km/h
 LAUNCH = LaunchLimits(max_lock_jerk_m_s3=20.0, min_engine_rpm=MIN_ENGINE_RPM, max_rollback_kmh=2.0,
                       max_v_start_kmh=8.0)
