@@ -170,6 +170,17 @@ class ScenarioBuilder:
 # shift quality limits
 # --------------------------------------------------------------------------
 
+def _over_maxima(record: dict[str, Any], checks) -> list[str]:
+    """``word value unit > max limit unit`` for each (key, limit, unit, word) the record exceeds
+    (a limit or a value of None: not checked)."""
+    out = []
+    for key, lim, unit, word in checks:
+        v = record.get(key)
+        if lim is not None and v is not None and v > lim:
+            out.append(f"{word} {v:g} {unit} > max {lim:g} {unit}")
+    return out
+
+
 @dataclass(frozen=True)
 class ShiftLimits:
     """Shift-quality limits; None leaves a figure unchecked. ``kinds`` restricts the check to some
@@ -189,13 +200,9 @@ class ShiftLimits:
             return ["did not complete"]
         if shift["kind"] == "interrupted":      # given up by the TCM (lever to N, a new target): no figures
             return []
-        out = []
-        for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
-                                     ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
-                                     ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy")):
-            v = shift.get(key)
-            if lim is not None and v is not None and v > lim:
-                out.append(f"{word} {v:g} {unit} > max {lim:g} {unit}")
+        out = _over_maxima(shift, (("duration_s", self.max_duration_s, "s", "duration"),
+                                   ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
+                                   ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy")))
         v = shift.get("min_accel_m_s2")
         if self.min_accel_m_s2 is not None and v is not None and v < self.min_accel_m_s2:
             out.append(f"minimum acceleration {v:g} m/s^2 < {self.min_accel_m_s2:g} m/s^2")
@@ -226,18 +233,13 @@ class LaunchLimits:
     def violations(self, launch: dict[str, Any]) -> list[str]:
         if not self.applies(launch):
             return []
-        out = []
-        if launch["duration_s"] is None:
-            out.append("the launch clutch never locked")
-        for key, lim, unit, word in (("duration_s", self.max_duration_s, "s", "duration"),
+        out = ["the launch clutch never locked"] if launch["duration_s"] is None else []
+        out += _over_maxima(launch, (("duration_s", self.max_duration_s, "s", "duration"),
                                      ("lock_jerk_m_s3", self.max_lock_jerk_m_s3, "m/s^3", "lock jerk"),
                                      ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
                                      ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy"),
                                      ("engagement_force_n", self.max_engagement_force_n, "N", "engagement force"),
-                                     ("rollback_kmh", self.max_rollback_kmh, "km/h", "roll-back")):
-            v = launch.get(key)
-            if lim is not None and v is not None and v > lim:
-                out.append(f"{word} {v:g} {unit} > max {lim:g} {unit}")
+                                     ("rollback_kmh", self.max_rollback_kmh, "km/h", "roll-back")))
         v = launch.get("engine_rpm_min")
         if self.min_engine_rpm is not None and v is not None and v < self.min_engine_rpm:
             out.append(f"engine speed down to {v:g} rpm < min {self.min_engine_rpm:g} rpm")
@@ -247,8 +249,9 @@ class LaunchLimits:
 def describe_launch(lc: dict[str, Any]) -> str:
     fig = []
     for key, fmt in (("duration_s", "{:.3f} s"), ("lock_jerk_m_s3", "lock jerk {:.1f} m/s^3"),
-                     ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"), ("friction_energy_j", "{:.0f} J"), ("engagement_force_n", "{:.0f} N"),
-                     ("rollback_kmh", "roll-back {:.2f} km/h"), ("engine_rpm_min", "engine min {:.0f} rpm")):
+                     ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"), ("friction_energy_j", "{:.0f} J"),
+                     ("engagement_force_n", "{:.0f} N"), ("rollback_kmh", "roll-back {:.2f} km/h"),
+                     ("engine_rpm_min", "engine min {:.0f} rpm")):
         if lc.get(key) is not None:
             fig.append(fmt.format(lc[key]))
     if lc.get("duration_s") is None:

@@ -107,18 +107,25 @@ def test_launch_engages_without_chatter(runs, name):
     assert np.max(np.abs(np.diff(cmd))) < 300.0, np.round(np.diff(cmd))
 
 
+def _launch_with_a_pedal_change(app_pct: float, to_pct: float, ramp_s: float, duration_s: float):
+    """A launch at ``app_pct`` from 0.5 s; at 1.5 s, the clutch still slipping (checked), the pedal
+    goes to ``to_pct`` over ``ramp_s``. The trace and the index of 1.5 s."""
+    sc = parse_scenario(f'name = "pedal_change"\nduration_s = {duration_s}\nlever = [[0.0, "D"]]\n'
+                        f'app_pct = [[0.0, 0.0], [0.5, {app_pct}], [1.5, {app_pct}], [{1.5 + ramp_s}, {to_pct}]]\n')
+    tr = run_lockstep(sc).trace
+    i = int(np.searchsorted(tr["t_s"], 1.5))
+    assert tr["shift_phase"][i] == 5 and tr["locked_c1"][i] == 0      # still slipping
+    return tr, i
+
+
 @pytest.mark.parametrize("lift_to_pct", [8.0, 0.0])
 def test_a_pedal_lift_in_a_launch_does_not_surge(lift_to_pct):
     """A launch at 40 % APP; at 1.5 s, while the clutch still slips, the driver lifts off (to 8 %,
     or off the pedal) over 0.2 s. The car must not pull harder as the pedal falls. The law used to
     bring the engine down to eq. 4.1's lower target with the clutch, feed-forward J_e x a included:
     the command rose 534 N in a cycle, the acceleration from 2.1 to 3.6 m/s^2."""
-    sc = parse_scenario(f'name = "tip_out"\nduration_s = 4.0\nlever = [[0.0, "D"]]\n'
-                        f'app_pct = [[0.0, 0.0], [0.5, 40.0], [1.5, 40.0], [1.7, {lift_to_pct}]]\n')
-    tr = run_lockstep(sc).trace
+    tr, lift = _launch_with_a_pedal_change(40.0, lift_to_pct, 0.2, 4.0)
     t, a, cmd = tr["t_s"], tr["accel_m_s2"], tr["force_c1_set_n"]
-    lift = int(np.searchsorted(t, 1.5))
-    assert tr["shift_phase"][lift] == 5 and tr["locked_c1"][lift] == 0      # still slipping
     window = slice(lift, int(np.searchsorted(t, 2.0)))
     assert np.max(a[window]) <= a[lift] + 0.05, np.round(a[window], 2)
     assert np.max(np.diff(cmd[window])) <= 20.0, np.round(np.diff(cmd[window]))
@@ -134,12 +141,8 @@ def test_a_tip_in_during_a_launch_does_not_slow_the_car_first(ramp_s):
     its feed-forward J_e x a let the clutch go for the engine to follow: 640 -> 245 N (146 N with
     a 0.2 s ramp), the car slowed from 1.2 to 0.5 (-0.15) m/s^2 before it surged; 45 (33) m/s^3.
     The clutch now keeps its torque until the PI asks for more."""
-    sc = parse_scenario(f'name = "tip_in"\nduration_s = 5.0\nlever = [[0.0, "D"]]\n'
-                        f'app_pct = [[0.0, 0.0], [0.5, 30.0], [1.5, 30.0], [{1.5 + ramp_s}, 70.0]]\n')
-    tr = run_lockstep(sc).trace
+    tr, tip = _launch_with_a_pedal_change(30.0, 70.0, ramp_s, 5.0)
     t, a, cmd = tr["t_s"], tr["accel_m_s2"], tr["force_c1_set_n"]
-    tip = int(np.searchsorted(t, 1.5))
-    assert tr["shift_phase"][tip] == 5 and tr["locked_c1"][tip] == 0      # still slipping
     window = slice(tip, int(np.searchsorted(t, 2.2)))
     assert np.min(a[window]) >= a[tip] - 0.05, np.round(a[window], 2)
     assert np.min(cmd[window]) >= cmd[tip] - 5.0, np.round(cmd[window])
