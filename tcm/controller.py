@@ -645,6 +645,10 @@ class TcmController:
         # would feed back through the final approach's references)
         s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,
                                              cal.launch.close_accel_filter_s)
+        # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
+        v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
+        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
         closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
@@ -668,7 +672,12 @@ class TcmController:
             s.w_ref = laws.low_pass(w_ref_prev + accel_ref * dt, inp.omega_in(h) + s.slip_ref,
                                     dt, cal.launch.close_track_s)
         else:
-            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal)
+            # eq. 4.1's rise no faster than the engine can follow with the clutch at its floor: a
+            # reference that ran ahead (the engine's torque still building as the pedal comes in,
+            # or too little of it at a low pedal) left the engine lagging and the PI then took it
+            # in a rush (Case 1's pull-away: 31.8 m/s^3, now 17.5, its launch heat 22.3 -> 18.5 kJ)
+            accel_max = max(0.0, inp.torque_engine_nm - floor) / cal.model.engine_inertia_kgm2
+            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal, accel_max)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
         # which the PI and the feed-forward would answer by clamping the clutch harder: the car
@@ -695,10 +704,6 @@ class TcmController:
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
         torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref
                   + cal.launch.kp_nm_s_rad * err + s.integ)
-        # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
-        v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
-        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
-        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm)
         if torque < floor:
             torque = floor
             if err < 0.0:

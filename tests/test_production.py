@@ -599,7 +599,7 @@ HILL40 = ('name = "hill40"\nduration_s = 9.0\ngrade_rad = [[0.0, 0.12]]\nlever =
           'brake_pct = [[0.0, 100.0], [1.0, 100.0], [1.2, 0.0]]\napp_pct = [[0.0, 0.0], [1.3, 0.0], [1.5, 40.0]]\n')
 
 
-@pytest.mark.parametrize("name,text,max_jerk", [("hill40", HILL40, 15.0), ("case1", None, 40.0),
+@pytest.mark.parametrize("name,text,max_jerk", [("hill40", HILL40, 15.0), ("case1", None, 25.0),
                                                ("reverse", None, 15.0)])
 def test_the_launch_floor_does_not_wind_up_the_pi(run, name, text, max_jerk):
     """While the launch's torque floor (creep torque plus the roll-back hold) holds the clutch and
@@ -609,7 +609,8 @@ def test_the_launch_floor_does_not_wind_up_the_pi(run, name, text, max_jerk):
     engine now stays within 50 rpm of its target, and the whole launch's jerk fell: on the hill
     28.2 -> 11.7 m/s^3, in reverse 38.8 -> 5.2, in Case 1 60.0 -> 31.8 (its pull-away at 80 %
     pedal: the clutch now rises from 0.49 s as the engine comes up, where it used to hold at the
-    floor to 0.67 s and then jump)."""
+    floor to 0.67 s and then jump), and 17.5 since eq. 4.1's rise is held to what the engine can
+    follow (the next test)."""
     from tcm import laws
     r, s = run(name, text)
     tr = r.trace
@@ -636,6 +637,23 @@ def test_a_gentle_launch_does_not_chatter_where_the_floor_ends(run):
     w = (tr["v_kmh"] > 1.5) & (tr["v_kmh"] < 4.5) & (tr["shift_phase"] == 5)
     assert w.sum() > 50
     assert np.max(np.abs(np.diff(tr["force_c1_set_n"][w]))) < 40.0
+
+
+def test_the_launch_reference_rises_no_faster_than_the_engine_can(run):
+    """Eq. 4.1's engine-speed reference rises at launch.engine_accel_rad_s2, but no faster than the
+    engine's torque less the clutch's floor allows (over J_e). Case 1's pedal comes in over 0.5 s
+    and the engine's torque lags it: the reference ran ahead, the engine lagged 300 rpm behind it
+    and the PI then closed the gap with the clutch in a rush (31.8 m/s^3 at the pull-away), the
+    engine slipping at a higher speed meanwhile: 22.3 kJ of launch heat, now 18.5."""
+    from tcm import laws
+    ref = laws.launch_speed_reference(100.0, 200.0, 0.01, CAL)
+    assert ref == pytest.approx(100.0 + CAL.launch.engine_accel_rad_s2 * 0.01)
+    assert laws.launch_speed_reference(100.0, 200.0, 0.01, CAL, 40.0) == pytest.approx(100.4)
+    assert laws.launch_speed_reference(200.0, 100.0, 0.01, CAL, 0.0) < 200.0        # falling: not held
+    _, s = run("case1")
+    lc = s["launches"][0]
+    assert lc["friction_energy_j"] < 20000.0 and lc["max_abs_jerk_m_s3"] < 25.0, lc
+    assert 2400.0 <= lc["engagement_force_n"] <= 2600.0                   # the thesis's 2500 N, as before
 
 
 def test_the_launch_floor_fades_out_above_its_hold_speed():
