@@ -111,6 +111,9 @@ class ReplayReport:
     tolerances: Tolerances
     wall_s: float = 0.0
     notes: list[str] = field(default_factory=list)
+    #: how late the latest plant-side frame went out in a real-time replay [ms] (None in lockstep):
+    #: beyond the receivers' timeouts (30 ms) the TCM under test saw a gap that is the machine's
+    replay_late_max_ms: float | None = None
 
     @property
     def passed(self) -> bool:
@@ -249,9 +252,11 @@ class _LeadIn:
 
 
 def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], cfg: dict[str, Any],
-                    progress: Callable[[str], None] | None = None, lead_in_s: float = LEAD_IN_S) -> tuple[list[can.Message], list[str]]:
+                    progress: Callable[[str], None] | None = None,
+                    lead_in_s: float = LEAD_IN_S) -> tuple[list[can.Message], list[str], float]:
     """Start ``argv`` as the TCM on ``cfg``'s bus, play the plant-side frames in real time,
-    return the TCM's frames stamped with log time (arrival) and notes on the run."""
+    return the TCM's frames stamped with log time (arrival), notes on the run, and how late the
+    latest plant-side frame went out [s]."""
     from .buses import BusError, NodeBus
     from .realtime import RealtimeError, _TcmChild
     ids = tcm_frame_ids()
@@ -328,7 +333,7 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
         if child is not None:
             child.stop(timeout_s=5.0)
         bus.shutdown()
-    return out, notes
+    return out, notes, late
 
 
 # --------------------------------------------------------------------------
@@ -517,13 +522,14 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
     t_wall = time.perf_counter()
     if tcm_command:
         tol = tol or external_tolerances()
-        got, more = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
+        got, more, late_s = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
         notes += more
         label = "external: " + shlex.join(list(tcm_command))
     else:
         tol = tol or Tolerances()
         got = replay_ours(frames, plant_pos, tick_times(frames, tcm_pos), cal, tcm_pos)
         label = "ours (lockstep with the log)"
+        late_s = None
     wall = time.perf_counter() - t_wall
     recorded = frames.select(tcm_pos)
     replayed = frames_from_messages(got, f"{path} (replayed)")
@@ -545,7 +551,8 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
     if not got:
         failures.insert(0, "the replayed TCM sent no frames")
     return ReplayReport(str(path), label, int(len(plant_pos)), int(len(tcm_pos)), len(got), identical, first,
-                        divs, rec_sh, rep_sh, matches, failures + shift_fail, tol, round(wall, 3), notes)
+                        divs, rec_sh, rep_sh, matches, failures + shift_fail, tol, round(wall, 3), notes,
+                        None if late_s is None else round(late_s * 1e3, 2))
 
 
 def format_report(r: ReplayReport) -> str:
