@@ -50,6 +50,7 @@ import can
 import numpy as np
 
 from .logs import FLAG_ERR, FLAG_EXT, FLAG_RTR, Frames, LogError, frames_from_messages, read_frames
+from .rt_stats import SILENCE_CYCLES, merge_silences, silences
 
 __all__ = ["ReplayTcmError", "Tolerances", "ShiftEvent", "ReplayReport", "split_log", "replay_ours",
            "replay_external", "compare", "status_shifts", "replay_tcm", "add_subparser", "cmd_replay_tcm"]
@@ -114,6 +115,9 @@ class ReplayReport:
     #: how late the latest plant-side frame went out in a real-time replay [ms] (None in lockstep):
     #: beyond the receivers' timeouts (30 ms) the TCM under test saw a gap that is the machine's
     replay_late_max_ms: float | None = None
+    #: a real-time replay's TCM silences (its frames stopped for more than 2.5 cycles), each with
+    #: ``t_s``, ``gap_ms``, ``messages`` and ``cause`` (``player late`` or ``tcm``); None in lockstep
+    tcm_silences: list[dict[str, Any]] | None = None
 
     @property
     def passed(self) -> bool:
@@ -253,10 +257,10 @@ class _LeadIn:
 
 def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], cfg: dict[str, Any],
                     progress: Callable[[str], None] | None = None,
-                    lead_in_s: float = LEAD_IN_S) -> tuple[list[can.Message], list[str], float]:
+                    lead_in_s: float = LEAD_IN_S) -> tuple[list[can.Message], list[str], float, list[dict]]:
     """Start ``argv`` as the TCM on ``cfg``'s bus, play the plant-side frames in real time,
-    return the TCM's frames stamped with log time (arrival), notes on the run, and how late the
-    latest plant-side frame went out [s]."""
+    return the TCM's frames stamped with log time (arrival), notes on the run, how late the
+    latest plant-side frame went out [s], and where the TCM went quiet (:func:`_tcm_silences`)."""
     from .buses import BusError, NodeBus
     from .realtime import RealtimeError, _TcmChild
     ids = tcm_frame_ids()
@@ -312,12 +316,15 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
                     m.channel = None
                     out.append(m)
 
+        held: list[tuple[float, float]] = []           # (log time, lateness) of frames sent > 20 ms late
         for t_rel, m in zip(t_log, msgs):
             target = start + t_rel
             while True:
                 d = target - time.monotonic()
                 if d <= 0:
                     late = max(late, -d)
+                    if -d > 0.02:
+                        held.append((t_rel, -d))
                     break
                 collect()
                 if d > 0.002:
@@ -329,11 +336,38 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
             time.sleep(0.001)
         notes.append(f"real time: latest frame sent {late * 1e3:.2f} ms after its recorded time; "
                      f"{bus.send_errors} send errors")
+        quiet = _tcm_silences(out, frames.t0, held)
+        own = [q for q in quiet if q["cause"] == "tcm"]
+        if own:
+            worst = max(own, key=lambda q: q["gap_ms"])
+            notes.append(f"the TCM went quiet {len(own)} time(s) for more than {SILENCE_CYCLES:g} cycles while the "
+                         f"player ran on time (worst: {worst['gap_ms']:.0f} ms after t={worst['t_s']:.2f} s)")
     finally:
         if child is not None:
             child.stop(timeout_s=5.0)
         bus.shutdown()
-    return out, notes, late
+    return out, notes, late, quiet
+
+
+def _tcm_silences(out: list[can.Message], t0: float, held: list[tuple[float, float]]) -> list[dict[str, Any]]:
+    """Where the TCM's frames stopped for more than SILENCE_CYCLES cycles, as the player collected
+    them (``hil.rt_stats.merge_silences``), each with its cause: ``player late`` (the player was
+    held off the CPU for half the silence or more then: it could not collect) or ``tcm``."""
+    db = _db()
+    by_id = {m.frame_id: m for m in db.messages}
+    times: dict[str, list[float]] = {}
+    cycles: dict[str, float] = {}
+    for m in out:
+        dm = by_id.get(m.arbitration_id)
+        if dm is not None and dm.cycle_time:
+            times.setdefault(dm.name, []).append(m.timestamp - t0)
+            cycles[dm.name] = dm.cycle_time / 1000.0
+    eps = merge_silences({name: silences(ts, cycles[name]) for name, ts in times.items()})
+    for ep in eps:
+        lo, hi = ep["t_s"], ep["t_s"] + ep["gap_ms"] * 1e-3
+        ep["cause"] = "player late" if any(lo - TICK_S <= t <= hi + TICK_S and lt * 1e3 >= 0.5 * ep["gap_ms"]
+                                           for t, lt in held) else "tcm"
+    return eps
 
 
 # --------------------------------------------------------------------------
@@ -522,14 +556,14 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
     t_wall = time.perf_counter()
     if tcm_command:
         tol = tol or external_tolerances()
-        got, more, late_s = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
+        got, more, late_s, quiet = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
         notes += more
         label = "external: " + shlex.join(list(tcm_command))
     else:
         tol = tol or Tolerances()
         got = replay_ours(frames, plant_pos, tick_times(frames, tcm_pos), cal, tcm_pos)
         label = "ours (lockstep with the log)"
-        late_s = None
+        late_s, quiet = None, None
     wall = time.perf_counter() - t_wall
     recorded = frames.select(tcm_pos)
     replayed = frames_from_messages(got, f"{path} (replayed)")
@@ -552,7 +586,7 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
         failures.insert(0, "the replayed TCM sent no frames")
     return ReplayReport(str(path), label, int(len(plant_pos)), int(len(tcm_pos)), len(got), identical, first,
                         divs, rec_sh, rep_sh, matches, failures + shift_fail, tol, round(wall, 3), notes,
-                        None if late_s is None else round(late_s * 1e3, 2))
+                        None if late_s is None else round(late_s * 1e3, 2), quiet)
 
 
 def format_report(r: ReplayReport) -> str:
