@@ -316,7 +316,7 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
                     m.channel = None
                     out.append(m)
 
-        held: list[tuple[float, float]] = []           # (log time, lateness) of frames sent > 20 ms late
+        held: list[tuple[float, float]] = []           # (log time sent, lateness) of frames > 20 ms late
         for t_rel, m in zip(t_log, msgs):
             target = start + t_rel
             while True:
@@ -324,7 +324,7 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
                 if d <= 0:
                     late = max(late, -d)
                     if -d > 0.02:
-                        held.append((t_rel, -d))
+                        held.append((t_rel - d, -d))
                     break
                 collect()
                 if d > 0.002:
