@@ -66,8 +66,7 @@ from .faults import FaultInjector
 from .rt_clock import (ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair,
                        lead_s_from_ms, realtime_setup)
 from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, SILENCE_CYCLES, TickLog, TxLog, analyse_arrivals, error_stats,
-                       histogram, merge_silences, silences,
-                       shift_agreement)
+                       histogram, shift_agreement, silence_episodes, stalls_explaining)
 from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
 from .scenario import Scenario
 
@@ -723,23 +722,22 @@ def tcm_silences(arrivals: dict[int, list[float]], cycle_by_id: dict[int, tuple[
     ``rig descheduled`` / ``tcm descheduled`` (the machine held that node off the CPU then, for
     at least half the silence: the tick logs' episodes) or ``tcm`` (none of these: the TCM under
     test went quiet on its own)."""
-    quiet = {}
+    tcm_arrivals = {}
     for fid, ts in arrivals.items():
         cyc, name, sender = cycle_by_id[fid]
         if sender == "TCM" and cyc:
-            quiet[name] = silences(ts, cyc)
-    eps = merge_silences(quiet)
+            tcm_arrivals[name] = (ts, cyc)
+    eps = silence_episodes(tcm_arrivals)
+    stalls = [(d["t_s"], d["desched_ms"], d["node"]) for d in desched]
     for ep in eps:
         lo, hi = ep["t_s"], ep["t_s"] + ep["gap_ms"] * 1e-3
         hit = [f for f in faults if (f.message is None or f.message in ep["messages"])
                and f.start_s < hi and f.end_s > lo]
-        # a node off the CPU explains the silence only if for a good part of it (a new process's
-        # start-up holding the plant off for 25 ms is no cause of a 3 s silence)
-        held = [d for d in desched if lo - TICK_S <= d["t_s"] <= hi + TICK_S and d["desched_ms"] >= 0.5 * ep["gap_ms"]]
+        held = stalls_explaining(ep, stalls, TICK_S)
         if hit:
             ep["cause"] = "injected fault"
         elif held:
-            ep["cause"] = "tcm descheduled" if all(d["node"] == "tcm" for d in held) else "rig descheduled"
+            ep["cause"] = "tcm descheduled" if all(who == "tcm" for who in held) else "rig descheduled"
         else:
             ep["cause"] = "tcm"
     return eps

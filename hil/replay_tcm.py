@@ -50,7 +50,7 @@ import can
 import numpy as np
 
 from .logs import FLAG_ERR, FLAG_EXT, FLAG_RTR, Frames, LogError, frames_from_messages, read_frames
-from .rt_stats import SILENCE_CYCLES, merge_silences, silences
+from .rt_stats import SILENCE_CYCLES, silence_episodes, stalls_explaining
 
 __all__ = ["ReplayTcmError", "Tolerances", "ShiftEvent", "ReplayReport", "split_log", "replay_ours",
            "replay_external", "compare", "status_shifts", "replay_tcm", "add_subparser", "cmd_replay_tcm"]
@@ -353,20 +353,16 @@ def _tcm_silences(out: list[can.Message], t0: float, held: list[tuple[float, flo
     """Where the TCM's frames stopped for more than SILENCE_CYCLES cycles, as the player collected
     them (``hil.rt_stats.merge_silences``), each with its cause: ``player late`` (the player was
     held off the CPU for half the silence or more then: it could not collect) or ``tcm``."""
-    db = _db()
-    by_id = {m.frame_id: m for m in db.messages}
-    times: dict[str, list[float]] = {}
-    cycles: dict[str, float] = {}
+    by_id = {m.frame_id: m for m in _db().messages}
+    arrivals: dict[str, tuple[list[float], float]] = {}
     for m in out:
         dm = by_id.get(m.arbitration_id)
         if dm is not None and dm.cycle_time:
-            times.setdefault(dm.name, []).append(m.timestamp - t0)
-            cycles[dm.name] = dm.cycle_time / 1000.0
-    eps = merge_silences({name: silences(ts, cycles[name]) for name, ts in times.items()})
+            arrivals.setdefault(dm.name, ([], dm.cycle_time / 1000.0))[0].append(m.timestamp - t0)
+    eps = silence_episodes(arrivals)
+    stalls = [(t, late_s * 1e3, "player") for t, late_s in held]
     for ep in eps:
-        lo, hi = ep["t_s"], ep["t_s"] + ep["gap_ms"] * 1e-3
-        ep["cause"] = "player late" if any(lo - TICK_S <= t <= hi + TICK_S and lt * 1e3 >= 0.5 * ep["gap_ms"]
-                                           for t, lt in held) else "tcm"
+        ep["cause"] = "player late" if stalls_explaining(ep, stalls, TICK_S) else "tcm"
     return eps
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -129,6 +129,20 @@ def merge_silences(per_message: dict[str, list[tuple[float, float]]]) -> list[di
             out.append({"t_s": round(lo, 3), "gap_ms": round((hi - lo) * 1e3, 1), "messages": [name]})
             end = hi
     return out
+
+
+def silence_episodes(arrivals: dict[str, tuple[Sequence[float], float]]) -> list[dict[str, Any]]:
+    """:func:`merge_silences` of one sender's messages, ``{name: (arrival times, cycle_s)}``."""
+    return merge_silences({name: silences(ts, cyc) for name, (ts, cyc) in arrivals.items()})
+
+
+def stalls_explaining(episode: dict[str, Any], stalls: Iterable[tuple[float, float, str]],
+                      slack_s: float) -> list[str]:
+    """Who, of ``stalls`` ``(t_s, stall_ms, who)``, explains a silence ``episode``: a stall within
+    it (``slack_s`` either side) for half its gap or more. A shorter one is no cause (a new
+    process's start-up holding the plant off for 25 ms is no cause of a 3 s silence)."""
+    lo, hi = episode["t_s"], episode["t_s"] + episode["gap_ms"] * 1e-3
+    return [who for t, ms, who in stalls if lo - slack_s <= t <= hi + slack_s and ms >= 0.5 * episode["gap_ms"]]
 
 
 class TxLog:
