@@ -687,7 +687,8 @@ class TcmController:
             s.tip_out = True
             s.tip_in = False
         elif inp.app > s.launch_app and not closing \
-                and w_ref_prev >= laws.launch_target_speed_rad_s(s.launch_app, cal) * factor - 20.0 * RAD_S_PER_RPM:
+                and w_ref_prev >= laws.launch_target_speed_rad_s(s.launch_app, cal) * factor \
+                - cal.launch.tip_in_settled_rpm * RAD_S_PER_RPM:
             # a tip-in once the reference holds its target: it starts to rise again, at once at
             # eq. 4.1's rate (while it still rises, a higher target changes nothing of its rate)
             s.tip_in = True
