@@ -17,6 +17,7 @@ A second child prints a breakdown of the warm start by phase (imports, DBC, code
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import shlex
 import statistics
@@ -30,6 +31,10 @@ GOAL_WARM_S = 1.5
 
 CLI_CHILD = r"""
 import os, runpy, sys, time
+sys.argv = ["hil", "run", "case1", "--out", sys.argv[1]]
+# what hil/_entry.py's main() does first; done here because the wrappers below import python-can
+from hil._entry import skip_unused_mdf_import
+skip_unused_mdf_import(sys.argv[1:])
 import can.interfaces.virtual as virtual
 import hil.lockstep_bus as lockstep
 import plant.physics
@@ -44,7 +49,8 @@ def timed(_send):
         if state["first"] is None:
             state["first"] = now
         if state["advanced"]:
-            print(f"MARK {state['first']!r} {now!r}", flush=True)
+            mdf = sys.modules.get("asammdf") is not None
+            print(f"MARK {state['first']!r} {now!r} {mdf}", flush=True)
             os._exit(0)
         return _send(self, msg, timeout)
     return send
@@ -52,7 +58,6 @@ def timed(_send):
 virtual.VirtualBus.send = timed(virtual.VirtualBus.send)
 lockstep.LockstepBus.send = timed(lockstep.LockstepBus.send)
 plant.physics.Powertrain.advance = advance
-sys.argv = ["hil", "run", "case1", "--out", sys.argv[1]]
 runpy.run_module("hil", run_name="__main__", alter_sys=True)
 """
 
@@ -64,7 +69,8 @@ def mark(name):
     marks.append((name, time.time()))
 import numpy; mark("import numpy")
 import numba; mark("import numba")
-import cantools, can; mark("import cantools, python-can")
+from hil._entry import skip_unused_mdf_import; skip_unused_mdf_import(["run", "case1"])
+import cantools, can; mark("import cantools, python-can" + (" (and asammdf)" if sys.modules.get("asammdf") else ""))
 import dbc; db = dbc.load_database(); mark("import dbc, load the DBC")
 enc, rx = dbc.Encoder(), dbc.Receiver(); mark("first Encoder + Receiver (codec generated)")
 import plant.kernel, plant.physics, plant.node; mark("import plant")
@@ -84,15 +90,15 @@ def load() -> str:
     return f"{a[0]:.2f} {a[1]:.2f} {a[2]:.2f}"
 
 
-def cli_start(env: dict) -> tuple[float, float]:
+def cli_start(env: dict) -> tuple[float, float, bool]:
     with tempfile.TemporaryDirectory() as out:
         t0 = time.time()
         proc = subprocess.run([sys.executable, "-c", CLI_CHILD, out], env=env, capture_output=True,
                               text=True, timeout=600)
     for line in proc.stdout.splitlines():
         if line.startswith("MARK "):
-            first, stepped = map(float, line.split()[1:3])
-            return first - t0, stepped - t0
+            first, stepped, mdf = line.split()[1:4]
+            return float(first) - t0, float(stepped) - t0, mdf == "True"
     raise RuntimeError(f"no frame seen; rc {proc.returncode}\n{proc.stdout}\n{proc.stderr}")
 
 
@@ -128,20 +134,25 @@ def main(argv=None) -> int:
           f"(python -c pass alone: {min(bare):.3f} s)")
     print(f"   {'':6s} {'runs':>4s} {'first frame':>24s} {'first frame after 1st step':>28s}")
     for kind in ("warm", "cold"):
-        f = [a for a, _ in runs[kind]]
-        s = [b for _, b in runs[kind]]
+        f = [a for a, _, _ in runs[kind]]
+        s = [b for _, b, _ in runs[kind]]
         if not f:
             continue
         print(f"   {kind:6s} {len(f):4d} {min(f):10.3f} best {statistics.median(f):6.3f} med "
               f"{min(s):12.3f} best {statistics.median(s):6.3f} med")
-    warm_first = min(a for a, _ in runs["warm"])
-    warm_step = min(b for _, b in runs["warm"])
+    warm_first = min(a for a, _, _ in runs["warm"])
+    warm_step = min(b for _, b, _ in runs["warm"])
     print(f"   goal warm < {GOAL_WARM_S} s: first frame {'met' if warm_first < GOAL_WARM_S else 'NOT met'}"
           f" ({warm_first:.2f} s), first frame after the first step "
           f"{'met' if warm_step < GOAL_WARM_S else 'NOT met'} ({warm_step:.2f} s)")
     if runs["cold"]:
         print(f"   cold - warm (numba compiling instead of loading its cache): "
-              f"{min(b for _, b in runs['cold']) - warm_step:.2f} s")
+              f"{min(b for _, b, _ in runs['cold']) - warm_step:.2f} s")
+    mdf_found = importlib.util.find_spec("asammdf") is not None
+    mdf_loaded = any(m for _, _, m in runs["warm"])
+    print(f"   asammdf {'installed' if mdf_found else 'not installed'} here; the run "
+          f"{'imported it' if mdf_loaded else 'did not import it'} (hil/_entry.py keeps python-can "
+          f"from importing it for a command that names no MDF file)")
 
     env = dict(base, BENCH_T0=repr(time.time()))
     proc = subprocess.run([sys.executable, "-c", PHASE_CHILD], env=env, capture_output=True,
