@@ -243,8 +243,10 @@ def test_monitor_in_a_pty_against_the_running_plant():
     scr = Screen("--interface", "virtual", "--channel", "pytest-monitor-dct", "--feed-scenario", "case1",
                  "--feed-speed", "3", "--refresh", "8")
     try:
-        # case1 at 3x real time: launch in 1st, the 1-2 upshift after ~4 s simulated
-        text = scr.wait_for(lambda s: re.search(r"Gear: Gear2", s) and "EngineSpeed" in s
+        # case1 at 3x real time: launch in 1st, the 1-2 upshift after ~4 s simulated. Any gear past
+        # 1st while the feed still runs: 2nd alone lasts ~1.3 s of wall time, and on a loaded
+        # machine the screen did not settle (80 ms without output) inside it once
+        text = scr.wait_for(lambda s: re.search(r"Gear: Gear[2-6]\b", s) and "EngineSpeed" in s
                             and re.search(r"ECM_EngineData +0x100 .*OK", s))
         rpm = float(re.search(r"EngineSpeed (\d+\.\d+) rpm", text).group(1))
         assert 800 <= rpm <= 7000, text
