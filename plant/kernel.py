@@ -34,6 +34,13 @@ Every power term is accumulated as the force used times the midpoint velocity of
 makes the kinetic-energy bookkeeping exact; the discrete residue is O(k dphi^2) in the springs (a
 synchronizer change is exact too: the torque it books is the one its speed step takes), so the
 energy balance is a real check of the equations (~1e-9 of the engine work over the scenarios).
+
+Cost: the step is bound by its floating-point work (bench/plant_kernel.py), so what can be done once
+per call is: the power terms are summed as force x (w + nw) through the call and booked as energy
+once at its end (dt/2 times the sums: the same midpoint rule, ~20 fewer operations a step); the
+divisions by constant inertias are products with their reciprocals; the full-load curve's slope is
+kept while the engine speed stays in an interval. Together ~8 % of a step; after Case 1's 40 s
+the speeds differ from the division form's by <= 4.4e-16 relative (rounding, nothing else).
 """
 from __future__ import annotations
 
@@ -130,21 +137,27 @@ def interp(x, xs, ys):
     return _lerp(x, xs, ys, lo)
 
 
-@njit(**JIT)
-def interp_near(x, xs, ys, j):
-    """:func:`interp`, bit for bit, with the search started at interval ``j`` (the one found last
-    time: the engine speed moves a fraction of an interval per step, so this is one or two
-    comparisons instead of a bisection). Returns (value, the interval found)."""
+@njit(inline="always", **JIT)
+def interp_walk(x, xs, ys, j, j_slope, slope):
+    """:func:`interp` (to rounding) with the search started at interval ``j`` (the one found
+    last time: the engine speed moves a fraction of an interval per step, so this is one or two
+    comparisons instead of a bisection), and the slope of interval ``j_slope`` kept while the
+    value stays in it (a multiply instead of interp's division, every step; the division sat on
+    the engine speed's step-to-step dependency chain). Start with ``j_slope = -1``.
+    Returns (value, the interval found, j_slope, slope)."""
     n = xs.shape[0]
     if x <= xs[0]:
-        return ys[0], 0
+        return ys[0], 0, j_slope, slope
     if x >= xs[n - 1]:
-        return ys[n - 1], n - 2
+        return ys[n - 1], n - 2, j_slope, slope
     while j > 0 and xs[j] > x:
         j -= 1
     while j < n - 2 and xs[j + 1] <= x:
         j += 1
-    return _lerp(x, xs, ys, j), j
+    if j != j_slope:
+        slope = (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j])
+        j_slope = j
+    return ys[j] + (x - xs[j]) * slope, j, j_slope, slope
 
 
 @njit(inline="always", **JIT)
@@ -173,7 +186,7 @@ def _mid_step(w, a, a_before, dt):
 
 
 @njit(inline="always", **JIT)
-def _engine_side(p, drive, tc1, tc2, tk1, tk2, lock1, lock2):
+def _engine_side(p, inv, drive, tc1, tc2, tk1, tk2, lock1, lock2):
     """Accelerations of engine and clutch output sides, and the clutch torques; ``drive``: the
     engine's torque net of its own losses.
 
@@ -181,19 +194,18 @@ def _engine_side(p, drive, tc1, tc2, tk1, tk2, lock1, lock2):
     merged body (eq. 3.21 and its two-clutch generalisation).
     Returns (a_e, a_co1, a_co2, tc1, tc2).
     """
-    je = p[P_JE]
     jco = p[P_JCO]
     if lock1 and lock2:
-        a = (drive - tk1 - tk2) / (je + 2.0 * jco)
+        a = (drive - tk1 - tk2) * inv[2]
         return a, a, a, jco * a + tk1, jco * a + tk2
     if lock1:
-        a = (drive - tc2 - tk1) / (je + jco)
-        return a, a, (tc2 - tk2) / jco, jco * a + tk1, tc2
+        a = (drive - tc2 - tk1) * inv[1]
+        return a, a, (tc2 - tk2) * inv[3], jco * a + tk1, tc2
     if lock2:
-        a = (drive - tc1 - tk2) / (je + jco)
-        return a, (tc1 - tk1) / jco, a, tc1, jco * a + tk2
-    a = (drive - tc1 - tc2) / je
-    return a, (tc1 - tk1) / jco, (tc2 - tk2) / jco, tc1, tc2
+        a = (drive - tc1 - tk2) * inv[1]
+        return a, (tc1 - tk1) * inv[3], a, tc1, jco * a + tk2
+    a = (drive - tc1 - tc2) * inv[0]
+    return a, (tc1 - tk1) * inv[3], (tc2 - tk2) * inv[3], tc1, tc2
 
 
 @njit(inline="always", **JIT)
@@ -345,7 +357,33 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     keep_e = math.exp(-dt / p[P_TAU_E]) if p[P_TAU_E] > 0.0 else 0.0
     keep_int = math.exp(-dt / p[P_TAU_INT]) if p[P_TAU_INT] > 0.0 else 0.0
     j_map = 0                          # interval of the full-load curve the engine speed was in
+    j_slope = -1                       # ... and the one whose slope is in slope
+    slope = 0.0
     inv_dt = 1.0 / dt
+    half_dt = 0.5 * dt
+    # reciprocals of the inertias the engine side divides by: engine alone, with one clutch
+    # output locked to it, with both; a clutch output alone
+    inv_j = (1.0 / je, 1.0 / (je + jco), 1.0 / (je + 2.0 * jco), 1.0 / jco)
+    inv_meff = 1.0 / p[P_MEFF]
+    inv_jp1 = 1.0 / p[P_JP1]
+    inv_jp2 = 1.0 / p[P_JP2]
+    f_roll_full = p[P_F] * p[P_M] * p[P_G] * cos_a
+    f_grade = p[P_M] * p[P_G] * sin_a
+    half_cda = 0.5 * p[P_CDA]
+    heat_per_j = 1.0 / p[P_HEAT_C]
+    cool_per_step = p[P_COOL] * dt * heat_per_j
+    # power sums over the call, each term a power times twice the step's mean speed (w + nw):
+    # the energies are half_dt times these, booked once after the loop
+    se_engine = 0.0
+    se_acc = 0.0
+    se_fric1 = 0.0
+    se_fric2 = 0.0
+    se_damp = 0.0
+    se_roll = 0.0
+    se_aero = 0.0
+    se_brake = 0.0
+    se_sync = 0.0
+    s_w_sum = 0.0
 
     for _ in range(n_steps):
         # --- actuators: clutch forces follow the set-points at limited rates
@@ -398,7 +436,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         h_w = _mid_step(w_w, x[X_ACC + 6], x[X_ACC_BEFORE + 6], dt)
 
         # --- engine torque (first-order lag toward the ECM target), its mean over the step
-        t_full, j_map = interp_near(h_e, tmap_w, tmap_t, j_map)
+        t_full, j_map, j_slope, slope = interp_walk(h_e, tmap_w, tmap_t, j_map, j_slope, slope)
         t_target, fast, x[X_IDLE_I], x[X_IDLE_ACTIVE], x[X_INTERV_ACTIVE] = _engine_torque_target(
             h_e, x[X_STALLED] > 0.0, x[X_IDLE_I], p, u, dt, t_full)
         t_e_start = x[X_TE]
@@ -426,7 +464,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         # the friction's direction is the slip's now (a lock-up is judged on its sign change)
         tc1 = 0.0 if (lock1 or f1 == 0.0) else f1 * mu_dyn(p, h_e - h_co1) * p[P_RM] * p[P_Z] * _sign(s1)
         tc2 = 0.0 if (lock2 or f2 == 0.0) else f2 * mu_dyn(p, h_e - h_co2) * p[P_RM] * p[P_Z] * _sign(s2)
-        a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
+        a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, inv_j, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
         for _it in range(2):           # break-away of a locked clutch (eq. 3.23)
             broke = False
             if lock1 and abs(tc1) > cap1:
@@ -443,7 +481,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
                 out[O_UNLOCK2_T] = x[X_T]
             if not broke:
                 break
-            a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
+            a_e, a_co1, a_co2, tc1, tc2 = _engine_side(p, inv_j, t_e - loss_e, tc1, tc2, tk1, tk2, lock1, lock2)
 
         # --- primary shafts, differential (eq. 3.36-3.44 with the ramp reaction)
         jd = p[P_JFIX]
@@ -462,7 +500,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             jd += p[P_JP1] * r1 * r1
             td += r1 * (tk1 - p[P_CG] * h_p1)
         else:
-            a_p1 = (tk1 - p[P_CG] * h_p1) / p[P_JP1]
+            a_p1 = (tk1 - p[P_CG] * h_p1) * inv_jp1
         if q2 > 0.0:
             jd += p[P_JP2] * q2 * g2 * g2
             td += g2 * (tk2 - p[P_CG] * h_p2 - p[P_JP2] * q2 * inv_dt * (g2 * w_d - w_p2))
@@ -470,7 +508,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             jd += p[P_JP2] * r2 * r2
             td += r2 * (tk2 - p[P_CG] * h_p2)
         else:
-            a_p2 = (tk2 - p[P_CG] * h_p2) / p[P_JP2]
+            a_p2 = (tk2 - p[P_CG] * h_p2) * inv_jp2
         a_d = td / jd
 
         # --- wheel and vehicle (eq. 3.45-3.54), wheel brake and park pawl with stiction
@@ -480,9 +518,8 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             fade = 1.0
         elif fade < -1.0:
             fade = -1.0
-        f_roll = p[P_F] * p[P_M] * p[P_G] * cos_a * fade
-        f_aero = 0.5 * p[P_CDA] * v * abs(v)
-        f_grade = p[P_M] * p[P_G] * sin_a
+        f_roll = f_roll_full * fade
+        f_aero = half_cda * v * abs(v)
         t_brake_cap = u[U_BRAKE] * p[P_BRAKE_MAX]
         if u[U_PARK] > 0.0 and abs(v) < p[P_PARK_V]:
             t_brake_cap += p[P_PARK_T]
@@ -499,7 +536,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             if sw == 0.0:
                 sw = _sign(t_drive_w)
             t_brake = t_brake_cap * sw
-        a_w = (t_drive_w - t_brake) / p[P_MEFF]
+        a_w = (t_drive_w - t_brake) * inv_meff
 
         # --- velocity update
         nw_e = w_e + a_e * dt
@@ -543,38 +580,35 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         x[X_ACC + 5] = (nw_d - w_d) * inv_dt
         x[X_ACC + 6] = (nw_w - w_w) * inv_dt
 
-        # --- power accounting with midpoint velocities
-        m_e = 0.5 * (w_e + nw_e)
-        m_co1 = 0.5 * (w_co1 + nw_co1)
-        m_co2 = 0.5 * (w_co2 + nw_co2)
-        m_p1 = 0.5 * (w_p1 + nw_p1)
-        m_p2 = 0.5 * (w_p2 + nw_p2)
-        m_d = 0.5 * (w_d + nw_d)
-        m_w = 0.5 * (w_w + nw_w)
-        x[X_E_ENGINE] += t_e * m_e * dt
-        x[X_E_ACC] += loss_e * m_e * dt
-        pf1 = tc1 * (m_e - m_co1) * dt
-        pf2 = tc2 * (m_e - m_co2) * dt
-        x[X_E_FRIC1] += pf1
-        x[X_E_FRIC2] += pf2
-        x[X_E_DAMP] += (p[P_C1] * (dh1 * (m_co1 - m_p1) + dh2 * (m_co2 - m_p2))
-                        + p[P_C3] * dh3 * (m_d - m_w)
-                        + p[P_CG] * (h_p1 * m_p1 + h_p2 * m_p2) + p[P_CD] * h_d * m_d) * dt
-        x[X_E_ROLL] += f_roll * r_t * m_w * dt
-        x[X_E_AERO] += f_aero * r_t * m_w * dt
-        x[X_E_GRADE] += f_grade * r_t * m_w * dt
-        x[X_E_BRAKE] += t_brake * m_w * dt
+        # --- power accounting with midpoint velocities (s_*: twice the step's mean speed)
+        s_e = w_e + nw_e
+        s_co1 = w_co1 + nw_co1
+        s_co2 = w_co2 + nw_co2
+        s_p1 = w_p1 + nw_p1
+        s_p2 = w_p2 + nw_p2
+        s_d = w_d + nw_d
+        s_w = w_w + nw_w
+        se_engine += t_e * s_e
+        se_acc += loss_e * s_e
+        pf1 = tc1 * (s_e - s_co1)
+        pf2 = tc2 * (s_e - s_co2)
+        se_fric1 += pf1
+        se_fric2 += pf2
+        se_damp += (p[P_C1] * (dh1 * (s_co1 - s_p1) + dh2 * (s_co2 - s_p2))
+                    + p[P_C3] * dh3 * (s_d - s_w)
+                    + p[P_CG] * (h_p1 * s_p1 + h_p2 * s_p2) + p[P_CD] * h_d * s_d)
+        se_roll += f_roll * s_w
+        se_aero += f_aero * s_w
+        se_brake += t_brake * s_w
+        s_w_sum += s_w
         if q1 > 0.0:                   # cone heat: the torque the shaft took x the cone's slip
-            x[X_E_SYNC] += ((tk1 - p[P_CG] * h_p1 - p[P_JP1] * (nw_p1 - w_p1) * inv_dt)
-                            * (m_p1 - g1 * m_d) * dt)
+            se_sync += (tk1 - p[P_CG] * h_p1 - p[P_JP1] * (nw_p1 - w_p1) * inv_dt) * (s_p1 - g1 * s_d)
         if q2 > 0.0:
-            x[X_E_SYNC] += ((tk2 - p[P_CG] * h_p2 - p[P_JP2] * (nw_p2 - w_p2) * inv_dt)
-                            * (m_p2 - g2 * m_d) * dt)
-        x[X_POS] += m_w * r_t * dt
+            se_sync += (tk2 - p[P_CG] * h_p2 - p[P_JP2] * (nw_p2 - w_p2) * inv_dt) * (s_p2 - g2 * s_d)
 
         # --- clutch heat: friction power in, convection to the bell-housing air out
-        x[X_TEMP1] += (pf1 - p[P_COOL] * (x[X_TEMP1] - t_cool) * dt) / p[P_HEAT_C]
-        x[X_TEMP2] += (pf2 - p[P_COOL] * (x[X_TEMP2] - t_cool) * dt) / p[P_HEAT_C]
+        x[X_TEMP1] += pf1 * half_dt * heat_per_j - (x[X_TEMP1] - t_cool) * cool_per_step
+        x[X_TEMP2] += pf2 * half_dt * heat_per_j - (x[X_TEMP2] - t_cool) * cool_per_step
 
         # --- commit velocities, then spring angles from the new velocities
         x[X_WE] = nw_e
@@ -654,6 +688,18 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         out[O_TC1] = tc1
         out[O_TC2] = tc2
 
+    x[X_E_ENGINE] += half_dt * se_engine
+    x[X_E_ACC] += half_dt * se_acc
+    x[X_E_FRIC1] += half_dt * se_fric1
+    x[X_E_FRIC2] += half_dt * se_fric2
+    x[X_E_DAMP] += half_dt * se_damp
+    x[X_E_ROLL] += half_dt * r_t * se_roll
+    x[X_E_AERO] += half_dt * r_t * se_aero
+    x[X_E_BRAKE] += half_dt * se_brake
+    x[X_E_SYNC] += half_dt * se_sync
+    dist = half_dt * r_t * s_w_sum
+    x[X_POS] += dist
+    x[X_E_GRADE] += f_grade * dist
     if n_steps > 0:
         out[O_TC1_MEAN] /= n_steps
         out[O_TC2_MEAN] /= n_steps

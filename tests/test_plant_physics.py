@@ -506,27 +506,42 @@ def test_kernel_without_numba_runtime_gives_the_bits_of_the_default_compile():
     assert x_a[K.X_LOCK1] == 1.0 and x_a[K.X_R2] == pt.p[K.P_RATIO + 6]      # it did lock and shift
 
 
-def test_interp_near_is_interp_bit_for_bit_from_any_start():
-    """The kernel looks up the full-load curve from the interval it found the step before
-    (interp_near); it must give interp's very bits wherever it starts, at knots and beyond the ends."""
+def test_interp_walk_is_interp_from_any_start_and_any_kept_slope():
+    """The kernel looks up the full-load curve from the interval it found the step before and
+    keeps that interval's slope (interp_walk); it must give np.interp's value (to rounding: a
+    multiply by the slope instead of a division) wherever it starts and whatever slope it kept,
+    at knots, exactly on them, and beyond the ends."""
     pt = Powertrain()
     xs, ys = pt.map_w, pt.map_t
     rnd = np.random.default_rng(7)
     probes = np.concatenate([rnd.uniform(xs[0] - 50.0, xs[-1] + 50.0, 3000), xs,
                              np.nextafter(xs, -np.inf), np.nextafter(xs, np.inf)])
-    j = 0
+    scale = float(np.max(np.abs(ys)))
+    j, j_slope, slope = 0, -1, 0.0
     for w in probes:
-        want = K.interp(w, xs, ys)
-        for start in (j, 0, len(xs) - 2, int(rnd.integers(0, len(xs) - 1))):
-            got, j_found = K.interp_near(w, xs, ys, start)
-            assert got == want and np.float64(got).tobytes() == np.float64(want).tobytes(), (w, start)
+        want = float(np.interp(w, xs, ys))
+        assert abs(K.interp(w, xs, ys) - want) <= 1e-13 * scale  # the bisection (ECM's reports)
+        for start, kept in ((j, j_slope), (0, -1), (len(xs) - 2, 0), (int(rnd.integers(0, len(xs) - 1)), j)):
+            kept_slope = slope if kept == j_slope else (ys[kept + 1] - ys[kept]) / (xs[kept + 1] - xs[kept]) \
+                if kept >= 0 else 0.0
+            got, j_found, js, sl = K.interp_walk(w, xs, ys, start, kept, kept_slope)
+            assert abs(got - want) <= 1e-13 * scale, (w, start, kept)
+            if w in xs:
+                assert got == want, (w, start)                  # a knot is hit exactly
             assert 0 <= j_found <= len(xs) - 2
-        j = j_found
-    # a slow sweep as the engine makes it: the interval found is the one the value lies in
-    j = 0
+            if xs[0] < w < xs[-1]:
+                # the slope handed back is its interval's own, for the next call to keep
+                assert js == j_found and sl == pytest.approx((ys[js + 1] - ys[js]) / (xs[js + 1] - xs[js]), rel=1e-15)
+        j, j_slope, slope = j_found, js, sl
+    # a slow sweep as the engine makes it: the interval found is the one the value lies in, and
+    # the slope is computed again only when the interval changes
+    j, j_slope, slope, changes = 0, -1, 0.0, 0
     for w in np.linspace(xs[0] + 1e-9, xs[-1] - 1e-9, 500):
-        _, j = K.interp_near(w, xs, ys, j)
+        before = j_slope
+        _, j, j_slope, slope = K.interp_walk(w, xs, ys, j, j_slope, slope)
         assert xs[j] <= w < xs[j + 1]
+        changes += j_slope != before
+    assert changes == len(xs) - 1
 
 
 # =================================================================================================
