@@ -76,8 +76,8 @@ enc, rx = dbc.Encoder(), dbc.Receiver(); mark("first Encoder + Receiver (codec g
 import plant.kernel, plant.physics, plant.node; mark("import plant")
 import tcm.node; mark("import tcm")
 import hil.cli, hil.runner, hil.scenario; sc = hil.scenario.load_scenario("case1"); mark("import hil (CLI), load case1")
-pt = plant.physics.Powertrain(); mark("Powertrain() (energy functions from numba's cache)")
-pt.advance(0.01); mark("first Powertrain.advance (kernel from numba's cache)")
+pt = plant.physics.Powertrain(); mark("Powertrain() (energy fns + kernel from numba's cache)")
+pt.advance(0.01); mark("first Powertrain.advance (10 ms)")
 prev = t0
 for name, t in marks:
     print(f"PHASE {t - prev!r} {t - t0!r} {name}")

@@ -39,10 +39,18 @@ class Feeder(threading.Thread):
         self.duration_s = duration_s
         self._stop_evt = threading.Event()
         self._paused = threading.Event()
+        self._ready = threading.Event()
         self.sim_t = 0.0
         self.frames_sent = 0
         self.state = "starting"
         self.error: str | None = None
+
+    def start(self) -> None:
+        """Start the feed and return once its plant and TCM are built (or failed): the plant's
+        kernel loads there, which on a cold numba cache is seconds of compiling that the monitor's
+        clock and ``--duration`` should not count."""
+        super().start()
+        self._ready.wait()
 
     # ---- control (any thread) ---------------------------------------------------------------
     def toggle(self) -> None:
@@ -84,6 +92,7 @@ class Feeder(threading.Thread):
                 buses.append(tcm_bus)
             injector = FaultInjector(self.scenario.faults)
             self.state = "running"
+            self._ready.set()
             k = 0
             base = time.monotonic()
             t_wall0 = time.monotonic()
@@ -115,5 +124,6 @@ class Feeder(threading.Thread):
             self.state = "failed"
             self.error = f"{type(e).__name__}: {e}"
         finally:
+            self._ready.set()
             for b in buses:
                 b.shutdown()

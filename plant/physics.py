@@ -113,6 +113,9 @@ class Powertrain:
         self.u = np.zeros(K.N_INPUT)
         self._reset(gear_p1, gear_p2, ambient_c, v0_m_s)
         self.e_initial_j = self.stored_energy_j()
+        # load the kernel now (zero steps on scratch copies), not in the first step: by then a
+        # real-time rig's clock runs, and a cold numba cache compiles for seconds
+        K.advance(self.x.copy(), self.p, self.u.copy(), 0, K.new_out(), self.map_w, self.map_t)
 
     def _reset(self, g1: int, g2: int, ambient_c: float, v0: float) -> None:
         if g1 not in (NEUTRAL, *P1_GEARS) or g2 not in (NEUTRAL, *P2_GEARS):

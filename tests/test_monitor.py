@@ -162,6 +162,22 @@ def test_without_a_terminal_it_prints_the_last_screen_and_exits_0():
     assert "\x1b[" not in r.stdout                      # plain text into a pipe
 
 
+def test_a_cold_numba_cache_is_compiled_before_the_monitor_s_clock_starts(tmp_path):
+    """With no numba cache the feed's plant compiles its kernel for seconds; that happens before
+    the monitor's --duration starts counting (Feeder.start waits for it), so the 2.5 s still show
+    the bus running, as on a warm cache."""
+    pytest.importorskip("rich", reason="the monitor's screen needs rich (extra 'monitor')")
+    r = subprocess.run([sys.executable, "-m", "hil", "monitor", "--interface", "virtual", "--channel",
+                        "pytest-monitor-cold", "--feed-scenario", "case1", "--duration", "2.5"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=180,
+                       env=dict(os.environ, COLUMNS="160", LINES="50", NUMBA_CACHE_DIR=str(tmp_path)))
+    assert r.returncode == 0, r.stderr
+    assert any(tmp_path.rglob("*.nbi")), "the run did not compile into the empty cache"
+    assert re.search(r"ECM_EngineData +0x100 +\d+ +\d+ ms +ok +ok +OK", r.stdout), r.stdout
+    fed = re.search(r"feed case1 \[dct\] t=(\d+\.\d) s", r.stdout)
+    assert fed and float(fed.group(1)) >= 1.5, r.stdout          # ~2.5 s of feed shown, not 0
+
+
 def test_usage_errors_exit_2():
     from hil.cli import main
     assert main(["monitor", "--interface", "virtual", "--channel", "x", "--dbc", "/nonexistent.dbc"]) == 2
