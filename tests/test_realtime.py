@@ -443,7 +443,10 @@ def test_plant_restarts_under_a_running_tcm(tmp_path):
     if not same and (stalls or tcm["ticks"]["descheduled_over_timeout"]):
         pytest.skip(f"the drives were not compared: the machine held the rig off the CPU ({stalls[:3]}, "
                     f"TCM {tcm['ticks']['descheduled_max_ms']} ms); shifts {a['shifts']} / {b['shifts']}")
-    assert same, (shift_agreement(b["shifts"], a["shifts"]), a["shifts"], b["shifts"])
+    def brief(run):     # what a failure needs to tell a timing flake from a control change
+        return ([{k: s.get(k) for k in ("from_gear", "to_gear", "t_start_s", "duration_s", "jerk_m_s3")}
+                 for s in run["shifts"]], {k: run["realtime"].get(k) for k in ("overruns", "late_frames")})
+    assert same, (shift_agreement(b["shifts"], a["shifts"]), "first:", brief(a), "second:", brief(b))
     assert b["realtime"]["startup_s"] >= 0.9        # waited for the TCM to leave limp-home (1 s of data)
     assert tcm["errors_total"] < 20                 # a new plant's counters restart: a jump per message at most
     assert math.isfinite(tcm["cpu_pct"])
