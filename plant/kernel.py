@@ -371,6 +371,7 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     f_grade = p[P_M] * p[P_G] * sin_a
     half_cda = 0.5 * p[P_CDA]
     heat_per_j = 1.0 / p[P_HEAT_C]
+    heat_per_pf = half_dt * heat_per_j            # temperature rise per unit of pf (below)
     cool_per_step = p[P_COOL] * dt * heat_per_j
     # power sums over the call, each term a power times twice the step's mean speed (w + nw):
     # the energies are half_dt times these, booked once after the loop
@@ -607,8 +608,8 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             se_sync += (tk2 - p[P_CG] * h_p2 - p[P_JP2] * (nw_p2 - w_p2) * inv_dt) * (s_p2 - g2 * s_d)
 
         # --- clutch heat: friction power in, convection to the bell-housing air out
-        x[X_TEMP1] += pf1 * half_dt * heat_per_j - (x[X_TEMP1] - t_cool) * cool_per_step
-        x[X_TEMP2] += pf2 * half_dt * heat_per_j - (x[X_TEMP2] - t_cool) * cool_per_step
+        x[X_TEMP1] += pf1 * heat_per_pf - (x[X_TEMP1] - t_cool) * cool_per_step
+        x[X_TEMP2] += pf2 * heat_per_pf - (x[X_TEMP2] - t_cool) * cool_per_step
 
         # --- commit velocities, then spring angles from the new velocities
         x[X_WE] = nw_e

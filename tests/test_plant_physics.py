@@ -517,13 +517,16 @@ def test_interp_walk_is_interp_from_any_start_and_any_kept_slope():
     probes = np.concatenate([rnd.uniform(xs[0] - 50.0, xs[-1] + 50.0, 3000), xs,
                              np.nextafter(xs, -np.inf), np.nextafter(xs, np.inf)])
     scale = float(np.max(np.abs(ys)))
+
+    def slope_of(k):
+        return (ys[k + 1] - ys[k]) / (xs[k + 1] - xs[k]) if k >= 0 else 0.0
+
     j, j_slope, slope = 0, -1, 0.0
     for w in probes:
         want = float(np.interp(w, xs, ys))
         assert abs(K.interp(w, xs, ys) - want) <= 1e-13 * scale  # the bisection (ECM's reports)
         for start, kept in ((j, j_slope), (0, -1), (len(xs) - 2, 0), (int(rnd.integers(0, len(xs) - 1)), j)):
-            kept_slope = slope if kept == j_slope else (ys[kept + 1] - ys[kept]) / (xs[kept + 1] - xs[kept]) \
-                if kept >= 0 else 0.0
+            kept_slope = slope if kept == j_slope else slope_of(kept)
             got, j_found, js, sl = K.interp_walk(w, xs, ys, start, kept, kept_slope)
             assert abs(got - want) <= 1e-13 * scale, (w, start, kept)
             if w in xs:
@@ -531,7 +534,7 @@ def test_interp_walk_is_interp_from_any_start_and_any_kept_slope():
             assert 0 <= j_found <= len(xs) - 2
             if xs[0] < w < xs[-1]:
                 # the slope handed back is its interval's own, for the next call to keep
-                assert js == j_found and sl == pytest.approx((ys[js + 1] - ys[js]) / (xs[js + 1] - xs[js]), rel=1e-15)
+                assert js == j_found and sl == pytest.approx(slope_of(js), rel=1e-15)
         j, j_slope, slope = j_found, js, sl
     # a slow sweep as the engine makes it: the interval found is the one the value lies in, and
     # the slope is computed again only when the interval changes
