@@ -40,7 +40,11 @@ per call is: the power terms are summed as force x (w + nw) through the call and
 once at its end (dt/2 times the sums: the same midpoint rule, ~20 fewer operations a step); the
 divisions by constant inertias are products with their reciprocals; the full-load curve's slope is
 kept while the engine speed stays in an interval. Together ~8 % of a step; after Case 1's 40 s
-the speeds differ from the division form's by <= 4.4e-16 relative (rounding, nothing else).
+the speeds differ from the division form's by <= 4.4e-16 relative (rounding, nothing else). The
+per-call aggregates (clutch torque means, extremes) live in locals through the call and reach
+``out`` after it: the same sums in the same order, so the same bits, and ~6 % of a step (with
+the extremes written to ``out`` before the means instead of after, the gain was gone: LLVM's
+code layout decides that much, so time any change here on bench/plant_kernel.py).
 """
 from __future__ import annotations
 
@@ -343,10 +347,6 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     r_t = p[P_R]
     for k in range(N_OUT):
         out[k] = 0.0
-    out[O_TC1_MIN] = 1e300
-    out[O_TC2_MIN] = 1e300
-    out[O_TC1_MAX] = -1e300
-    out[O_TC2_MAX] = -1e300
     out[O_LOCK1_T] = -1.0
     out[O_UNLOCK1_T] = -1.0
     out[O_LOCK2_T] = -1.0
@@ -385,6 +385,19 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     se_brake = 0.0
     se_sync = 0.0
     s_w_sum = 0.0
+    # the aggregates, kept in locals through the call and written to out after it (in out, every
+    # step's sum and comparison was a load and a store the compiler had to keep: out may share
+    # memory with x, for all it knows)
+    sum_tc1 = 0.0
+    sum_tc2 = 0.0
+    sum_te = 0.0
+    sum_tk3 = 0.0
+    min_tc1 = 1e300
+    min_tc2 = 1e300
+    max_tc1 = -1e300
+    max_tc2 = -1e300
+    tc1 = 0.0
+    tc2 = 0.0
 
     for _ in range(n_steps):
         # --- actuators: clutch forces follow the set-points at limited rates
@@ -674,21 +687,30 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
             x[X_TE] = 0.0
 
         # --- aggregates
-        out[O_TC1_MEAN] += tc1
-        out[O_TC2_MEAN] += tc2
-        out[O_TE_MEAN] += t_e - loss_e
-        out[O_TK3_MEAN] += tk3
-        if tc1 < out[O_TC1_MIN]:
-            out[O_TC1_MIN] = tc1
-        if tc2 < out[O_TC2_MIN]:
-            out[O_TC2_MIN] = tc2
-        if tc1 > out[O_TC1_MAX]:
-            out[O_TC1_MAX] = tc1
-        if tc2 > out[O_TC2_MAX]:
-            out[O_TC2_MAX] = tc2
+        sum_tc1 += tc1
+        sum_tc2 += tc2
+        sum_te += t_e - loss_e
+        sum_tk3 += tk3
+        if tc1 < min_tc1:
+            min_tc1 = tc1
+        if tc2 < min_tc2:
+            min_tc2 = tc2
+        if tc1 > max_tc1:
+            max_tc1 = tc1
+        if tc2 > max_tc2:
+            max_tc2 = tc2
+
+    if n_steps > 0:
+        out[O_TC1_MEAN] = sum_tc1 / n_steps
+        out[O_TC2_MEAN] = sum_tc2 / n_steps
+        out[O_TE_MEAN] = sum_te / n_steps
+        out[O_TK3_MEAN] = sum_tk3 / n_steps
         out[O_TC1] = tc1
         out[O_TC2] = tc2
-
+    out[O_TC1_MIN] = min_tc1
+    out[O_TC2_MIN] = min_tc2
+    out[O_TC1_MAX] = max_tc1
+    out[O_TC2_MAX] = max_tc2
     x[X_E_ENGINE] += half_dt * se_engine
     x[X_E_ACC] += half_dt * se_acc
     x[X_E_FRIC1] += half_dt * se_fric1
@@ -701,11 +723,6 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
     dist = half_dt * r_t * s_w_sum
     x[X_POS] += dist
     x[X_E_GRADE] += f_grade * dist
-    if n_steps > 0:
-        out[O_TC1_MEAN] /= n_steps
-        out[O_TC2_MEAN] /= n_steps
-        out[O_TE_MEAN] /= n_steps
-        out[O_TK3_MEAN] /= n_steps
 
 
 def new_state() -> np.ndarray:
