@@ -18,7 +18,7 @@ from plant.params import ParamError, derived_figures, load_params
 from tcm.calibration import CalibrationError, load_calibration
 
 from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_launch_table,
-                      format_shift_table,
+                      format_preselections, format_shift_table,
                       refused_requests, summarize)
 from .runner import run_lockstep, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
@@ -101,6 +101,7 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "launch": m["launch"],
         "launches": m["launches"],
         "shifts": m["shifts"],
+        "preselections": m["preselections"],
         "frames": frames_summary(result),
         "clutch_temp_max_c": temps,
         "clutch_temp_estimate_error_max_c": temp_err,
@@ -116,6 +117,9 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "shift duration": "from the TCM's shift decision (target gear differs from current gear on TCM_Status, "
                               "preselection included) to the lock of the on-coming clutch in the plant",
             "kind": "power-on when the off-going clutch carried more than 10 N m in the first 50 ms",
+            "preselections": "every synchronizer change in the plant, with the largest |jerk| from the frame before "
+                             "it to 0.1 s after (its cone torque is reacted at the wheels); in_shift: within a "
+                             "shift's window (decision to 0.3 s after lock), whose jerk then holds it too",
             "faults": "per injected fault: its class (loss, value, timing, foreign), the reaction expected for "
                       "that message, signal and kind, and the reaction the TCM status and plant showed",
             "fault_injection": "what the injector did to the frames, per fault, with the begin/end times",
@@ -155,6 +159,7 @@ def cmd_run(args) -> int:
     if len(summary["launches"]) > 1:
         print(format_launch_table(summary["launches"]))
     print(format_shift_table(summary["shifts"]))
+    print(format_preselections(summary["preselections"]))
     if "realtime" in summary:
         from .realtime import format_realtime
         print(format_realtime(summary["realtime"]))

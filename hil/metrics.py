@@ -21,6 +21,10 @@ Definitions (also in the README):
   minimum acceleration is taken over the frames before it, and the jerk over the frames before the
   last one before it (whose central difference holds half the stop). The stop itself (the brakes
   take the car from ~-10 m/s^2 to rest within a frame, ~500 m/s^3) is the brakes', not the shift's.
+- ``preselections``: every synchronizer change (the plant's sync state SYNCHRONIZING to the gear),
+  with the largest |jerk| from the frame before it to PRESELECT_TAIL_S after: the cone's torque,
+  reacted through the new gear at the wheels, starts and ends in a step. One that starts in a
+  shift's window is in that shift's jerk too (``in_shift``).
 - ``negative_offgoing_torque``: the off-going clutch transmitted less than -NEG_TORQUE_TOL_NM while
   it still had force and the on-coming clutch carried more than the engine's positive torque (by
   NEG_TORQUE_TOL_NM), in the overlap: from the on-coming clutch's first force to the moment the
@@ -205,6 +209,75 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         i = nxt
 
 
+#: the synchronizer's state on the bus (and in the trace's sync_p1/sync_p2) while a change runs
+SYNCHRONIZING = 8
+#: a preselection's jerk is taken to this long after its synchronizer reports the gear: the cone's
+#: torque ends in a step there, and the driveline's first swing after it is within ~0.1 s
+PRESELECT_TAIL_S = 0.1
+
+
+def preselection_events(tr: dict[str, np.ndarray],
+                        shifts: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """Every synchronizer change of the drive, both shafts, in order of start: the plant's
+    synchronizer (trace sync_p1/sync_p2) reporting SYNCHRONIZING, to the frame it reports the gear.
+
+    The cone torque that spins the free shaft to its new gear's speed is reacted through that gear
+    at the wheels, so a preselection is felt: ``max_abs_jerk_m_s3`` is the largest |jerk| from the
+    frame before the change to PRESELECT_TAIL_S after it (the cone's torque starts and ends in a
+    step). ``in_shift``: it overlapped a shift's window (:func:`shift_events`, ``shifts`` if given:
+    from the decision to JERK_TAIL_S after the lock, where that shift's ``max_abs_jerk_m_s3``
+    holds it too), as the first phase of a shift to a gear not yet preselected or as the next
+    preselection right after a shift; or ran while the TCM had any other shift pending (TCM_Status
+    target gear != gear).
+
+    Keys: ``shaft`` (1: P1, 2: P2), ``from_gear`` (0: neutral, None: the trace began
+    synchronizing), ``to_gear`` (None if the change had not ended by the end of the trace),
+    ``t_start_s``, ``duration_s``, ``v_start_kmh``, ``max_abs_jerk_m_s3``, ``in_shift``."""
+    t = tr["t_s"]
+    n = len(t)
+    if n < 2:
+        return []
+    dt = float(t[1] - t[0])
+    jerk = _jerk(tr["accel_m_s2"], dt)
+    in_window = tr["target_gear"] != tr["gear"]
+    for s in shift_events(tr) if shifts is None else shifts:
+        if s.get("duration_s") is not None:
+            lo, hi = np.searchsorted(t, [s["t_start_s"] - 1e-9, s["t_start_s"] + s["duration_s"] + JERK_TAIL_S + 1e-9])
+            in_window[lo:hi] = True
+    out: list[dict[str, Any]] = []
+    for shaft in (1, 2):
+        sync = tr[f"sync_p{shaft}"]
+        on = sync == SYNCHRONIZING
+        starts = np.flatnonzero(on & ~np.concatenate(([False], on[:-1])))
+        for i0 in starts:
+            i1 = _first(~on, int(i0))
+            end = n - 1 if i1 is None else i1
+            lo = max(0, int(i0) - 1)
+            hi = min(n, end + int(round(PRESELECT_TAIL_S / dt)) + 1)
+            out.append({"shaft": shaft,
+                        "from_gear": int(sync[i0 - 1]) if i0 > 0 else None,
+                        "to_gear": None if i1 is None else int(sync[i1]),
+                        "t_start_s": round(float(t[i0]), 3),
+                        "duration_s": None if i1 is None else round(float(t[i1] - t[i0]), 3),
+                        "v_start_kmh": round(float(tr["v_kmh"][i0]), 3),
+                        "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[lo:hi]))), 3),
+                        "in_shift": bool(np.any(in_window[i0:end + 1]))})
+    out.sort(key=lambda e: (e["t_start_s"], e["shaft"]))
+    return out
+
+
+def format_preselections(events: list[dict[str, Any]]) -> str:
+    """One line: how many preselections, and the one felt most (the largest jerk), for the CLI."""
+    if not events:
+        return "preselections: none"
+    worst = max(events, key=lambda e: e["max_abs_jerk_m_s3"])
+    gear = "R" if worst["to_gear"] == 7 else worst["to_gear"]
+    where = "within a shift" if worst["in_shift"] else "between shifts"
+    return (f"preselections: {len(events)}, largest jerk {worst['max_abs_jerk_m_s3']:.1f} m/s^3 "
+            f"(gear {gear} on P{worst['shaft']} at {worst['t_start_s']:.2f} s, "
+            f"{worst['v_start_kmh']:.0f} km/h, {where})")
+
+
 #: the keys of summary["launch"] (the first launch), as the spine's summary.json gives them
 LAUNCH_KEYS = ("duration_s", "engagement_force_n", "friction_energy_j", "lock_jerk_m_s3")
 
@@ -220,6 +293,7 @@ def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
     pedal = _first(tr["app_pct"] > 0.0)
     hit = _first(v >= 100.0)
     launches = launch_events(tr)
+    shifts = shift_events(tr)
     return {
         "time_0_100_kmh_s": None if hit is None or pedal is None else round(float(t[hit] - t[pedal]), 3),
         "gear_at_100_kmh": None if hit is None else int(tr["gear"][hit]),
@@ -227,7 +301,8 @@ def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
         "engine_rpm_min_in_gear": round(float(np.min(tr["engine_rpm"])), 1),
         "launch": {k: launches[0][k] for k in LAUNCH_KEYS} if launches else None,
         "launches": launches,
-        "shifts": shift_events(tr),
+        "shifts": shifts,
+        "preselections": preselection_events(tr, shifts),
     }
 
 

@@ -167,10 +167,11 @@ def cmd_plant(args) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     write_trace_csv(result.trace, out / "trace.csv")
     write_can_log(result.log, out / "can.log")
-    from .metrics import format_shift_table
+    from .metrics import format_preselections, format_shift_table
     print(f"{scenario.name}: {summary['duration_s']} s in real time on {rt['interface']} {rt['channel']}, "
           f"{summary['frames']['sent']} frames sent by the plant, {summary['frames']['errors']} frame errors")
     print(format_shift_table(summary["shifts"]))
+    print(format_preselections(summary["preselections"]))
     print(format_realtime(rt))
     print(f"results in {out}/ (summary.json, trace.csv, can.log)")
     return 0

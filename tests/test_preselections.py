@@ -1,0 +1,109 @@
+"""Preselections (``summary["preselections"]``): every synchronizer change, and the jerk it makes.
+
+The synchronizer's cone torque spins the free shaft to its new gear's speed and is reacted through
+that gear at the wheels: a preselection is felt, and one right after a downshift falls into that
+shift's jerk window. The metric shows which part of a shift's jerk is the synchronizer's.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.cli import run_summary
+from hil.metrics import (JERK_TAIL_S, SYNCHRONIZING, format_preselections, preselection_events,
+                         shift_events)
+from hil.runner import run_lockstep
+from hil.scenario import load_scenario
+from plant.params import load_params
+
+
+def _sync_trace(n=200):
+    """3rd engaged on P1; P2's synchronizer changes 4 -> 2 over frames 100-119 (reports 2 at 120),
+    and the car's acceleration drops by 0.8 m/s^2 meanwhile (jerk -40 m/s^3 at frames 99 and 100,
+    +40 at 119 and 120: central differences over 10 ms frames)."""
+    i = np.arange(n)
+    sync_p2 = np.where(i < 100, 4, np.where(i < 120, SYNCHRONIZING, 2))
+    accel = np.where((i >= 100) & (i < 120), -0.3, 0.5)
+    return {"t_s": 0.01 * i, "gear": np.full(n, 3), "target_gear": np.full(n, 3),
+            "sync_p1": np.full(n, 3), "sync_p2": sync_p2, "accel_m_s2": accel,
+            "v_kmh": np.full(n, 50.0)}
+
+
+def test_a_preselection_is_found_with_its_gears_duration_and_jerk():
+    tr = _sync_trace()
+    (e,) = preselection_events(tr, shifts=[])
+    assert e == {"shaft": 2, "from_gear": 4, "to_gear": 2, "t_start_s": 1.0, "duration_s": 0.2,
+                 "v_start_kmh": 50.0, "max_abs_jerk_m_s3": 40.0, "in_shift": False}
+    assert format_preselections([e]) == ("preselections: 1, largest jerk 40.0 m/s^3 "
+                                         "(gear 2 on P2 at 1.00 s, 50 km/h, between shifts)")
+    assert format_preselections([]) == "preselections: none"
+
+
+def test_in_shift_means_inside_a_shifts_window_or_with_a_shift_pending():
+    tr = _sync_trace()
+    # a shift that locked 0.25 s before the change began: its 0.3 s tail holds the change's start
+    lock = 1.0 - 0.25
+    (e,) = preselection_events(tr, shifts=[{"t_start_s": 0.3, "duration_s": lock - 0.3}])
+    assert lock + JERK_TAIL_S > 1.0 and e["in_shift"] is True
+    (e,) = preselection_events(tr, shifts=[{"t_start_s": 0.1, "duration_s": 0.3}])    # long before
+    assert e["in_shift"] is False
+    (e,) = preselection_events(tr, shifts=[{"t_start_s": 0.1, "duration_s": None}])   # interrupted
+    assert e["in_shift"] is False
+    tr["target_gear"][110:130] = 2                 # the TCM decides a 3-2 while the change runs
+    (e,) = preselection_events(tr, shifts=[])
+    assert e["in_shift"] is True
+
+
+def test_a_change_still_running_at_the_end_has_no_gear_or_duration():
+    tr = _sync_trace(n=110)
+    (e,) = preselection_events(tr, shifts=[])
+    assert e["to_gear"] is None and e["duration_s"] is None and e["from_gear"] == 4
+    tr["sync_p2"][:] = SYNCHRONIZING               # synchronizing from the trace's first frame
+    (e,) = preselection_events(tr, shifts=[])
+    assert e["from_gear"] is None and e["t_start_s"] == 0.0
+    assert preselection_events({k: v[:1] for k, v in tr.items()}) == []
+
+
+@pytest.fixture(scope="module")
+def manual_tips():
+    r = run_lockstep(load_scenario("manual_tips"))
+    return r.trace, run_summary(r, load_params())
+
+
+def test_manual_tips_preselections_are_the_plants_synchronizer_changes(manual_tips):
+    """On a real drive: every change the trace shows is listed once, in order, with the gear it
+    ends on; each moved a shaft whose clutch was open (section 4.5), took at least the plant's
+    shortest change, and its jerk is the trace's own over the change."""
+    tr, s = manual_tips
+    ps = s["preselections"]
+    params = load_params()
+    t = tr["t_s"]
+    changes = sum(int(np.sum((tr[f"sync_p{h}"][1:] == SYNCHRONIZING) & (tr[f"sync_p{h}"][:-1] != SYNCHRONIZING)))
+                  for h in (1, 2))
+    assert len(ps) == changes >= 6, ps
+    assert [e["t_start_s"] for e in ps] == sorted(e["t_start_s"] for e in ps)
+    jerk = np.gradient(tr["accel_m_s2"], 0.01)
+    for e in ps:
+        i0, i1 = np.searchsorted(t, [e["t_start_s"] - 1e-9, e["t_start_s"] + e["duration_s"] - 1e-9])
+        sync = tr[f"sync_p{e['shaft']}"]
+        assert np.all(sync[i0:i1] == SYNCHRONIZING) and sync[i1] == e["to_gear"] != e["from_gear"], e
+        assert e["to_gear"] in ((1, 3, 5) if e["shaft"] == 1 else (2, 4, 6, 7)), e
+        assert tr[f"force_c{e['shaft']}_n"][i0 - 1] <= params["gearbox.sync_open_force_n"], e
+        assert e["duration_s"] >= params["gearbox.sync_time_min_s"] - 0.01, e
+        assert e["max_abs_jerk_m_s3"] >= float(np.max(np.abs(jerk[i0:i1 + 1]))) - 1e-3, e
+    # every shift's own window is told apart: the shifts the metric gives are the same with it
+    assert s["shifts"] == shift_events(tr)
+    assert preselection_events(tr) == ps
+
+
+def test_the_cli_prints_the_preselection_that_was_felt_most(tmp_path):
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, "-m", "hil", "run", "manual_tips", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    line = next(ln for ln in p.stdout.splitlines() if ln.startswith("preselections: "))
+    import json
+    s = json.loads((tmp_path / "summary.json").read_text())
+    worst = max(e["max_abs_jerk_m_s3"] for e in s["preselections"])
+    assert f"largest jerk {worst:.1f} m/s^3" in line, line
