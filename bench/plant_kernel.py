@@ -1,6 +1,6 @@
 """Plant kernel speed: simulated seconds per wall second of plant.kernel.advance at its 0.1 ms step.
 
-    python bench/plant_kernel.py [--reps R] [--quick]
+    python bench/plant_kernel.py [--reps R] [--quick] [--against REV_OR_FILE]
 
 1. Case 1 replay: the inputs the plant really got in ``hil.runner.run_lockstep(case1)`` (recorded
    by wrapping ``Powertrain.advance`` in this process; plant/ is not edited), replayed into
@@ -24,6 +24,10 @@
    its step must quarter its error (second order, plant/kernel.py): that checks the ODE written
    here is the kernel's.  One more row restarts LSODA every 10 ms, which is what the rig would
    need (the TCM's commands change every tick).
+   ``--against`` times another kernel (a git revision's plant/kernel.py, or a file) on the same
+   replay, interleaved with this one: a kernel change's gain as a ratio from one run (this
+   machine's speed drifts by up to 2x within minutes, so two runs are not comparable), with
+   whether the two end in the same state and give the same per-call aggregates.
 3. The kernel with numba off: ``kernel.advance.py_func`` (the Python loop, inner helpers still
    compiled) and a subprocess with NUMBA_DISABLE_JIT=1 (all Python), on 0.2 s of the replay,
    scaled to simulated seconds per wall second.
@@ -117,19 +121,49 @@ def replay(first, log, upto=None, x=None):
     return x
 
 
-@njit(cache=False)
-def _replay_compiled(x, p, inputs, steps, out, w, t):
-    """The same replay with the loop over ticks compiled too: the kernel alone, without the
-    per-call cost of entering numba from Python (~0.5 us a tick)."""
-    for i in range(inputs.shape[0]):
-        K.advance(x, p, inputs[i], steps[i], out, w, t)
-    return x
+def _make_replay_compiled(advance):
+    @njit(cache=False)
+    def replay_ticks(x, p, inputs, steps, out, w, t, outs):
+        """The same replay with the loop over ticks compiled too: the kernel alone, without the
+        per-call cost of entering numba from Python (~0.2-0.5 us a tick); every call's
+        aggregates are kept in outs (to compare two kernels by)."""
+        for i in range(inputs.shape[0]):
+            advance(x, p, inputs[i], steps[i], out, w, t)
+            outs[i, :] = out
+        return x
+    return replay_ticks
 
 
-def replay_compiled(first, log):
+_replay_compiled = _make_replay_compiled(K.advance)
+
+
+def replay_compiled(first, log, kernel=K, fn=None, outs=None):
     inputs = np.array([u for u, _ in log])
     steps = np.array([n for _, n in log], dtype=np.int64)
-    return _replay_compiled(first["x"].copy(), first["p"], inputs, steps, K.new_out(), first["w"], first["t"])
+    outs = np.zeros((len(log), kernel.N_OUT)) if outs is None else outs
+    return (fn or _replay_compiled)(first["x"].copy(), first["p"], inputs, steps, kernel.new_out(),
+                                    first["w"], first["t"], outs)
+
+
+def load_kernel(rev_or_file: str):
+    """plant/kernel.py of a git revision (or a kernel file), imported as a module of its own."""
+    import importlib.util
+    path = Path(rev_or_file)
+    if not path.is_file():
+        root = Path(__file__).resolve().parent.parent
+        try:
+            text = subprocess.run(["git", "show", f"{rev_or_file}:plant/kernel.py"], cwd=root, check=True,
+                                  capture_output=True, text=True).stdout
+        except (OSError, subprocess.CalledProcessError) as e:
+            raise SystemExit(f"--against {rev_or_file}: neither a file nor a git revision with "
+                             f"plant/kernel.py ({getattr(e, 'stderr', e)!s})".strip()) from None
+        path = Path(tempfile.mkdtemp(prefix="kernel_against_")) / "kernel_against.py"
+        path.write_text(text, encoding="utf-8")
+    spec = importlib.util.spec_from_file_location("kernel_against", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["kernel_against"] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 # ---------------------------------------------------------------------------------------------
@@ -372,7 +406,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--against", metavar="REV_OR_FILE",
+                    help="also time this kernel (a git revision's plant/kernel.py, or a file) on the "
+                         "Case 1 replay, interleaved with this one")
     args = ap.parse_args(argv)
+    other = load_kernel(args.against) if args.against else None
     print("command:", shlex.join([os.path.basename(sys.executable), *sys.argv]))
     print(f"load average before: {load()}  (cores: {os.cpu_count()})")
 
@@ -392,8 +430,15 @@ def main(argv=None) -> int:
         xc = pt.x.copy()
         K.advance(xc, pt.p, pt.u, n_const, K.new_out(), pt.map_w, pt.map_t)
 
-    t = interleaved({"replay": lambda: replay(first, log), "compiled": lambda: replay_compiled(first, log),
-                     "constant": constant}, args.reps)
+    fns = {"replay": lambda: replay(first, log), "compiled": lambda: replay_compiled(first, log),
+           "constant": constant}
+    if other is not None:
+        other_fn = _make_replay_compiled(other.advance)
+        outs_this, outs_other = np.zeros((len(log), K.N_OUT)), np.zeros((len(log), other.N_OUT))
+        x_this = replay_compiled(first, log, outs=outs_this)
+        x_other = replay_compiled(first, log, other, other_fn, outs_other)    # and compiles it
+        fns["against"] = lambda: replay_compiled(first, log, other, other_fn)
+    t = interleaved(fns, args.reps)
     print(f"\n1. kernel.advance, real-time factor at the {first['p'][K.P_DT] * 1e3:.1f} ms step "
           f"(best of {args.reps}, median in brackets)")
     print(f"   {'run':58s} {'sim s':>6s} {'wall ms':>8s} {'x real time':>18s}")
@@ -412,6 +457,17 @@ def main(argv=None) -> int:
               f"goal >= {GOAL_RTF:.0f}x: {'met' if rtf >= GOAL_RTF else 'NOT met'} ({rtf / GOAL_RTF:.2f} of the goal)")
     print(f"   entering numba from Python, per 10 ms tick: "
           f"{(min(t['replay']) - min(t['compiled'])) / len(log) * 1e6:.2f} us")
+    if other is not None:
+        b_this, b_other = min(t["compiled"]), min(t["against"])
+        m_this, m_other = statistics.median(t["compiled"]), statistics.median(t["against"])
+        same_x = x_this.shape == x_other.shape and np.array_equal(x_this, x_other)
+        same_out = outs_this.shape == outs_other.shape and np.array_equal(outs_this, outs_other)
+        dx = float(np.max(np.abs(x_this - x_other))) if x_this.shape == x_other.shape else float("nan")
+        print(f"   against {args.against} (loop compiled, interleaved): {b_other / n_steps * 1e9:.1f} "
+              f"ns/step beside this kernel's {b_this / n_steps * 1e9:.1f}; this one {b_other / b_this:.3f}x "
+              f"as fast (medians {m_other / m_this:.3f}x)")
+        print(f"   same final state bit for bit: {same_x} (largest |dx| {dx:.1e}); "
+              f"same aggregates every call: {same_out}")
 
     # ---- 2. against scipy -----------------------------------------------------------------
     stretches = [
