@@ -155,8 +155,9 @@ def load_kernel(rev_or_file: str):
             text = subprocess.run(["git", "show", f"{rev_or_file}:plant/kernel.py"], cwd=root, check=True,
                                   capture_output=True, text=True).stdout
         except (OSError, subprocess.CalledProcessError) as e:
+            why = str(getattr(e, "stderr", None) or e).strip()
             raise SystemExit(f"--against {rev_or_file}: neither a file nor a git revision with "
-                             f"plant/kernel.py ({getattr(e, 'stderr', e)!s})".strip()) from None
+                             f"plant/kernel.py ({why})") from None
         path = Path(tempfile.mkdtemp(prefix="kernel_against_")) / "kernel_against.py"
         path.write_text(text, encoding="utf-8")
     spec = importlib.util.spec_from_file_location("kernel_against", path)
