@@ -11,6 +11,8 @@ Fixtures:
   the defaults of this plugin.
 * ``launch_limits`` -- the :class:`hil.testing.LaunchLimits` from the ``[launch]`` table of the
   same file, or the defaults of this plugin.
+* ``preselection_limits`` -- the :class:`hil.testing.PreselectionLimits` from the
+  ``[preselection]`` table of the same file (none checked by default).
 
 Artifacts: when a test that drove the rig fails (or always, with ``--hil-artifacts-always``), each
 of its drives writes ``trace.csv``, ``can.log``, ``summary.json``, ``scenario.toml`` and
@@ -181,7 +183,7 @@ def shift_limits(request):
     from .testing import ShiftLimits
     path, doc = _limits_file(request)
     data = dict(DEFAULT_LIMITS)
-    data.update({k: v for k, v in doc.items() if k != "launch"})
+    data.update({k: v for k, v in doc.items() if k not in ("launch", "preselection")})
     try:
         if "kinds" in data:
             data["kinds"] = tuple(data["kinds"])
@@ -205,3 +207,19 @@ def launch_limits(request):
         return LaunchLimits(**data)
     except TypeError as e:
         raise pytest.UsageError(f"--hil-limits {path}: [launch]: {e}") from None
+
+
+@pytest.fixture
+def preselection_limits(request):
+    """PreselectionLimits from the ``[preselection]`` table of --hil-limits (keys of
+    hil.testing.PreselectionLimits); without one, nothing is checked."""
+    from .testing import PreselectionLimits
+    path, doc = _limits_file(request)
+    table = doc.get("preselection", {})
+    if not isinstance(table, dict):
+        raise pytest.UsageError(f"--hil-limits {path}: 'preselection' must be a table ([preselection]), "
+                                f"not {table!r}")
+    try:
+        return PreselectionLimits(**table)
+    except TypeError as e:
+        raise pytest.UsageError(f"--hil-limits {path}: [preselection]: {e}") from None

@@ -246,6 +246,38 @@ class LaunchLimits:
         return out
 
 
+@dataclass(frozen=True)
+class PreselectionLimits:
+    """Preselection limits (the synchronizer changes of ``hil.metrics.preselection_events``: its
+    cone torque is felt at the wheels); None leaves a figure unchecked. ``between_shifts_only``:
+    check only the changes outside every shift's window (those inside count in the shift's jerk,
+    which ShiftLimits checks). A change that never ended violates any limits."""
+
+    max_jerk_m_s3: float | None = None
+    max_duration_s: float | None = None
+    between_shifts_only: bool = False
+
+    def applies(self, e: dict[str, Any]) -> bool:
+        return not (self.between_shifts_only and e["in_shift"])
+
+    def violations(self, e: dict[str, Any]) -> list[str]:
+        if not self.applies(e):
+            return []
+        out = ["the synchronizer never reported the gear"] if e["duration_s"] is None else []
+        return out + _over_maxima(e, (("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
+                                      ("duration_s", self.max_duration_s, "s", "duration")))
+
+
+def describe_preselection(e: dict[str, Any]) -> str:
+    def gear(g):
+        return "?" if g is None else "N" if g == 0 else "R" if g == 7 else str(g)
+    fig = [f"{e['duration_s']:.3f} s" if e["duration_s"] is not None else "never ended",
+           f"jerk {e['max_abs_jerk_m_s3']:.1f} m/s^3", f"{e['v_start_kmh']:.1f} km/h",
+           "within a shift" if e["in_shift"] else "between shifts"]
+    return (f"preselection {gear(e['from_gear'])}->{gear(e['to_gear'])} on P{e['shaft']} at "
+            f"{e['t_start_s']:.2f} s ({', '.join(fig)})")
+
+
 def describe_launch(lc: dict[str, Any]) -> str:
     fig = []
     for key, fmt in (("duration_s", "{:.3f} s"), ("lock_jerk_m_s3", "lock jerk {:.1f} m/s^3"),
@@ -306,6 +338,8 @@ class Drive:
         self.launch = summary.get("launch")
         #: every launch (``hil.metrics.launch_events``): from rest, or rolling re-engagements
         self.launches: list[dict[str, Any]] = summary.get("launches") or []
+        #: every synchronizer change (``hil.metrics.preselection_events``) and the jerk it made
+        self.preselections: list[dict[str, Any]] = summary.get("preselections") or []
         self.fault_events = list(result.fault_events)
         self.mode = mode
         self._bus: dict[str, np.ndarray] | None = None
@@ -462,6 +496,19 @@ class Drive:
                 bad.append(f"{describe_launch(lc)}: {'; '.join(v)}")
         if bad:
             raise HilAssertion(f"{len(bad)} launch(es) outside the launch-quality limits:\n  " + "\n  ".join(bad))
+
+    # ---- expectations on preselections
+    def check_preselection_quality(self, limits: PreselectionLimits,
+                                   preselections: Iterable[dict[str, Any]] | None = None) -> None:
+        """Every synchronizer change (or those given) within ``limits``; the message names each
+        offending one. No change to check is no failure: a drive may hold its gears."""
+        bad = []
+        for e in (self.preselections if preselections is None else preselections):
+            v = limits.violations(e)
+            if v:
+                bad.append(f"{describe_preselection(e)}: {'; '.join(v)}")
+        if bad:
+            raise HilAssertion(f"{len(bad)} preselection(s) outside the limits:\n  " + "\n  ".join(bad))
 
     # ---- expectations on signals
     def _first_bad(self, mask: np.ndarray, win: np.ndarray) -> int | None:

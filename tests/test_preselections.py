@@ -9,11 +9,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.cli import run_summary
 from hil.metrics import (JERK_TAIL_S, SYNCHRONIZING, format_preselections, preselection_events,
                          shift_events)
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario
+from hil.testing import HilAssertion, PreselectionLimits, Rig, describe_preselection
 from plant.params import load_params
 
 
@@ -66,15 +64,14 @@ def test_a_change_still_running_at_the_end_has_no_gear_or_duration():
 
 @pytest.fixture(scope="module")
 def manual_tips():
-    r = run_lockstep(load_scenario("manual_tips"))
-    return r.trace, run_summary(r, load_params())
+    return Rig().run("manual_tips")
 
 
 def test_manual_tips_preselections_are_the_plants_synchronizer_changes(manual_tips):
     """On a real drive: every change the trace shows is listed once, in order, with the gear it
     ends on; each moved a shaft whose clutch was open (section 4.5), took at least the plant's
     shortest change, and its jerk is the trace's own over the change."""
-    tr, s = manual_tips
+    tr, s = manual_tips.trace, manual_tips.summary
     ps = s["preselections"]
     params = load_params()
     t = tr["t_s"]
@@ -107,3 +104,27 @@ def test_the_cli_prints_the_preselection_that_was_felt_most(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     worst = max(e["max_abs_jerk_m_s3"] for e in s["preselections"])
     assert f"largest jerk {worst:.1f} m/s^3" in line, line
+
+
+def test_preselection_limits_name_the_change_that_was_felt(manual_tips):
+    """The plugin's check: 2nd preselected right after manual_tips' 4-3 (43 m/s^3, in the 4-3's
+    window) fails a 30 m/s^3 limit, and only it; checked between shifts only, nothing fails."""
+    ps = manual_tips.preselections
+    worst = max(ps, key=lambda e: e["max_abs_jerk_m_s3"])
+    limit = 0.5 * (worst["max_abs_jerk_m_s3"] + sorted(e["max_abs_jerk_m_s3"] for e in ps)[-2])
+    with pytest.raises(HilAssertion) as exc:
+        manual_tips.check_preselection_quality(PreselectionLimits(max_jerk_m_s3=limit))
+    msg = str(exc.value)
+    assert msg.startswith("1 preselection(s) outside the limits") and describe_preselection(worst) in msg, msg
+    assert f"> max {limit:g} m/s^3" in msg
+    manual_tips.check_preselection_quality(PreselectionLimits(max_jerk_m_s3=worst["max_abs_jerk_m_s3"]))
+    inside = PreselectionLimits(max_jerk_m_s3=0.0, between_shifts_only=True)
+    outside = [e for e in ps if not e["in_shift"]]
+    if outside:
+        with pytest.raises(HilAssertion):
+            manual_tips.check_preselection_quality(inside)
+    else:
+        manual_tips.check_preselection_quality(inside)
+    unended = dict(worst, duration_s=None, to_gear=None)
+    assert PreselectionLimits().violations(unended) == ["the synchronizer never reported the gear"]
+    assert describe_preselection(unended).startswith(f"preselection {worst['from_gear']}->? on P{worst['shaft']}")

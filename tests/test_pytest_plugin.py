@@ -176,16 +176,18 @@ USER_TESTS = textwrap.dedent("""
         d = rig.run(scenario.pedal(0.5, 80))
         d.check_shift_quality(ShiftLimits(max_duration_s=0.2))
 
-    def test_limits_fixture(shift_limits, launch_limits):
+    def test_limits_fixture(shift_limits, launch_limits, preselection_limits):
         assert shift_limits.max_duration_s == 0.5 and shift_limits.kinds == ("power_on_upshift",)
         assert launch_limits.max_lock_jerk_m_s3 == 12.0 and launch_limits.min_engine_rpm == 700.0
+        assert preselection_limits.max_jerk_m_s3 == 25.0 and preselection_limits.max_duration_s is None
 """)
 
 
 def test_plugin_writes_artifacts_of_failing_drives_next_to_the_junit_xml(pytester):
     pytester.makepyfile(test_user=USER_TESTS)
     pytester.makefile(".toml", limits='max_duration_s = 0.5\nkinds = ["power_on_upshift"]\n'
-                                     '[launch]\nmax_lock_jerk_m_s3 = 12.0\n')
+                                     '[launch]\nmax_lock_jerk_m_s3 = 12.0\n'
+                                     '[preselection]\nmax_jerk_m_s3 = 25.0\n')
     res = pytester.runpytest("-p", "no:cacheprovider", "--junitxml=reports/junit.xml", "--hil-limits=limits.toml")
     res.assert_outcomes(passed=2, failed=1)
     out = res.stdout.str()
@@ -338,3 +340,15 @@ def test_live_drive_artifacts_on_failure(pytester):
     res.assert_outcomes(failed=1)
     assert "waited from 0.00 s for 5th" in res.stdout.str()
     assert list((pytester.path / "art").glob("*/*/plot.png")) and list((pytester.path / "art").glob("*/*/scenario.toml"))
+
+
+def test_plugin_preselection_limits_file_errors_are_usage_errors(pytester):
+    pytester.makepyfile(test_p="def test_p(preselection_limits):\n    assert preselection_limits.max_jerk_m_s3 is None\n")
+    pytester.makefile(".toml", bad='[preselection]\nmax_jerk = 12.0\n', flat='preselection = 3\n')
+    res = pytester.runpytest("-p", "no:cacheprovider")
+    res.assert_outcomes(passed=1)                          # no file: nothing checked
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-limits=bad.toml")
+    assert res.ret != 0 and "[preselection]" in res.stderr.str() + res.stdout.str()
+    assert "max_jerk" in res.stderr.str() + res.stdout.str()
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-limits=flat.toml")
+    assert res.ret != 0 and "'preselection' must be a table" in res.stderr.str() + res.stdout.str()
