@@ -128,3 +128,10 @@ def test_preselection_limits_name_the_change_that_was_felt(manual_tips):
     unended = dict(worst, duration_s=None, to_gear=None)
     assert PreselectionLimits().violations(unended) == ["the synchronizer never reported the gear"]
     assert describe_preselection(unended).startswith(f"preselection {worst['from_gear']}->? on P{worst['shaft']}")
+
+
+def test_a_sweep_reports_the_largest_preselection_jerk(manual_tips):
+    from hil.sweep import METRICS, run_metrics
+    m = run_metrics(manual_tips.result)
+    assert "max_preselection_jerk_m_s3" in METRICS
+    assert m["max_preselection_jerk_m_s3"] == max(e["max_abs_jerk_m_s3"] for e in manual_tips.preselections)
