@@ -18,7 +18,9 @@ the output shaft that carries the gear. A synchronizer change (section 4.5) is a
 the shaft's speed ramps to the target gear's r_to * w_d over the change's duration (the gap to it
 closes evenly in time, as under a constant cone torque), and the torque that takes reaches the
 differential through the target gear, times r_to; the cone's slip turns the rest into heat
-(X_E_SYNC). (A ramp of r passed on like an ideal variator's was lossless: it gave the car the free
+(X_E_SYNC). The cone torque is an input (U_SYNC_TQ1/2: the shift fork's force, converted by
+plant.physics; <= 0 is the full-force P_SYNC_T), and a new torque while a change runs sets the time
+left anew from the speed gap left. (A ramp of r passed on like an ideal variator's was lossless: it gave the car the free
 shaft's whole kinetic energy, ~2 m/s^2 for 0.1 s in a 1-3 preselection at 6900 rpm, 1.9x what the
 cone's torque can.) A shaft in neutral is a free rotor on its spring.
 
@@ -89,7 +91,8 @@ X_IDLE_ACTIVE, X_INTERV_ACTIVE = 47, 48
 # order X_WE..X_WW: they extrapolate the speed to the middle of the next step (_mid_step)
 X_ACC, X_ACC_BEFORE = 49, 56
 X_E_SYNC = 63                  # friction heat of the synchronizer cones [J]
-N_STATE = 64
+X_SYNC_TQ = 64                 # cone torque of the change running per half (+h) [N m]
+N_STATE = 66
 
 # ---- parameter vector p ---------------------------------------------------------------------
 (P_DT, P_JE, P_CE, P_W_IDLE, P_KP_IDLE, P_KI_IDLE, P_TIDLE_MAX, P_TAU_E, P_TAU_INT, P_W_STALL,
@@ -104,9 +107,11 @@ P_RATIO = N_PARAM
 N_PARAM_TOTAL = N_PARAM + 8
 
 # ---- inputs u -------------------------------------------------------------------------------
+# U_SYNC_TQ1/2: the cone torque the shift fork's force gives each synchronizer [N m] (<= 0: the
+# full-force torque P_SYNC_T)
 (U_APP, U_F1_SET, U_F2_SET, U_SYNC1, U_SYNC2, U_TRQ_MODE, U_TRQ_NET, U_GRADE, U_BRAKE, U_PARK,
- U_AMBIENT) = range(11)
-N_INPUT = 11
+ U_AMBIENT, U_SYNC_TQ1, U_SYNC_TQ2) = range(13)
+N_INPUT = 13
 
 # ---- aggregates over one advance() call -----------------------------------------------------
 (O_TC1_MEAN, O_TC2_MEAN, O_TC1_MIN, O_TC2_MIN, O_TC1_MAX, O_TC2_MAX, O_TE_MEAN, O_LOCK1_T,
@@ -220,18 +225,27 @@ def _sync_at_rest(x, h, target):
 
 
 @njit(**JIT)
-def _sync_update(x, p, h, target, dt):
-    """Synchronizer of half h (0: P1/C1, 1: P2/C2): a change toward target, one step.
+def _sync_update(x, p, h, target, dt, tq):
+    """Synchronizer of half h (0: P1/C1, 1: P2/C2): a change toward target, one step, at cone
+    torque ``tq`` (the shift fork's force; <= 0: the full-force P_SYNC_T).
 
     Returns (r, q): the effective ratio (ramping from r_from to r_to over the change) and the share
     of the shaft's speed gap to r_to * w_d that this step closes (dt over the time left; 1 in the
     change's last step, 0 when no change runs). Moves only while the half's clutch is open
-    (section 4.5).
+    (section 4.5). A new torque while a change runs sets the time left anew: the shaft's speed
+    gap left, closed at the new torque.
     """
     b = X_SYN + 6 * h
     f_act = x[X_F1 + h]
     w_d = x[X_WD]
+    if tq <= 0.0:
+        tq = p[P_SYNC_T]
     if x[b + S_DUR] > 0.0:                      # ramp in progress
+        if tq != x[X_SYNC_TQ + h]:
+            j_sync = (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
+            left = j_sync * abs(x[b + S_RTO] * w_d - x[X_WP1 + h]) / tq
+            x[b + S_DUR] = x[b + S_EL] + (left if left > dt else dt)
+            x[X_SYNC_TQ + h] = tq
         left = x[b + S_DUR] - x[b + S_EL]
         x[b + S_EL] += dt
         frac = x[b + S_EL] / x[b + S_DUR]
@@ -253,9 +267,10 @@ def _sync_update(x, p, h, target, dt):
     else:
         r_from = r_now
     j_sync = (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
-    dur = j_sync * abs(r_to - r_from) * abs(w_d) / p[P_SYNC_T]
+    dur = j_sync * abs(r_to - r_from) * abs(w_d) / tq
     if dur < p[P_SYNC_TMIN]:
         dur = p[P_SYNC_TMIN]
+    x[X_SYNC_TQ + h] = tq
     x[b + S_TGT] = target
     x[b + S_RFROM] = r_from
     x[b + S_RTO] = r_to
@@ -418,8 +433,8 @@ def advance(x, p, u, n_steps, out, tmap_w, tmap_t):
         r1_prev = x[X_R1]
         r2_prev = x[X_R2]
         # a synchronizer at rest on its target: nothing to do, and no call (it costs ~25 ns)
-        r1, q1 = (r1_prev, 0.0) if _sync_at_rest(x, 0, u[U_SYNC1]) else _sync_update(x, p, 0, u[U_SYNC1], dt)
-        r2, q2 = (r2_prev, 0.0) if _sync_at_rest(x, 1, u[U_SYNC2]) else _sync_update(x, p, 1, u[U_SYNC2], dt)
+        r1, q1 = (r1_prev, 0.0) if _sync_at_rest(x, 0, u[U_SYNC1]) else _sync_update(x, p, 0, u[U_SYNC1], dt, u[U_SYNC_TQ1])
+        r2, q2 = (r2_prev, 0.0) if _sync_at_rest(x, 1, u[U_SYNC2]) else _sync_update(x, p, 1, u[U_SYNC2], dt, u[U_SYNC_TQ2])
         if r1_prev == 0.0 and r1 != 0.0 and q1 == 0.0:   # dog into a free shaft with no change:
             w_new = r1 * x[X_WD]
             x[X_E_JUMP] += 0.5 * p[P_JP1] * (x[X_WP1] ** 2 - w_new ** 2)

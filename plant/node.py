@@ -134,6 +134,8 @@ class PlantNode:
             self.commands_lost = False
             i.force_c1_set_n = float(cmd["ClutchForceC1Setpoint"])
             i.force_c2_set_n = float(cmd["ClutchForceC2Setpoint"])
+            i.sync_force_p1_n = float(cmd["SyncForceP1"])
+            i.sync_force_p2_n = float(cmd["SyncForceP2"])
             g1, g2 = int(cmd["SyncTargetP1"]), int(cmd["SyncTargetP2"])
             if g1 in (NEUTRAL, *P1_GEARS):
                 i.sync_p1 = g1

@@ -95,6 +95,7 @@ POSITIVE = (
     "clutch.actuator_rise_rate_n_s", "clutch.actuator_fall_rate_n_s", "clutch.actuator_force_max_n",
     "clutch.heat_capacity_j_k", "gearbox.final_drive_s1", "gearbox.final_drive_s2", "gearbox.ratio_reverse",
     "gearbox.p1_inertia_kgm2", "gearbox.p2_inertia_kgm2", "gearbox.sync_torque_nm", "gearbox.sync_time_min_s",
+    "gearbox.sync_force_max_n",
     "driveline.halfshaft_stiffness_nm_rad", "driveline.wheel_inertia_kgm2", "vehicle.mass_kg",
     "vehicle.tyre_radius_m", "vehicle.gravity_m_s2", "vehicle.rolling_fade_speed_m_s", "sim.step_s",
 )

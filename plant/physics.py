@@ -92,6 +92,8 @@ class Inputs:
     force_c2_set_n: float = 0.0
     sync_p1: int = 1                  # gear code wanted on P1 (0, 1, 3, 5)
     sync_p2: int = 2                  # gear code wanted on P2 (0, 2, 4, 6, 7)
+    sync_force_p1_n: float = 0.0      # shift-fork force on P1's synchronizer (<= 0: full force)
+    sync_force_p2_n: float = 0.0
     torque_request_mode: int = 0      # 0 none, 1 limit, 2 raise
     torque_request_nm: float = 0.0    # net crank torque
     grade_rad: float = 0.0
@@ -111,6 +113,7 @@ class Powertrain:
         self.x = K.new_state()
         self.out = K.new_out()
         self.u = np.zeros(K.N_INPUT)
+        self._sync_force_max_n = float(self.params["gearbox.sync_force_max_n"])
         self._reset(gear_p1, gear_p2, ambient_c, v0_m_s)
         self.e_initial_j = self.stored_energy_j()
         # load the kernel now (zero steps on scratch copies), not in the first step: by then a
@@ -140,6 +143,7 @@ class Powertrain:
         self.u[K.U_AMBIENT] = ambient_c
         self.u[K.U_SYNC1] = g1
         self.u[K.U_SYNC2] = g2
+        self.u[K.U_SYNC_TQ1] = self.u[K.U_SYNC_TQ2] = self.p[K.P_SYNC_T]
 
     # ----------------------------------------------------------------------------------------
     def set_inputs(self, i: Inputs) -> None:
@@ -149,12 +153,23 @@ class Powertrain:
         u[K.U_F2_SET] = i.force_c2_set_n
         u[K.U_SYNC1] = i.sync_p1 if i.sync_p1 in (NEUTRAL, *P1_GEARS) else u[K.U_SYNC1]
         u[K.U_SYNC2] = i.sync_p2 if i.sync_p2 in (NEUTRAL, *P2_GEARS) else u[K.U_SYNC2]
+        u[K.U_SYNC_TQ1] = self.sync_torque_nm(i.sync_force_p1_n)
+        u[K.U_SYNC_TQ2] = self.sync_torque_nm(i.sync_force_p2_n)
         u[K.U_TRQ_MODE] = i.torque_request_mode if i.torque_request_mode in (0, 1, 2) else 0
         u[K.U_TRQ_NET] = i.torque_request_nm
         u[K.U_GRADE] = i.grade_rad
         u[K.U_BRAKE] = min(max(i.brake, 0.0), 1.0)
         u[K.U_PARK] = 1.0 if i.park else 0.0
         u[K.U_AMBIENT] = i.ambient_c
+
+    def sync_torque_nm(self, force_n: float) -> float:
+        """Cone torque of a synchronizer under a shift-fork force: proportional to it, up to the
+        full force gearbox.sync_force_max_n (which gives gearbox.sync_torque_nm); a force <= 0 or
+        not a number is the full force (a TCM that does not command it)."""
+        full = self._sync_force_max_n
+        if not force_n > 0.0:
+            return self.p[K.P_SYNC_T]
+        return self.p[K.P_SYNC_T] * (force_n / full if force_n < full else 1.0)
 
     def advance(self, duration_s: float) -> None:
         n = int(round(duration_s / self.dt_s))

@@ -719,6 +719,67 @@ def test_synchronizer_is_a_friction_cone_half_the_relative_energy_is_heat(gear_f
     assert _residue_j(pt) == pytest.approx(0.0, abs=1e-3 * expected)
 
 
+def _change_1_to_3(force_n, switch_after_s=None, force_after_n=None):
+    """A 1-3 on P1 at 50 km/h (C1 open) under a shift-fork force: (duration, P1 speed at the
+    start, P1 speed at the switch or None, the cone's heat, the balance residue over the change).
+    The shafts' bearing drag is 0 here: over a slow change it takes a growing share of the cone's
+    work (it is booked as damping)."""
+    v0 = 50.0 / KMH_PER_M_S
+    pt = Powertrain(gear_p1=1, gear_p2=2, v0_m_s=v0)
+    pt.p[K.P_CG] = 0.0
+    pt.set_inputs(Inputs(sync_p1=1))
+    pt.advance(0.05)
+    heat0, residue0 = pt.energy_terms_j()["synchronizer_friction"], _residue_j(pt)
+    w0 = pt.omega_p1_rad_s
+    pt.set_inputs(Inputs(sync_p1=3, sync_force_p1_n=force_n))
+    t0 = pt.t_s
+    _step(pt)
+    assert pt.sync_engaged(1) == 8
+    w_switch = None
+    while pt.sync_engaged(1) == 8:
+        if switch_after_s is not None and w_switch is None and pt.t_s - t0 >= switch_after_s - 1e-9:
+            w_switch = pt.omega_p1_rad_s
+            pt.set_inputs(Inputs(sync_p1=3, sync_force_p1_n=force_after_n))
+        _step(pt)
+        assert pt.t_s - t0 < 3.0, "synchronizer never finished"
+    return (pt.t_s - t0, w0, w_switch, pt.energy_terms_j()["synchronizer_friction"] - heat0,
+            _residue_j(pt) - residue0, pt)
+
+
+@pytest.mark.parametrize("force_n", [0.0, 700.0, 350.0, 5000.0])
+def test_synchronizer_torque_follows_the_shift_fork_force(force_n):
+    """The cone torque is proportional to the fork's force up to its full force
+    (gearbox.sync_force_max_n gives gearbox.sync_torque_nm; 0, what a TCM that does not command
+    the force sends, and anything above are the full force): a 1-3 at half the force takes twice
+    as long, and the cone's heat is the same J dw^2 / 2 whatever the torque."""
+    full_n, full_nm = PS["gearbox.sync_force_max_n"], PS["gearbox.sync_torque_nm"]
+    torque = full_nm * (min(force_n, full_n) / full_n if force_n > 0 else 1.0)
+    duration, w0, _, heat, residue, pt = _change_1_to_3(force_n)
+    j_free = PS["gearbox.p1_inertia_kgm2"] + PS["clutch.output_inertia_kgm2"]
+    w1 = pt.omega_p1_rad_s
+    assert w1 == pytest.approx(hand_overall_ratio(PS, 3) * pt.omega_diff_rad_s, rel=1e-9)
+    assert duration == pytest.approx(max(j_free * abs(w0 - w1) / torque, PS["gearbox.sync_time_min_s"]),
+                                     rel=0.03), (duration, torque)          # w_d moves ~1 % meanwhile
+    assert heat == pytest.approx(0.5 * j_free * (w0 - w1) ** 2, rel=0.025), heat
+    assert abs(residue) < 1e-3 * heat
+
+
+def test_a_new_fork_force_mid_change_closes_the_gap_left_at_the_new_torque():
+    """A change begun gently (350 N: a quarter of the cone torque) and pushed to the full force
+    after 0.2 s (a shift now waits on it): the rest of the gap closes at the full torque, so the
+    change ends J |gap left| / T_full after the switch, and the energy books still close."""
+    j_free = PS["gearbox.p1_inertia_kgm2"] + PS["clutch.output_inertia_kgm2"]
+    gentle, _, _, _, _, _ = _change_1_to_3(350.0)
+    duration, w0, w_switch, heat, residue, pt = _change_1_to_3(350.0, switch_after_s=0.2, force_after_n=0.0)
+    w1 = pt.omega_p1_rad_s
+    left_s = j_free * abs(w_switch - w1) / PS["gearbox.sync_torque_nm"]
+    assert duration == pytest.approx(0.2 + left_s, abs=0.003), (duration, left_s)
+    assert duration < gentle - 0.3, (duration, gentle)
+    assert w1 == pytest.approx(hand_overall_ratio(PS, 3) * pt.omega_diff_rad_s, rel=1e-9)
+    assert heat == pytest.approx(0.5 * j_free * (w0 - w1) ** 2, rel=0.025)
+    assert abs(residue) < 1e-3 * heat
+
+
 # =================================================================================================
 # i. idle governor and stall
 # =================================================================================================
