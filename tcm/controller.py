@@ -59,6 +59,8 @@ class TcmOutputs:
     force_c2_n: float = 0.0
     sync_p1: int = 1
     sync_p2: int = 2
+    sync_force_p1_n: float = 0.0       # shift-fork force per synchronizer (0: the actuator's full force)
+    sync_force_p2_n: float = 0.0
     torque_request_mode: TorqueRequestMode = TorqueRequestMode.NONE
     torque_request_nm: float = 0.0
     current_gear: Gear = Gear.PARK
@@ -82,6 +84,7 @@ class TcmState:
     t_phase_s: float = 0.0             # time spent in the current phase
     t_shift_s: float = 0.0             # time since the shift was decided
     t_since_shift_s: float = 1e9
+    shift_wanted: bool = False         # in DRIVE: the schedule wants another gear (the shift waits)
     force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # commanded, C1 and C2
     sync: list[int] = field(default_factory=lambda: [1, 2])            # commanded, P1 and P2
     integ: float = 0.0
@@ -768,6 +771,7 @@ class TcmController:
         self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
         other = self._preselect_beside(g)
         want = self._wanted_gear(inp)
+        s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force
         if 1 <= g < 6 and want > g:
             other = g + 1             # the schedule already wants the next gear: preselect it now
         if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
@@ -789,6 +793,7 @@ class TcmController:
         s, cal = self.s, self.cal
         s.target = target
         s.t_shift_s = 0.0
+        s.shift_wanted = False        # back in DRIVE after it, the next preselection is gentle again
         clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
         # power-on needs the driver on the pedal: braking also makes the clutch carry engine inertia
         power_on = clutch_torque > cal.shift.power_on_torque_nm and inp.app * 100.0 > cal.launch.app_min_pct
@@ -989,8 +994,10 @@ class TcmController:
             tgt = Gear(s.target) if shifting else cur
         hot = max(s.temp_c)
         bad = s.plaus.failed_set()
+        fork_n = laws.sync_fork_force_n(s.phase is Phase.DRIVE and not s.shift_wanted, cal)
         return TcmOutputs(
             force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
+            sync_force_p1_n=fork_n, sync_force_p2_n=fork_n,
             torque_request_mode=s.request[0], torque_request_nm=s.request[1],
             current_gear=cur, target_gear=tgt, shift_active=shifting,
             shift_phase=BUS_PHASE[s.phase], shift_type=s.kind if shifting else ShiftType.NONE,

@@ -54,6 +54,14 @@ def clamp_force_n(torque_nm: float, cal: Calibration) -> float:
     return min(max(f, c.clamp_force_min_n), c.clamp_force_max_n)
 
 
+def sync_fork_force_n(nothing_waits: bool, cal: Calibration) -> float:
+    """Shift-fork force for the synchronizers: gentle for a preselection no shift waits for (its
+    cone torque is reacted at the wheels and felt), the shift's force when a shift or the driver
+    waits for the gear (0: the actuator's full force)."""
+    g = cal.gearbox
+    return g.preselect_sync_force_n if nothing_waits else g.shift_sync_force_n
+
+
 def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
     """Constant engine speed of eq. 4.1 as a function of the pedal (table instead of fuzzy logic)."""
     return interp(100.0 * app, cal.launch.target_app_pct, cal.launch.target_speed_rpm) * RAD_S_PER_RPM

@@ -21,7 +21,8 @@ TX_MESSAGES = ("TCM_ClutchCmd", "TCM_TorqueRequest", "TCM_Status")
 
 def clutch_cmd_signals(o: TcmOutputs) -> dict[str, float]:
     return {"ClutchForceC1Setpoint": o.force_c1_n, "ClutchForceC2Setpoint": o.force_c2_n,
-            "SyncTargetP1": o.sync_p1, "SyncTargetP2": o.sync_p2}
+            "SyncTargetP1": o.sync_p1, "SyncTargetP2": o.sync_p2,
+            "SyncForceP1": o.sync_force_p1_n, "SyncForceP2": o.sync_force_p2_n}
 
 
 def torque_request_signals(o: TcmOutputs) -> dict[str, float]:

@@ -15,6 +15,7 @@ import pytest
 from dbc.enums import TorqueRequestMode
 from hil.cli import run_summary
 from hil.runner import run_lockstep
+from hil.metrics import SYNCHRONIZING
 from hil.scenario import load_scenario, parse_scenario
 from tcm import plausibility as P
 from tcm.calibration import load_calibration
@@ -136,11 +137,22 @@ def test_input_shaft_stuck_at_zero_is_substituted_and_the_drive_goes_on(run):
 
 
 def test_a_healed_input_shaft_is_trusted_again_after_heal_s(run):
+    """Healed heal_s after the sensor agrees again. A shaft whose synchronizer is changing gear
+    has no ratio to check it against, so the healing counts from the end of such a change (here
+    P2's 2 -> 4 preselection in 3rd, begun as the fault ends: 0.46 s at the gentle fork force)."""
     r, _ = run(fault("HIL_ShaftSpeeds", "InputShaft2Speed", 6.0, value=0.0, end_s=8.0))
     tr = r.trace
     heal = CAL.plausibility.heal_s
+    t = tr["t_s"]
+    syncing = (tr["sync_p2"] == SYNCHRONIZING) & (t >= 8.0 - 1e-9)
+    checkable = 8.0
+    if syncing.any():
+        run_start = int(np.flatnonzero(syncing)[0])
+        ends = np.flatnonzero(tr["sync_p2"][run_start:] != SYNCHRONIZING)
+        checkable = max(checkable, float(t[run_start + int(ends[0])]))
+    assert checkable < 9.0, checkable
     assert np.all(window(tr, "fault_shafts", 6.2, 8.0 + heal - 0.1) == 1)
-    assert np.all(window(tr, "fault_shafts", 8.0 + heal + 0.2, 16.0) == 0)
+    assert np.all(window(tr, "fault_shafts", checkable + heal + 0.2, 16.0) == 0), checkable
 
 
 def test_output_shaft_stuck_at_zero_is_blamed_by_both_input_shafts_and_abs(run):

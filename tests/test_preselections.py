@@ -135,3 +135,78 @@ def test_a_sweep_reports_the_largest_preselection_jerk(manual_tips):
     m = run_metrics(manual_tips.result)
     assert "max_preselection_jerk_m_s3" in METRICS
     assert m["max_preselection_jerk_m_s3"] == max(e["max_abs_jerk_m_s3"] for e in manual_tips.preselections)
+
+
+# ---- the shift-fork force: gentle for a preselection nothing waits for ----------------------
+
+def test_the_plant_takes_the_fork_force_from_tcm_clutchcmd():
+    """SyncForceP1/P2 of TCM_ClutchCmd set each synchronizer's cone torque, proportional to the
+    force up to the actuator's full force; 0 (what a TCM that does not know the signal sends)
+    and anything above the full force are the full force."""
+    from dbc import Encoder
+    from plant import kernel as K
+    from plant.node import PlantNode
+    params = load_params()
+    full_n, full_nm = params["gearbox.sync_force_max_n"], params["gearbox.sync_torque_nm"]
+    node, enc = PlantNode(params), Encoder()
+    node.step(0.0)
+    for t, (f1, f2) in enumerate([(700.0, 0.0), (0.0, 350.0), (2550.0, full_n)], start=1):
+        frame = enc.encode("TCM_ClutchCmd", {"ClutchForceC1Setpoint": 0.0, "ClutchForceC2Setpoint": 0.0,
+                                             "SyncTargetP1": 1, "SyncTargetP2": 2,
+                                             "SyncForceP1": f1, "SyncForceP2": f2}, 0.01 * t)
+        node.step(0.01 * t, [frame])          # the command, held over the next interval
+        node.step(0.01 * t + 0.005)
+        u = node.powertrain.u
+        want = [full_nm * (min(f, full_n) / full_n if f > 0 else 1.0) for f in (f1, f2)]
+        assert [u[K.U_SYNC_TQ1], u[K.U_SYNC_TQ2]] == pytest.approx(want, rel=1e-12), (f1, f2)
+    assert node.receiver.errors_total == 0 and node.receiver.accepted == 3
+
+
+@pytest.fixture(scope="module")
+def manual_tips_full_force():
+    """manual_tips with every synchronizer change at the actuator's full force (the TCM before
+    it commanded the fork force)."""
+    return Rig().run("manual_tips", gearbox__preselect_sync_force_n="0")
+
+
+def test_our_tcm_preselects_gently_unless_a_shift_waits(manual_tips):
+    """The fork force on the bus at each change's start: the calibration's gentle force for a
+    preselection in gear with no shift wanted (after a downshift: the next lower gear), the full
+    force (0) in a shift's preselect phase."""
+    from tcm.calibration import load_calibration
+    gentle = load_calibration().gearbox.preselect_sync_force_n
+    d = manual_tips
+    kinds = set()
+    for e in d.preselections:
+        t0 = e["t_start_s"] - 0.01                      # the command that started it
+        force = d.at(f"SyncForceP{e['shaft']}", t0)
+        waiting = d.at("shift_phase", t0) == 1 or d.at("target_gear", t0) != d.at("gear", t0)
+        assert force == (0.0 if waiting else gentle), (e, force, waiting)
+        kinds.add(waiting)
+    assert kinds == {True, False}, "manual_tips has both kinds of change"
+
+
+def test_gentle_preselection_softens_the_downshifts_and_slows_no_shift(manual_tips, manual_tips_full_force):
+    """Against the full-force run of the same drive: the 4-3, whose 0.3 s tail held the 2nd's
+    preselection (1.5 m/s^2 dip, 43 m/s^3), is down to its own jerk; no shift takes longer and none
+    is rougher; the gentle change takes as long as J dw / T at its torque (the trace's speeds)."""
+    soft, hard = manual_tips.shifts, manual_tips_full_force.shifts
+    assert [(s["from_gear"], s["to_gear"]) for s in soft] == [(s["from_gear"], s["to_gear"]) for s in hard]
+    for a, b in zip(soft, hard):
+        assert a["duration_s"] <= b["duration_s"] + 0.01, (a, b)
+        assert a["max_abs_jerk_m_s3"] <= b["max_abs_jerk_m_s3"] + 0.5, (a, b)
+    s43 = [(a, b) for a, b in zip(soft, hard) if (a["from_gear"], a["to_gear"]) == (4, 3)]
+    assert s43 and all(a["max_abs_jerk_m_s3"] < 0.6 * b["max_abs_jerk_m_s3"] for a, b in s43), s43
+    assert max(e["max_abs_jerk_m_s3"] for e in manual_tips.preselections) < \
+        0.6 * max(e["max_abs_jerk_m_s3"] for e in manual_tips_full_force.preselections)
+    # the gentle 4 -> 2 on P2: J dw / T, T = the full torque x gentle / full force
+    from tcm.calibration import load_calibration
+    params = load_params()
+    gentle = load_calibration().gearbox.preselect_sync_force_n
+    torque = params["gearbox.sync_torque_nm"] * gentle / params["gearbox.sync_force_max_n"]
+    (e,) = [e for e in manual_tips.preselections if (e["from_gear"], e["to_gear"]) == (4, 2)]
+    t, rpm = manual_tips.t, manual_tips.trace["input2_rpm"]
+    i0, i1 = np.searchsorted(t, [e["t_start_s"] - 0.01 - 1e-9, e["t_start_s"] + e["duration_s"] - 1e-9])
+    dw = abs(rpm[i1] - rpm[i0]) * np.pi / 30.0
+    j = params["gearbox.p2_inertia_kgm2"] + params["clutch.output_inertia_kgm2"]
+    assert e["duration_s"] == pytest.approx(j * dw / torque, abs=0.02), (e, j * dw / torque)
