@@ -48,6 +48,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Sequence
@@ -299,18 +300,36 @@ class _TcmChild:
             self.rc = self.proc.poll()
         return self.rc
 
-    def stop(self, timeout_s: float = 20.0) -> int | None:
+    def _signal_group(self, sig: int) -> bool:
+        """Send ``sig`` to the child's process group; False when no process of it is left."""
+        try:
+            os.killpg(self.proc.pid, sig)
+            return True
+        except (ProcessLookupError, PermissionError):
+            return False
+
+    def stop(self, timeout_s: float = 20.0, group_grace_s: float = 2.0) -> int | None:
+        """SIGTERM to the child's whole process group, SIGKILL after ``timeout_s``; then whatever
+        of the group outlived the child (a TCM under a wrapper shell) gets ``group_grace_s`` and
+        SIGKILL. Every SIGTERM goes with a SIGCONT: a member held by SIGSTOP (a firmware stalled
+        on purpose, a debugger) acts on it only once resumed. Left behind, such a member kept the
+        rig's inherited stdout open, so a caller reading it until EOF waited for ever."""
         if self.poll() is None:
             for sig, wait in ((signal.SIGTERM, timeout_s), (signal.SIGKILL, 5.0)):
-                try:
-                    os.killpg(self.proc.pid, sig)
-                except (ProcessLookupError, PermissionError):
-                    pass
+                self._signal_group(sig)
+                if sig == signal.SIGTERM:
+                    self._signal_group(signal.SIGCONT)
                 try:
                     self.rc = self.proc.wait(wait)
                     break
                 except subprocess.TimeoutExpired:
                     continue
+        if self._signal_group(signal.SIGTERM):      # members left: the leader is gone already
+            self._signal_group(signal.SIGCONT)
+            end = time.monotonic() + group_grace_s
+            while time.monotonic() < end and self._signal_group(0):
+                time.sleep(0.02)
+            self._signal_group(signal.SIGKILL)
         return self.rc
 
     def stats(self) -> dict[str, Any] | None:

@@ -583,3 +583,53 @@ def test_arrival_times_clamp_to_the_tick_and_ignore_foreign_stamps():
     # ARRIVAL_SANE_S (or not a number) -> the tick's own time
     assert got[:3] == [1.0, pytest.approx(1.004), pytest.approx(1.012)]
     assert got[3] == 1.0 and ARRIVAL_SANE_S < 4.0 and got[4] == 1.01 and got[5] == 1.01
+
+
+def test_stopping_a_tcm_leaves_nothing_of_its_process_group_even_a_stopped_member(tmp_path):
+    """An external TCM run under a wrapper shell, its real process held by SIGSTOP when the rig
+    stops it (a firmware stalled on purpose, as test_an_external_tcm_held_still_is_reported_quiet
+    does every 4 s): SIGTERM ends the shell, but a stopped process acts on no signal but SIGKILL
+    and SIGCONT, so the TCM used to stay, stopped for ever, holding the rig's stdout open: the
+    replay had printed PASS and its caller waited for EOF until its timeout. Now the whole group
+    is gone when stop() returns, and the pipe it held is closed."""
+    import os
+    import time as tm
+
+    from hil.realtime import _TcmChild
+    ready = tmp_path / "ready"
+    inner = f"{sys.executable} -c 'import time; time.sleep(120)'"
+    script = f"{inner} & p=$!; kill -STOP $p; touch {ready}; wait $p"
+    r, w = os.pipe()
+    real_stdout = os.dup(1)
+    os.dup2(w, 1)                      # the child inherits the write end as its stdout, as a rig's does
+    try:
+        child = _TcmChild(["sh", "-c", script], {"interface": "virtual", "channel": "x"}, None, None, "test")
+    finally:
+        os.dup2(real_stdout, 1)
+        os.close(real_stdout)
+        os.close(w)
+    pgid = child.proc.pid
+    t_end = tm.monotonic() + 10.0
+    while not ready.exists() and tm.monotonic() < t_end:
+        tm.sleep(0.02)
+    assert ready.exists(), "the wrapper never stopped its child"
+    t0 = tm.monotonic()
+    child.stop(timeout_s=5.0, group_grace_s=2.0)
+    took = tm.monotonic() - t0
+    with pytest.raises(ProcessLookupError):
+        for _ in range(100):           # the SIGKILLed member may take a moment to be reaped
+            os.killpg(pgid, 0)
+            tm.sleep(0.02)
+    os.set_blocking(r, False)
+    t_end = tm.monotonic() + 5.0
+    eof = False
+    while tm.monotonic() < t_end:
+        try:
+            if os.read(r, 4096) == b"":
+                eof = True
+                break
+        except BlockingIOError:
+            tm.sleep(0.02)
+    os.close(r)
+    assert eof, "a process of the TCM's group still holds its stdout"
+    assert took < 8.0, took
