@@ -292,6 +292,14 @@ def describe_launch(lc: dict[str, Any]) -> str:
             f"{lc['v_start_kmh']:.1f} km/h ({', '.join(fig)})")
 
 
+def _check_limits(records: Iterable[dict[str, Any]], limits, describe: Callable[[dict[str, Any]], str],
+                  what: str) -> None:
+    """HilAssertion naming every record outside ``limits`` (its ``violations``), if any is."""
+    bad = [f"{describe(r)}: {'; '.join(v)}" for r in records if (v := limits.violations(r))]
+    if bad:
+        raise HilAssertion(f"{len(bad)} {what}:\n  " + "\n  ".join(bad))
+
+
 def describe_shift(s: dict[str, Any]) -> str:
     fig = []
     for key, fmt in (("duration_s", "{:.3f} s"), ("max_abs_jerk_m_s3", "jerk {:.1f} m/s^3"),
@@ -453,13 +461,8 @@ class Drive:
 
     def check_shift_quality(self, limits: ShiftLimits, shifts: Iterable[dict[str, Any]] | None = None) -> None:
         """Every shift (or those given) within ``limits``; the message names each offending shift."""
-        bad = []
-        for s in (self.shifts if shifts is None else shifts):
-            v = limits.violations(s)
-            if v:
-                bad.append(f"{describe_shift(s)}: {'; '.join(v)}")
-        if bad:
-            raise HilAssertion(f"{len(bad)} shift(s) outside the shift-quality limits:\n  " + "\n  ".join(bad))
+        _check_limits(self.shifts if shifts is None else shifts, limits, describe_shift,
+                      "shift(s) outside the shift-quality limits")
 
     # ---- expectations on launches
     def expect_launch(self, within_s: float | None = None, after_s: float = 0.0,
@@ -489,26 +492,15 @@ class Drive:
         if not todo:
             raise HilAssertion(f"no launch to check the launch-quality limits on; launches seen: "
                                f"{'; '.join(describe_launch(lc) for lc in self.launches) or 'none'}")
-        bad = []
-        for lc in todo:
-            v = limits.violations(lc)
-            if v:
-                bad.append(f"{describe_launch(lc)}: {'; '.join(v)}")
-        if bad:
-            raise HilAssertion(f"{len(bad)} launch(es) outside the launch-quality limits:\n  " + "\n  ".join(bad))
+        _check_limits(todo, limits, describe_launch, "launch(es) outside the launch-quality limits")
 
     # ---- expectations on preselections
     def check_preselection_quality(self, limits: PreselectionLimits,
                                    preselections: Iterable[dict[str, Any]] | None = None) -> None:
         """Every synchronizer change (or those given) within ``limits``; the message names each
         offending one. No change to check is no failure: a drive may hold its gears."""
-        bad = []
-        for e in (self.preselections if preselections is None else preselections):
-            v = limits.violations(e)
-            if v:
-                bad.append(f"{describe_preselection(e)}: {'; '.join(v)}")
-        if bad:
-            raise HilAssertion(f"{len(bad)} preselection(s) outside the limits:\n  " + "\n  ".join(bad))
+        _check_limits(self.preselections if preselections is None else preselections, limits,
+                      describe_preselection, "preselection(s) outside the limits")
 
     # ---- expectations on signals
     def _first_bad(self, mask: np.ndarray, win: np.ndarray) -> int | None:
