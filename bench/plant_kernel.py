@@ -469,6 +469,10 @@ def main(argv=None) -> int:
               f"as fast (medians {m_other / m_this:.3f}x)")
         print(f"   same final state bit for bit: {same_x} (largest |dx| {dx:.1e}); "
               f"same aggregates every call: {same_out}")
+        if (other.N_INPUT, other.N_STATE) != (K.N_INPUT, K.N_STATE):
+            print(f"   (that kernel has {other.N_INPUT} inputs and {other.N_STATE} states, this one "
+                  f"{K.N_INPUT} and {K.N_STATE}: it reads today's inputs otherwise, so the two drives "
+                  "differ and the ratio compares unlike work)")
 
     # ---- 2. against scipy -----------------------------------------------------------------
     stretches = [

@@ -20,9 +20,9 @@ closes evenly in time, as under a constant cone torque), and the torque that tak
 differential through the target gear, times r_to; the cone's slip turns the rest into heat
 (X_E_SYNC). The cone torque is an input (U_SYNC_TQ1/2: the shift fork's force, converted by
 plant.physics; <= 0 is the full-force P_SYNC_T), and a new torque while a change runs sets the time
-left anew from the speed gap left. (A ramp of r passed on like an ideal variator's was lossless: it gave the car the free
-shaft's whole kinetic energy, ~2 m/s^2 for 0.1 s in a 1-3 preselection at 6900 rpm, 1.9x what the
-cone's torque can.) A shaft in neutral is a free rotor on its spring.
+left anew from the speed gap left. (A ramp of r passed on like an ideal variator's was lossless: it
+gave the car the free shaft's whole kinetic energy, ~2 m/s^2 for 0.1 s in a 1-3 preselection at
+6900 rpm, 1.9x what the cone's torque can.) A shaft in neutral is a free rotor on its spring.
 
 Integrator: semi-implicit (symplectic) Euler, made second order: velocities from the forces of the
 step, then spring angles from the new velocities. The forces that depend on a speed (dampers,
