@@ -6,6 +6,10 @@ shift's jerk window. The metric shows which part of a shift's jerk is the synchr
 """
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -94,21 +98,19 @@ def test_manual_tips_preselections_are_the_plants_synchronizer_changes(manual_ti
 
 
 def test_the_cli_prints_the_preselection_that_was_felt_most(tmp_path):
-    import subprocess
-    import sys
     p = subprocess.run([sys.executable, "-m", "hil", "run", "manual_tips", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     line = next(ln for ln in p.stdout.splitlines() if ln.startswith("preselections: "))
-    import json
     s = json.loads((tmp_path / "summary.json").read_text())
     worst = max(e["max_abs_jerk_m_s3"] for e in s["preselections"])
     assert f"largest jerk {worst:.1f} m/s^3" in line, line
 
 
 def test_preselection_limits_name_the_change_that_was_felt(manual_tips):
-    """The plugin's check: 2nd preselected right after manual_tips' 4-3 (43 m/s^3, in the 4-3's
-    window) fails a 30 m/s^3 limit, and only it; checked between shifts only, nothing fails."""
+    """The plugin's check: a limit between manual_tips' two roughest changes fails the roughest,
+    and only it, named with its figures; at its own jerk nothing fails. ``between_shifts_only``
+    passes over the changes within a shift's window."""
     ps = manual_tips.preselections
     worst = max(ps, key=lambda e: e["max_abs_jerk_m_s3"])
     limit = 0.5 * (worst["max_abs_jerk_m_s3"] + sorted(e["max_abs_jerk_m_s3"] for e in ps)[-2])
@@ -118,13 +120,10 @@ def test_preselection_limits_name_the_change_that_was_felt(manual_tips):
     assert msg.startswith("1 preselection(s) outside the limits") and describe_preselection(worst) in msg, msg
     assert f"> max {limit:g} m/s^3" in msg
     manual_tips.check_preselection_quality(PreselectionLimits(max_jerk_m_s3=worst["max_abs_jerk_m_s3"]))
-    inside = PreselectionLimits(max_jerk_m_s3=0.0, between_shifts_only=True)
-    outside = [e for e in ps if not e["in_shift"]]
-    if outside:
-        with pytest.raises(HilAssertion):
-            manual_tips.check_preselection_quality(inside)
-    else:
-        manual_tips.check_preselection_quality(inside)
+    strict_between = PreselectionLimits(max_jerk_m_s3=0.0, between_shifts_only=True)
+    assert strict_between.violations(dict(worst, in_shift=True)) == []
+    assert strict_between.violations(dict(worst, in_shift=False)) == [
+        f"jerk {worst['max_abs_jerk_m_s3']:g} m/s^3 > max 0 m/s^3"]
     unended = dict(worst, duration_s=None, to_gear=None)
     assert PreselectionLimits().violations(unended) == ["the synchronizer never reported the gear"]
     assert describe_preselection(unended).startswith(f"preselection {worst['from_gear']}->? on P{worst['shaft']}")
