@@ -2,7 +2,9 @@
 
 The synchronizer's cone torque spins the free shaft to its new gear's speed and is reacted through
 that gear at the wheels: a preselection is felt, and one right after a downshift falls into that
-shift's jerk window. The metric shows which part of a shift's jerk is the synchronizer's.
+shift's jerk window. The metric shows which part of a shift's jerk is the synchronizer's. The
+second half: the shift fork's force (TCM_ClutchCmd SyncForceP1/P2) sets the cone torque, and our
+TCM preselects gently when no shift waits for the gear.
 """
 from __future__ import annotations
 
