@@ -48,6 +48,11 @@ REST_KMH = 0.05
 GEARS = range(1, 8)
 
 
+def gear_label(gear: int | None) -> str:
+    """A gear code as the tables and messages print it: 1..6, R (7), N (0); ? for none known."""
+    return "?" if gear is None else "N" if gear == 0 else "R" if gear == 7 else str(gear)
+
+
 def _shaft(gear: int) -> int:
     return 1 if gear in (1, 3, 5) else 2
 
@@ -271,7 +276,7 @@ def format_preselections(events: list[dict[str, Any]]) -> str:
     if not events:
         return "preselections: none"
     worst = max(events, key=lambda e: e["max_abs_jerk_m_s3"])
-    gear = "R" if worst["to_gear"] == 7 else worst["to_gear"]
+    gear = gear_label(worst["to_gear"])
     where = "within a shift" if worst["in_shift"] else "between shifts"
     return (f"preselections: {len(events)}, largest jerk {worst['max_abs_jerk_m_s3']:.1f} m/s^3 "
             f"(gear {gear} on P{worst['shaft']} at {worst['t_start_s']:.2f} s, "
@@ -330,8 +335,7 @@ def format_launch_table(launches: list[dict[str, Any]]) -> str:
         def f(key, fmt, scale=1.0):
             val = lc.get(key)
             return format(val * scale, fmt) if isinstance(val, (int, float)) else "-"
-        gear = "R" if lc["gear"] == 7 else str(lc["gear"])
-        lines.append(f"{gear:>6} {f('t_start_s', '9.2f')} {f('v_start_kmh', '6.1f')} {f('duration_s', '6.2f')} "
+        lines.append(f"{gear_label(lc['gear']):>6} {f('t_start_s', '9.2f')} {f('v_start_kmh', '6.1f')} {f('duration_s', '6.2f')} "
                      f"{f('lock_jerk_m_s3', '9.1f')} {f('friction_energy_j', '9.2f', 1e-3)} "
                      f"{f('engagement_force_n', '7.0f')} {f('rollback_kmh', '8.2f')} {f('engine_rpm_min', '7.0f')}")
     return "\n".join(lines)

@@ -38,6 +38,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from .metrics import gear_label
+
 __all__ = ["HilAssertion", "ScenarioBuilder", "ShiftLimits", "LaunchLimits", "Drive", "LiveDrive", "Rig", "Signals"]
 
 
@@ -269,12 +271,10 @@ class PreselectionLimits:
 
 
 def describe_preselection(e: dict[str, Any]) -> str:
-    def gear(g):
-        return "?" if g is None else "N" if g == 0 else "R" if g == 7 else str(g)
     fig = [f"{e['duration_s']:.3f} s" if e["duration_s"] is not None else "never ended",
            f"jerk {e['max_abs_jerk_m_s3']:.1f} m/s^3", f"{e['v_start_kmh']:.1f} km/h",
            "within a shift" if e["in_shift"] else "between shifts"]
-    return (f"preselection {gear(e['from_gear'])}->{gear(e['to_gear'])} on P{e['shaft']} at "
+    return (f"preselection {gear_label(e['from_gear'])}->{gear_label(e['to_gear'])} on P{e['shaft']} at "
             f"{e['t_start_s']:.2f} s ({', '.join(fig)})")
 
 
@@ -288,7 +288,7 @@ def describe_launch(lc: dict[str, Any]) -> str:
             fig.append(fmt.format(lc[key]))
     if lc.get("duration_s") is None:
         fig.insert(0, "never locked")
-    return (f"launch in {'R' if lc['gear'] == 7 else lc['gear']} at {lc['t_start_s']:.2f} s from "
+    return (f"launch in {gear_label(lc['gear'])} at {lc['t_start_s']:.2f} s from "
             f"{lc['v_start_kmh']:.1f} km/h ({', '.join(fig)})")
 
 

@@ -62,6 +62,7 @@ def test_a_change_still_running_at_the_end_has_no_gear_or_duration():
     tr = _sync_trace(n=110)
     (e,) = preselection_events(tr, shifts=[])
     assert e["to_gear"] is None and e["duration_s"] is None and e["from_gear"] == 4
+    assert "(gear ? on P2 at 1.00 s" in format_preselections([e])
     tr["sync_p2"][:] = SYNCHRONIZING               # synchronizing from the trace's first frame
     (e,) = preselection_events(tr, shifts=[])
     assert e["from_gear"] is None and e["t_start_s"] == 0.0
