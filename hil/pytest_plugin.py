@@ -192,21 +192,25 @@ def shift_limits(request):
         raise pytest.UsageError(f"--hil-limits {path}: {e}") from None
 
 
+def _limits_table(request, name: str, cls, defaults: dict):
+    """``cls`` from the ``[name]`` table of --hil-limits over ``defaults``; a usage error names
+    the file and the table."""
+    path, doc = _limits_file(request)
+    table = doc.get(name, {})
+    if not isinstance(table, dict):
+        raise pytest.UsageError(f"--hil-limits {path}: '{name}' must be a table ([{name}]), not {table!r}")
+    try:
+        return cls(**{**defaults, **table})
+    except TypeError as e:
+        raise pytest.UsageError(f"--hil-limits {path}: [{name}]: {e}") from None
+
+
 @pytest.fixture
 def launch_limits(request):
     """LaunchLimits from the ``[launch]`` table of --hil-limits (keys of hil.testing.LaunchLimits)
     or DEFAULT_LAUNCH_LIMITS."""
     from .testing import LaunchLimits
-    path, doc = _limits_file(request)
-    table = doc.get("launch", {})
-    if not isinstance(table, dict):
-        raise pytest.UsageError(f"--hil-limits {path}: 'launch' must be a table ([launch]), not {table!r}")
-    data = dict(DEFAULT_LAUNCH_LIMITS)
-    data.update(table)
-    try:
-        return LaunchLimits(**data)
-    except TypeError as e:
-        raise pytest.UsageError(f"--hil-limits {path}: [launch]: {e}") from None
+    return _limits_table(request, "launch", LaunchLimits, DEFAULT_LAUNCH_LIMITS)
 
 
 @pytest.fixture
@@ -214,12 +218,4 @@ def preselection_limits(request):
     """PreselectionLimits from the ``[preselection]`` table of --hil-limits (keys of
     hil.testing.PreselectionLimits); without one, nothing is checked."""
     from .testing import PreselectionLimits
-    path, doc = _limits_file(request)
-    table = doc.get("preselection", {})
-    if not isinstance(table, dict):
-        raise pytest.UsageError(f"--hil-limits {path}: 'preselection' must be a table ([preselection]), "
-                                f"not {table!r}")
-    try:
-        return PreselectionLimits(**table)
-    except TypeError as e:
-        raise pytest.UsageError(f"--hil-limits {path}: [preselection]: {e}") from None
+    return _limits_table(request, "preselection", PreselectionLimits, {})
