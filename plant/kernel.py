@@ -224,6 +224,12 @@ def _sync_at_rest(x, h, target):
     return x[b + S_DUR] <= 0.0 and target == x[b + S_ENG]
 
 
+@njit(inline="always", **JIT)
+def _j_sync(p, h):
+    """Inertia a synchronizer of half h spins: its primary shaft and clutch output side."""
+    return (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
+
+
 @njit(**JIT)
 def _sync_update(x, p, h, target, dt, tq):
     """Synchronizer of half h (0: P1/C1, 1: P2/C2): a change toward target, one step, at cone
@@ -242,8 +248,7 @@ def _sync_update(x, p, h, target, dt, tq):
         tq = p[P_SYNC_T]
     if x[b + S_DUR] > 0.0:                      # ramp in progress
         if tq != x[X_SYNC_TQ + h]:
-            j_sync = (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
-            left = j_sync * abs(x[b + S_RTO] * w_d - x[X_WP1 + h]) / tq
+            left = _j_sync(p, h) * abs(x[b + S_RTO] * w_d - x[X_WP1 + h]) / tq
             x[b + S_DUR] = x[b + S_EL] + (left if left > dt else dt)
             x[X_SYNC_TQ + h] = tq
         left = x[b + S_DUR] - x[b + S_EL]
@@ -266,8 +271,7 @@ def _sync_update(x, p, h, target, dt, tq):
         r_from = x[X_WP1 + h] / w_d if abs(w_d) > 1.0 else r_to
     else:
         r_from = r_now
-    j_sync = (p[P_JP1] if h == 0 else p[P_JP2]) + p[P_JCO]
-    dur = j_sync * abs(r_to - r_from) * abs(w_d) / tq
+    dur = _j_sync(p, h) * abs(r_to - r_from) * abs(w_d) / tq
     if dur < p[P_SYNC_TMIN]:
         dur = p[P_SYNC_TMIN]
     x[X_SYNC_TQ + h] = tq
