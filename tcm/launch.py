@@ -1,0 +1,223 @@
+"""The TCM's standstill and launch phases (thesis 4.1, 4.2), and the stall guard that hands a
+moving car back to them: creep, the launch's engine-speed control, its final approach to lock.
+
+A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
+the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_slip``,
+``_set_force``, ``_enter``...), which live in controller.py.
+"""
+from __future__ import annotations
+
+import math
+
+from dbc.enums import RefuseReason, ShiftType
+
+from . import laws
+from .inputs import TcmInputs
+from .schedule import shaft_of
+from .state import Phase
+
+RAD_S_PER_RPM = laws.RAD_S_PER_RPM
+
+
+class LaunchPhases:
+    """STANDSTILL and LAUNCH, and the stall guard (a mixin of TcmController)."""
+
+    def _standstill(self, inp: TcmInputs, dt: float) -> None:
+        """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
+        s, cal = self.s, self.cal
+        g = s.gear
+        other = self._preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
+        self._set_force(other, 0.0)
+        self._select(g)
+        self._select(other)
+        if inp.sync(shaft_of(g)) != g:
+            self._ramp_force(g, 0.0, dt, cal.shift.release_rate_n_s)
+            return                                   # wait for the synchronizer
+        pedal = inp.app * 100.0 > cal.launch.app_min_pct
+        if pedal and s.overheated:
+            self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
+        if pedal and inp.engine_valid and inp.engine_running and not s.overheated \
+                and (not s.limp or self._slip_known(inp, g)):
+            self._restart_launch_reference(inp, g)
+            self._enter(Phase.LAUNCH)
+            return
+        # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
+        # the speed limit has a hysteresis (a car rolling at max_kmh made the creep force chatter on
+        # and off, 0-180 N every 0.18 s), and a creep that ends by speed alone ramps out as gently
+        # as it came in; braking or the pedal release it at once
+        slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if s.creeping else 0.0)
+        allowed = (not pedal and not inp.brake_pressed and slow
+                   and not s.limp and not s.overheated and inp.engine_running)
+        # start only while the shaft is well below the engine (never drag a locked engine below
+        # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
+        s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
+        target = cal.creep.torque_nm / cal.clutch.torque_per_force_slip_nm_n if s.creeping else 0.0
+        by_speed = not slow and not pedal and not inp.brake_pressed
+        self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
+                                           cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
+
+    def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
+        """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's
+        (what a final approach begun at once would follow)."""
+        s = self.s
+        s.w_ref = inp.omega_engine_rad_s
+        s.slip_ref = 0.0
+        s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
+        s.launch_app = inp.app
+        s.tip_out = False
+        s.tip_in = False
+        s.launch_factor = self.cal.thermal.warning_launch_speed_factor if self._warm() else 1.0
+        s.rollback_nm = 0.0
+        s.closing = False
+
+    def _launch(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        g = s.gear
+        if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
+            self._enter(Phase.STANDSTILL)
+            return
+        if self._not_following(g):
+            # the clutch does not follow (commands lost, actuator without power): the engine flares
+            # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
+            # is brought down along the reference when the actuator is back, not by a wound-up PI
+            # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
+            self._restart_launch_reference(inp, g)
+            s.integ = 0.0
+        slip = self._slip(inp, g)
+        w_ref_prev = s.w_ref
+        warm = self._warm()
+        app_eff = inp.app
+        # the thermal warning lowers the target speed; coming on mid-launch it does so gradually: a
+        # step took the reference down at eq. 4.1's rate at once, the feed-forward's J_e x a with it
+        # (hill_launches' 9th launch: +550 N in a cycle, 45 m/s^3)
+        rate = cal.thermal.warning_factor_rate_per_s
+        s.launch_factor = laws.rate_limit(s.launch_factor, cal.thermal.warning_launch_speed_factor if warm else 1.0,
+                                          rate, rate, dt)
+        factor = s.launch_factor
+        target = laws.launch_target_speed_rad_s(app_eff, cal) * factor
+        h = shaft_of(g)
+        # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
+        # would feed back through the final approach's references)
+        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,
+                                             cal.launch.close_accel_filter_s)
+        # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
+        v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
+        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm)
+        # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
+        # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
+        closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
+                                and inp.omega_in(h) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
+        if closing:
+            # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
+            # was to the shaft's along a minimum-jerk slip path, and the speed reference integrates
+            # it, drawn towards shaft + slip reference only over close_track_s. A reference that
+            # followed the measured shaft speed cycle by cycle fed its ringing on the driveline
+            # (+-40 rpm near the lock) back to the clutch through the PI, and one cycle of loop
+            # delay made that loop ring up (the lock at 54.7 m/s^3)
+            if not s.closing:
+                s.closing, s.close_t_s = True, 0.0
+                s.close_slip0 = slip
+                s.close_rate0 = s.launch_accel - s.launch_shaft_accel
+                s.close_duration_s = laws.final_approach_duration_s(slip, s.close_rate0, cal)
+            s.close_t_s += dt
+            s.slip_ref, rate = laws.final_approach_reference(
+                s.close_t_s, s.close_slip0, s.close_rate0, s.close_duration_s, cal)
+            accel_ref = s.launch_accel = s.launch_shaft_accel + rate
+            s.w_ref = laws.low_pass(w_ref_prev + accel_ref * dt, inp.omega_in(h) + s.slip_ref,
+                                    dt, cal.launch.close_track_s)
+        else:
+            # eq. 4.1's rise no faster than the engine can follow with the clutch at its floor: a
+            # reference that ran ahead (the engine's torque still building as the pedal comes in,
+            # or too little of it at a low pedal) left the engine lagging and the PI then took it
+            # in a rush (Case 1's pull-away: 31.8 m/s^3, now 17.5, its launch heat 22.3 -> 18.5 kJ)
+            accel_max = max(0.0, inp.torque_engine_nm - floor) / cal.model.engine_inertia_kgm2
+            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal, accel_max)
+        # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
+        # engine comes down by its own falling torque; the reference follows it (not ahead of it,
+        # which the PI and the feed-forward would answer by clamping the clutch harder: the car
+        # surged as the driver lifted off, +1.6 m/s^2 in 40 ms in the reverse launch). Not after a
+        # restart: a flared engine is brought down along the reference, by the clutch.
+        if inp.app < s.launch_app:
+            s.tip_out = True
+            s.tip_in = False
+        elif inp.app > s.launch_app and not closing \
+                and w_ref_prev >= laws.launch_target_speed_rad_s(s.launch_app, cal) * factor \
+                - cal.launch.tip_in_settled_rpm * RAD_S_PER_RPM:
+            # a tip-in once the reference holds its target: it starts to rise again, at once at
+            # eq. 4.1's rate (while it still rises, a higher target changes nothing of its rate)
+            s.tip_in = True
+        s.launch_app = inp.app
+        if closing or w_ref_prev <= target:
+            s.tip_out = False
+        tip_out = s.tip_out and s.w_ref < w_ref_prev
+        if tip_out:
+            s.w_ref = min(w_ref_prev, max(s.w_ref, inp.omega_engine_rad_s))
+        if not closing:
+            accel_ref = s.launch_accel = (s.w_ref - w_ref_prev) / dt
+        integ_prev = s.integ
+        err = inp.omega_engine_rad_s - s.w_ref
+        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
+        torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref
+                  + cal.launch.kp_nm_s_rad * err + s.integ)
+        if torque < floor:
+            torque = floor
+            if err < 0.0:
+                # the floor holds the clutch, not the PI: its integral must not wind up below it
+                # (on a 12 % hill at 40 % pedal it reached -150 N m in the 1.6 s the engine lagged
+                # its reference, so the engine flared 300 rpm past its target before the clutch
+                # took it, and then the clutch took it at once: 33 -> 85 N m in 0.1 s, a lurch)
+                s.integ = integ_prev
+        force = laws.force_for_torque_n(torque, slip, cal)
+        if tip_out and force > self._force(g):
+            force = self._force(g)                       # the clutch never clamps harder in a tip-out
+            s.integ = integ_prev
+        if s.tip_in and not closing:
+            # a tip-in: eq. 4.1's reference speeds up towards the higher target and its feed-forward
+            # J_e x a asked the clutch to let go for the engine to follow (30 -> 70 % at 1.5 s: 640
+            # -> 245 N, the car slowed before it surged, 45 m/s^3). The clutch keeps what it has:
+            # the engine's extra torque speeds it up, until the PI asks for more than that
+            if force < self._force(g):
+                force = self._force(g)
+                s.integ = integ_prev
+            else:
+                s.tip_in = False
+        if closing and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+            force = max(force, self._force(g))           # at lock: never let go again
+        self._set_force(g, force)
+        if self._locked(slip, dt) and closing:
+            self._enter(Phase.FINISH)
+            s.target = g
+            s.kind = ShiftType.NONE
+
+    def _stall_guard(self, inp: TcmInputs) -> bool:
+        """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
+        every clutch at once, whatever the phase, and wait in the gear that fits the speed."""
+        s, cal = self.s, self.cal
+        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not s.plaus.engine_known:
+            return False
+        # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
+        # the speed alone decides, else the last pedal seen would hold the clutch into a stall
+        pedal = inp.engine_valid and inp.app * 100.0 > cal.launch.app_min_pct
+        if inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
+            return False
+        if pedal:
+            # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at
+            # a stop: a power-on 2-1 locked C1 at 2443 N at 2 km/h against 60 % brake and stalled
+            # the engine): the start gear's clutch slips under engine-speed control, as in a launch
+            g = self._start_gear(inp.app, inp)
+            if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
+                    or not self._slip_known(inp, g):
+                return False
+            s.force_n[2 - shaft_of(g)] = 0.0       # the other clutch opens; g's keeps its force
+            s.gear = s.target = g
+            s.kind = ShiftType.NONE
+            self._restart_launch_reference(inp, g)
+            self._enter(Phase.LAUNCH)
+            return True
+        s.force_n = [0.0, 0.0]
+        s.gear = self._start_gear(0.0, inp)
+        s.target = s.gear
+        s.kind = ShiftType.NONE
+        self._enter(Phase.STANDSTILL)
+        return True

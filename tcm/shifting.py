@@ -1,0 +1,267 @@
+"""The TCM's driving and shifting phases: DRIVE (the schedule, preselection of the next gear),
+then PRESELECT, RELEASE, TORQUE, INERTIA, FINISH of a shift, for power-on and power-off up- and
+downshifts (thesis chapter 4.3-4.4, fig. 5.6).
+
+A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
+the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_slip``,
+``_set_force``, ``_enter``...), which live in controller.py.
+"""
+from __future__ import annotations
+
+from dbc.enums import DriveMode, ShiftType, TorqueRequestMode
+
+from . import laws
+from .driver import forced_manual_gear
+from .inputs import TcmInputs
+from .schedule import desired_gear, shaft_of
+from .state import Phase
+
+RAD_S_PER_RPM = laws.RAD_S_PER_RPM
+
+
+class ShiftPhases:
+    """DRIVE and the phases of a shift (a mixin of TcmController)."""
+
+    def _wanted_gear(self, inp: TcmInputs) -> int:
+        s, cal = self.s, self.cal
+        g = s.gear
+        if s.reverse or not 1 <= g <= 6:
+            return g
+        if self._manual(inp):
+            return s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
+        table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
+        want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
+        if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
+            return g              # braking: the car slows, an upshift now would be undone at once
+        return want
+
+    def _drive(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        g = s.gear
+        # a clutch that should be locked but slips (actuator lost its power and came back, the
+        # torque outgrew the clamp): re-engage it under engine-speed control, as at launch. A clutch
+        # whose actual force holds the torque with margin cannot slip: a speed difference then is a
+        # sensor error, for the plausibility monitor
+        slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid \
+            and not self._clutch_holds(inp)
+        s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
+        if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not s.limp and inp.engine_valid:
+            if inp.app * 100.0 > cal.launch.app_min_pct:
+                self._restart_launch_reference(inp, g)
+                self._enter(Phase.LAUNCH)
+            else:
+                self._enter(Phase.STANDSTILL)
+            return
+        self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
+        other = self._preselect_beside(g)
+        want = self._wanted_gear(inp)
+        s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force
+        if 1 <= g < 6 and want > g:
+            other = g + 1             # the schedule already wants the next gear: preselect it now
+        if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
+            self._set_force(other, 0.0)
+            self._select(other)
+        if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid):
+            return                                        # no shift decisions on missing data
+        if s.plaus.pending():
+            return                                        # nor while the speed signals disagree
+        if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
+            return
+        if want < g and self._overrevs(g - 1):
+            return                     # over-rev guard: whatever asked for it, no such downshift
+        if want != g:
+            s.manual_target = 0
+            self._start_shift(inp, g + (1 if want > g else -1))
+
+    def _start_shift(self, inp: TcmInputs, target: int) -> None:
+        s, cal = self.s, self.cal
+        s.target = target
+        s.t_shift_s = 0.0
+        s.shift_wanted = False        # back in DRIVE after it, the next preselection is gentle again
+        clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
+        # power-on needs the driver on the pedal: braking also makes the clutch carry engine inertia
+        power_on = clutch_torque > cal.shift.power_on_torque_nm and inp.app * 100.0 > cal.launch.app_min_pct
+        up = target > s.gear
+        s.kind = (ShiftType.POWER_ON_UPSHIFT if up else ShiftType.POWER_ON_DOWNSHIFT) if power_on else \
+            (ShiftType.POWER_OFF_UPSHIFT if up else ShiftType.POWER_OFF_DOWNSHIFT)
+        self._select(target)
+        self._enter(Phase.PRESELECT)
+
+    def _preselect(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        self._ramp_force(s.gear, self._clamp_target(inp), dt)
+        self._set_force(s.target, 0.0)
+        self._select(s.target)
+        if inp.sync(shaft_of(s.target)) != s.target:
+            if s.t_phase_s > cal.shift.preselect_timeout_s:
+                self._abort()
+            return
+        s.force_entry_n = self._force(s.gear)
+        s.ramp = 0.0
+        if s.kind is ShiftType.POWER_ON_UPSHIFT:
+            self._enter(Phase.RELEASE)
+        elif s.kind is ShiftType.POWER_ON_DOWNSHIFT:
+            self._begin_inertia(inp, controlling=s.gear)
+        else:
+            self._enter(Phase.TORQUE)
+
+    def _release(self, inp: TcmInputs, dt: float) -> None:
+        """Power-on upshift, first part: off-going force down until the off-going clutch slips."""
+        s, cal = self.s, self.cal
+        if self._lost_power(inp):
+            return
+        slip_off = self._slip(inp, s.gear)
+        floor = 0.6 * laws.force_for_torque_n(inp.torque_engine_nm, 1.0, cal)
+        self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
+        if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
+            s.ramp = 0.0
+            self._enter(Phase.TORQUE)
+
+    def _torque(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        s.ramp = min(1.0, s.ramp + dt / (cal.shift.torque_phase_s if s.kind in
+                                         (ShiftType.POWER_ON_UPSHIFT, ShiftType.POWER_ON_DOWNSHIFT)
+                                         else cal.shift.crossover_s))
+        t_e = inp.torque_engine_nm
+        if s.kind is ShiftType.POWER_ON_UPSHIFT and self._lost_power(inp):
+            return
+        if s.kind is ShiftType.POWER_ON_UPSHIFT:
+            # on-coming takes the torque; off-going slip held positive by a slip controller
+            t_on = s.ramp * max(t_e, 0.0)
+            self._set_force(s.target, laws.force_for_torque_n(t_on, 1.0, cal))
+            slip_off = self._slip(inp, s.gear)
+            err = slip_off - cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM
+            corr, s.integ = laws.pi_step(err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
+                                         dt, 60.0)
+            # feed-forward: the rest of the engine torque; correction: more force when the slip runs
+            # above its target, less when below (it must stay positive: no negative torque)
+            t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
+            self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal) if s.ramp < 1.0 else 0.0)
+            if s.ramp >= 1.0:
+                self._begin_inertia(inp, controlling=s.target)
+        elif s.kind is ShiftType.POWER_ON_DOWNSHIFT:
+            # the engine is at the on-coming speed (+ overshoot): hand the torque over
+            t_on = s.ramp * max(t_e, 0.0)
+            self._set_force(s.target, laws.force_for_torque_n(t_on, 1.0, cal))
+            self._set_force(s.gear, (1.0 - s.ramp) * s.force_entry_n)
+            if s.ramp >= 1.0:
+                self._set_force(s.gear, 0.0)
+                self._begin_inertia(inp, controlling=s.target)
+        else:
+            # power-off: cross over without slip control (section 4.4.2)
+            self._set_force(s.gear, (1.0 - s.ramp) * s.force_entry_n)
+            if s.ramp >= 1.0:
+                self._set_force(s.gear, 0.0)
+                self._begin_inertia(inp, controlling=s.target)
+            else:
+                self._set_force(s.target, 0.0)
+
+    def _lost_power(self, inp: TcmInputs) -> bool:
+        """Pedal dropped during a power-on upshift: continue as a power-off crossover."""
+        s = self.s
+        if inp.torque_engine_nm >= self.cal.shift.power_on_torque_nm:
+            return False
+        s.kind = ShiftType.POWER_OFF_UPSHIFT
+        s.force_entry_n = self._force(s.gear)
+        s.ramp = 0.0
+        self._enter(Phase.TORQUE)
+        return True
+
+    def _begin_inertia(self, inp: TcmInputs, controlling: int) -> None:
+        s, cal = self.s, self.cal
+        slip_on = self._slip(inp, s.target)
+        if s.kind is ShiftType.POWER_ON_DOWNSHIFT and controlling == s.gear:
+            # flare: slip of the on-coming goes from negative up to +overshoot
+            s.slip_ref = slip_on
+            goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
+            t_ip = laws.inertia_time_s(inp.app, cal)
+            if cal.intervention.enabled:      # the blip lets the engine flare faster
+                t_ip *= cal.intervention.downshift_inertia_time_factor
+            s.slip_rate = max(goal - slip_on, 0.0) / t_ip
+        else:
+            s.slip_ref = slip_on
+            t_ip = laws.inertia_time_s(inp.app, cal)
+            if s.kind in (ShiftType.POWER_OFF_UPSHIFT, ShiftType.POWER_OFF_DOWNSHIFT):
+                t_ip = cal.shift.inertia_time_poweroff_s
+            elif cal.intervention.enabled:
+                t_ip *= cal.intervention.inertia_time_factor
+            if self._warm():
+                t_ip *= cal.thermal.warning_inertia_time_factor      # hot clutch: shorter slip phases
+            s.slip_rate = abs(slip_on) / t_ip
+        self._enter(Phase.INERTIA)
+        s.controlling = controlling
+
+    def _inertia(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        slip_on = self._slip(inp, s.target)
+        h_on = shaft_of(s.target) - 1
+        t_e = inp.torque_engine_nm
+        if s.controlling == s.gear:
+            # power-on downshift, inertia phase first: off-going holds the flaring engine back
+            goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
+            prev = s.slip_ref
+            s.slip_ref = min(goal, s.slip_ref + s.slip_rate * dt)
+            accel_ref = (s.slip_ref - prev) / dt + s.shaft_accel[h_on]
+            err = slip_on - s.slip_ref
+            _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+            if cal.intervention.enabled:      # blip: the engine flares faster, the off-going slips less
+                s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
+            t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
+            slip_off = self._slip(inp, s.gear)
+            self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal))
+            self._set_force(s.target, 0.0)
+            if slip_on >= 0.5 * goal:
+                s.force_entry_n = self._force(s.gear)
+                s.ramp = 0.0
+                self._enter(Phase.TORQUE)
+            elif s.t_shift_s > cal.shift.max_shift_time_s:
+                self._abort()
+            return
+        # the on-coming clutch brings the engine to its shaft speed
+        s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
+        accel_ref = dslip + s.shaft_accel[h_on]
+        if (cal.intervention.enabled or self._warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
+            # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own
+            # inertia, so the on-coming clutch keeps carrying the driver's torque: no hump in the
+            # inertia phase, no dip at lock; ramped in here, ramped out after lock in _torque_cut()
+            demand = max(inp.torque_demand_nm, 0.0)
+            want = min(cal.model.engine_inertia_kgm2 * max(-accel_ref, 0.0), cal.intervention.upshift_cut_fraction * demand)
+            step = cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_ramp_s
+            s.cut = min(want, s.cut + step) if want > s.cut else want
+        elif cal.intervention.enabled and s.kind is ShiftType.POWER_OFF_DOWNSHIFT and slip_on < 0.0:
+            s.request = (TorqueRequestMode.RAISE, cal.intervention.poweroff_blip_nm)
+        err = slip_on - s.slip_ref
+        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+        t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
+        f_on = min(laws.force_for_torque_n(t_on, slip_on, cal), cal.shift.oncoming_force_limit_n)
+        if abs(slip_on) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+            f_on = max(f_on, self._force(s.target))      # at lock: never let go again
+        self._set_force(s.target, f_on)
+        self._set_force(s.gear, 0.0)
+        if self._locked(slip_on, dt):
+            self._enter(Phase.FINISH)
+        elif s.t_shift_s > cal.shift.max_shift_time_s:
+            self._abort()
+
+    def _finish(self, inp: TcmInputs, dt: float) -> None:
+        """On-coming locked: raise it to the clamp force at the actuator's pace, then drive on.
+        A torque cut stays until the clamp is there (released in _torque_cut afterwards)."""
+        s, cal = self.s, self.cal
+        if s.gear != s.target:
+            self._set_force(s.gear, 0.0)
+        target = self._clamp_target(inp)
+        rate = cal.clutch.finish_ramp_n_s
+        self._set_force(s.target, laws.rate_limit(self._force(s.target), target, rate, rate, dt))
+        if self._force(s.target) >= target or s.t_phase_s >= 0.3:
+            s.gear = s.target
+            s.kind = ShiftType.NONE
+            s.t_since_shift_s = 0.0
+            self._enter(Phase.DRIVE)
+
+    def _abort(self) -> None:
+        s = self.s
+        s.aborted_shifts += 1
+        s.target = s.gear
+        s.kind = ShiftType.NONE
+        s.t_since_shift_s = 0.0
+        self._enter(Phase.DRIVE)

@@ -1,0 +1,116 @@
+"""What the TCM holds between cycles (:class:`TcmState`), what it sends (:class:`TcmOutputs`),
+and its phases (:class:`Phase`), shared by the controller and its phase modules."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum, auto
+
+from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
+
+from . import plausibility
+from .driver import DriverState
+
+
+class Phase(Enum):
+    NEUTRAL = auto()      # P / N: both clutches open
+    STANDSTILL = auto()   # D, a gear selected, clutch open, waiting for the pedal
+    LAUNCH = auto()
+    DRIVE = auto()        # one clutch locked and clamped
+    PRESELECT = auto()    # synchronizer moving the target gear in on the free shaft
+    RELEASE = auto()      # power-on upshift: off-going released until it slips
+    TORQUE = auto()       # torque handover (or power-off crossover)
+    INERTIA = auto()      # speed synchronisation
+    FINISH = auto()       # on-coming locked, rising to clamp force
+
+
+BUS_PHASE = {
+    Phase.NEUTRAL: ShiftPhase.NONE, Phase.STANDSTILL: ShiftPhase.NONE, Phase.DRIVE: ShiftPhase.NONE,
+    Phase.LAUNCH: ShiftPhase.LAUNCH, Phase.PRESELECT: ShiftPhase.PRESELECT, Phase.RELEASE: ShiftPhase.TORQUE,
+    Phase.TORQUE: ShiftPhase.TORQUE, Phase.INERTIA: ShiftPhase.INERTIA, Phase.FINISH: ShiftPhase.FINISH,
+}
+SHIFTING = {Phase.PRESELECT, Phase.RELEASE, Phase.TORQUE, Phase.INERTIA, Phase.FINISH}
+
+
+@dataclass
+class TcmOutputs:
+    force_c1_n: float = 0.0
+    force_c2_n: float = 0.0
+    sync_p1: int = 1
+    sync_p2: int = 2
+    sync_force_p1_n: float = 0.0       # shift-fork force per synchronizer (0: the actuator's full force)
+    sync_force_p2_n: float = 0.0
+    torque_request_mode: TorqueRequestMode = TorqueRequestMode.NONE
+    torque_request_nm: float = 0.0
+    current_gear: Gear = Gear.PARK
+    target_gear: Gear = Gear.PARK
+    shift_active: bool = False
+    shift_phase: ShiftPhase = ShiftPhase.NONE
+    shift_type: ShiftType = ShiftType.NONE
+    drive_mode: DriveMode = DriveMode.P
+    faults: dict[str, bool] = field(default_factory=dict)
+    refused: RefuseReason = RefuseReason.NONE
+    clutch_temp_est_c: tuple[float, float] = (20.0, 20.0)
+    implausible: tuple[str, ...] = ()  # speed sensors the plausibility monitor has confirmed bad
+
+
+@dataclass
+class TcmState:
+    phase: Phase = Phase.NEUTRAL
+    gear: int = 0                      # gear whose clutch carries the torque (0: none)
+    target: int = 0
+    kind: ShiftType = ShiftType.NONE
+    t_phase_s: float = 0.0             # time spent in the current phase
+    t_shift_s: float = 0.0             # time since the shift was decided
+    t_since_shift_s: float = 1e9
+    shift_wanted: bool = False         # in DRIVE: the schedule wants another gear (the shift waits)
+    force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # commanded, C1 and C2
+    sync: list[int] = field(default_factory=lambda: [1, 2])            # commanded, P1 and P2
+    integ: float = 0.0
+    ramp: float = 0.0
+    w_ref: float = 0.0
+    slip_ref: float = 0.0
+    slip_rate: float = 0.0
+    launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
+    launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
+    closing: bool = False              # the launch's final approach has begun (eq. 4.2)
+    close_t_s: float = 0.0             # ... this long ago,
+    close_slip0: float = 0.0           # at this slip [rad/s]
+    close_rate0: float = 0.0           # falling at this rate [rad/s^2]
+    close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
+    launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
+    tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
+    tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
+    launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
+    rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
+    lock_timer_s: float = 0.0
+    force_entry_n: float = 0.0
+    shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    engine_speed_prev: float = 0.0
+    engine_accel: float = 0.0
+    engine_sample_t_s: float | None = None      # receive time of the samples the derivatives last
+    shaft_sample_t_s: float | None = None       #   used (a frame not renewed is no new sample)
+    engine_new_at_s: float = 0.0                # the cycle that first used the sample in use
+    shaft_new_at_s: float = 0.0
+    controlling: int = 0               # gear whose clutch controls the inertia phase
+    aborted_shifts: int = 0
+    driver: DriverState = field(default_factory=DriverState)
+    reverse: bool = False
+    manual_target: int = 0             # gear a tip asked for (0: none pending)
+    limp: bool = False
+    degraded: bool = False             # a cause of limp-home is present now (limp stays for recover_s after)
+    engine_valid_s: float = 0.0
+    temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
+    overheated: bool = False
+    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
+    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
+    lever_valid_t_s: float = -1e9
+    creeping: bool = False
+    plaus: plausibility.PlausibilityState = field(default_factory=plausibility.PlausibilityState)
+    guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
+    held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
+    limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
+    actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
+    actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
+
