@@ -119,7 +119,9 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "kind": "power-on when the off-going clutch carried more than 10 N m in the first 50 ms",
             "preselections": "every synchronizer change in the plant, with the largest |jerk| from the frame before "
                              "it to 0.1 s after (its cone torque is reacted at the wheels); in_shift: within a "
-                             "shift's window (decision to 0.3 s after lock), whose jerk then holds it too",
+                             "shift's window (decision to 0.3 s after lock), whose jerk then holds it too; open_s: "
+                             "for a change still synchronizing at the drive's end (to_gear, duration_s null), "
+                             "how long it had run",
             "faults": "per injected fault: its class (loss, value, timing, foreign), the reaction expected for "
                       "that message, signal and kind, and the reaction the TCM status and plant showed",
             "fault_injection": "what the injector did to the frames, per fault, with the begin/end times",

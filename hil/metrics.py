@@ -237,7 +237,9 @@ def preselection_events(tr: dict[str, np.ndarray],
 
     Keys: ``shaft`` (1: P1, 2: P2), ``from_gear`` (0: neutral, None: the trace began
     synchronizing), ``to_gear`` (None if the change had not ended by the end of the trace),
-    ``t_start_s``, ``duration_s``, ``v_start_kmh``, ``max_abs_jerk_m_s3``, ``in_shift``."""
+    ``t_start_s``, ``duration_s``, ``v_start_kmh``, ``max_abs_jerk_m_s3``, ``in_shift``, ``open_s``
+    (None for a change that ended; for one still synchronizing at the trace's end, the time from
+    its start to the last frame: how long it ran, at least)."""
     t = tr["t_s"]
     n = len(t)
     if n < 2:
@@ -266,7 +268,8 @@ def preselection_events(tr: dict[str, np.ndarray],
                         "duration_s": None if i1 is None else round(float(t[i1] - t[i0]), 3),
                         "v_start_kmh": round(float(tr["v_kmh"][i0]), 3),
                         "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[lo:hi]))), 3),
-                        "in_shift": bool(np.any(in_window[i0:end + 1]))})
+                        "in_shift": bool(np.any(in_window[i0:end + 1])),
+                        "open_s": None if i1 is not None else round(float(t[-1] - t[i0]), 3)})
     out.sort(key=lambda e: (e["t_start_s"], e["shaft"]))
     return out
 

@@ -34,7 +34,7 @@ import re
 import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, ClassVar, Iterable, Sequence
 
 import numpy as np
 
@@ -253,7 +253,17 @@ class PreselectionLimits:
     """Preselection limits (the synchronizer changes of ``hil.metrics.preselection_events``: its
     cone torque is felt at the wheels); None leaves a figure unchecked. ``between_shifts_only``:
     check only the changes outside every shift's window (those inside count in the shift's jerk,
-    which ShiftLimits checks). A change that never ended violates any limits."""
+    which ShiftLimits checks).
+
+    A change still synchronizing when the drive ended (``open_s``: how long it had run) violates
+    the limits once it has run longer than ``max_duration_s`` or, without one, than
+    ``UNENDED_MAX_S``: a synchronizer that never reports its gear. One the drive's end merely cut
+    short is not judged."""
+
+    #: without a duration limit, a change still open after this long at the drive's end is stuck.
+    #: The plant's slowest change at the TCM's gentle preselection force, 1st at 55 km/h, takes
+    #: ~0.6 s (case1); a change slower than this would hold up the next shift by a second.
+    UNENDED_MAX_S: ClassVar[float] = 1.0
 
     max_jerk_m_s3: float | None = None
     max_duration_s: float | None = None
@@ -265,13 +275,23 @@ class PreselectionLimits:
     def violations(self, e: dict[str, Any]) -> list[str]:
         if not self.applies(e):
             return []
-        out = ["the synchronizer never reported the gear"] if e["duration_s"] is None else []
+        out = []
+        if e["duration_s"] is None:
+            ran_s = e.get("open_s")          # None: a summary from before open_s, nothing to judge by
+            bound = self.UNENDED_MAX_S if self.max_duration_s is None else self.max_duration_s
+            if ran_s is None:
+                out.append("the synchronizer never reported the gear")
+            elif ran_s > bound:
+                out.append(f"the synchronizer had not reported the gear {ran_s:g} s after the change "
+                           f"began (> {bound:g} s), at the drive's end")
         return out + _over_maxima(e, (("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
                                       ("duration_s", self.max_duration_s, "s", "duration")))
 
 
 def describe_preselection(e: dict[str, Any]) -> str:
-    fig = [f"{e['duration_s']:.3f} s" if e["duration_s"] is not None else "never ended",
+    open_s = e.get("open_s")
+    unended = "never ended" if open_s is None else f"still synchronizing {open_s:.3f} s later, at the drive's end"
+    fig = [f"{e['duration_s']:.3f} s" if e["duration_s"] is not None else unended,
            f"jerk {e['max_abs_jerk_m_s3']:.1f} m/s^3", f"{e['v_start_kmh']:.1f} km/h",
            "within a shift" if e["in_shift"] else "between shifts"]
     return (f"preselection {gear_label(e['from_gear'])}->{gear_label(e['to_gear'])} on P{e['shaft']} at "

@@ -37,7 +37,7 @@ def test_a_preselection_is_found_with_its_gears_duration_and_jerk():
     tr = _sync_trace()
     (e,) = preselection_events(tr, shifts=[])
     assert e == {"shaft": 2, "from_gear": 4, "to_gear": 2, "t_start_s": 1.0, "duration_s": 0.2,
-                 "v_start_kmh": 50.0, "max_abs_jerk_m_s3": 40.0, "in_shift": False}
+                 "v_start_kmh": 50.0, "max_abs_jerk_m_s3": 40.0, "in_shift": False, "open_s": None}
     assert format_preselections([e]) == ("preselections: 1, largest jerk 40.0 m/s^3 "
                                          "(gear 2 on P2 at 1.00 s, 50 km/h, between shifts)")
     assert format_preselections([]) == "preselections: none"
@@ -62,6 +62,7 @@ def test_a_change_still_running_at_the_end_has_no_gear_or_duration():
     tr = _sync_trace(n=110)
     (e,) = preselection_events(tr, shifts=[])
     assert e["to_gear"] is None and e["duration_s"] is None and e["from_gear"] == 4
+    assert e["open_s"] == 0.09                     # frames 100..109: it had run this long at least
     assert "(gear ? on P2 at 1.00 s" in format_preselections([e])
     tr["sync_p2"][:] = SYNCHRONIZING               # synchronizing from the trace's first frame
     (e,) = preselection_events(tr, shifts=[])
@@ -127,9 +128,24 @@ def test_preselection_limits_name_the_change_that_was_felt(manual_tips):
     assert strict_between.violations(dict(worst, in_shift=True)) == []
     assert strict_between.violations(dict(worst, in_shift=False)) == [
         f"jerk {worst['max_abs_jerk_m_s3']:g} m/s^3 > max 0 m/s^3"]
-    unended = dict(worst, duration_s=None, to_gear=None)
+    unended = dict(worst, duration_s=None, to_gear=None, open_s=None)
     assert PreselectionLimits().violations(unended) == ["the synchronizer never reported the gear"]
     assert describe_preselection(unended).startswith(f"preselection {worst['from_gear']}->? on P{worst['shaft']}")
+
+
+def test_a_change_the_drives_end_cut_short_fails_only_once_it_ran_too_long():
+    """A change still synchronizing at the drive's end (case1 ends in one, 0.22 s old) is judged by
+    how long it had run: against max_duration_s, or UNENDED_MAX_S without one."""
+    e = {"shaft": 2, "from_gear": 4, "to_gear": None, "t_start_s": 39.78, "duration_s": None,
+         "v_start_kmh": 174.0, "max_abs_jerk_m_s3": 3.8, "in_shift": False, "open_s": 0.22}
+    assert PreselectionLimits().violations(e) == []
+    assert PreselectionLimits(max_duration_s=0.2).violations(e) == [
+        "the synchronizer had not reported the gear 0.22 s after the change began (> 0.2 s), at the drive's end"]
+    stuck = dict(e, open_s=PreselectionLimits.UNENDED_MAX_S + 0.5)
+    assert PreselectionLimits().violations(stuck) == [
+        "the synchronizer had not reported the gear 1.5 s after the change began (> 1 s), at the drive's end"]
+    assert PreselectionLimits(max_duration_s=2.0).violations(stuck) == []
+    assert "still synchronizing 0.220 s later, at the drive's end" in describe_preselection(e)
 
 
 def test_a_sweep_reports_the_largest_preselection_jerk(manual_tips):
@@ -212,3 +228,4 @@ def test_gentle_preselection_softens_the_downshifts_and_slows_no_shift(manual_ti
     dw = abs(rpm[i1] - rpm[i0]) * np.pi / 30.0
     j = params["gearbox.p2_inertia_kgm2"] + params["clutch.output_inertia_kgm2"]
     assert e["duration_s"] == pytest.approx(j * dw / torque, abs=0.02), (e, j * dw / torque)
+
