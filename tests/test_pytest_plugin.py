@@ -352,3 +352,14 @@ def test_plugin_preselection_limits_file_errors_are_usage_errors(pytester):
     assert "max_jerk" in res.stderr.str() + res.stdout.str()
     res = pytester.runpytest("-p", "no:cacheprovider", "--hil-limits=flat.toml")
     assert res.ret != 0 and "'preselection' must be a table" in res.stderr.str() + res.stdout.str()
+
+
+def test_the_published_suite_fails_a_synchronizer_too_weak_to_preselect_in_time(pytester):
+    """hil.suite's preselection test passes our TCM (CI runs the suite) and fails a drive whose
+    synchronizers take over a second per change: the plant's cone torque at a tenth of its
+    40 N m (a worn cone, or a fork force a TCM set far too low), naming a change that took too long."""
+    res = pytester.runpytest("-p", "no:cacheprovider", "--pyargs", "hil.suite", "-k", "preselections",
+                             "--hil-set", "plant.gearbox.sync_torque_nm=4")
+    res.assert_outcomes(failed=1)
+    out = res.stdout.str()
+    assert "preselection(s) outside the limits" in out and "> max 1 s" in out, out

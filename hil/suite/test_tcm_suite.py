@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from hil.testing import LaunchLimits, ShiftLimits
+from hil.testing import LaunchLimits, PreselectionLimits, ShiftLimits
 
 pytestmark = pytest.mark.hil
 
@@ -27,6 +27,12 @@ POWER_OFF = ShiftLimits(max_duration_s=0.6, max_friction_energy_j=5000.0,
 #: m/s^3; ours 4-11 in lockstep, ~14 in real time), and on a hill no roll-back over 2 km/h
 LAUNCH = LaunchLimits(max_lock_jerk_m_s3=20.0, min_engine_rpm=MIN_ENGINE_RPM, max_rollback_kmh=2.0,
                       max_v_start_kmh=8.0)
+#: preselections (the next gear moved in on the free shaft): each reports its gear within 1 s (a
+#: slower one holds up the shift that waits for it: a kickdown by a second), and none is felt
+#: harder than a shift may be. Ours: 0.04-0.14 s and 7-37 m/s^3 in the test below; a TCM that
+#: leaves the forks at full force (SyncForce 0) 0.04-0.14 s and 7-32 m/s^3 there, and up to
+#: 43 m/s^3 in manual_tips: it passes too
+PRESELECTION = PreselectionLimits(max_jerk_m_s3=60.0, max_duration_s=1.0)
 
 
 def test_full_load_launch_and_upshifts(rig, scenario):
@@ -111,6 +117,17 @@ def test_brake_to_a_stop_downshifts_without_stall(rig, scenario):
                         show=["gear", "target_gear"])
     drive.expect_always(lambda s: s["engine_rpm"] > MIN_ENGINE_RPM, what="no stall", show=["engine_rpm", "gear"])
     drive.check_shift_quality(POWER_OFF)
+
+
+def test_preselections_end_in_time_and_are_not_felt(rig, scenario):
+    """Up through the gears at 50 % pedal, lift off, brake to a stop: every synchronizer change on
+    the way up and down reports its gear within 1 s and jerks the car no more than a shift may."""
+    scenario.duration_s = 34.0
+    drive = rig.run(scenario.pedal(0.5, 50, ramp_s=0.3).pedal(18.0, 0.0, ramp_s=0.3).brake(20.0, 40, ramp_s=0.5))
+    ups = [e for e in drive.preselections if e["t_start_s"] < 18.0]
+    downs = [e for e in drive.preselections if e["t_start_s"] >= 18.0]
+    assert ups and downs, f"preselections on the way up and down: {drive.preselections}"
+    drive.check_preselection_quality(PRESELECTION)
 
 
 def test_no_upshift_while_braking(rig, scenario):
