@@ -83,6 +83,13 @@ class LaunchPhases:
             # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
             self._restart_launch_reference(inp, g)
             s.integ = 0.0
+        elif s.closing and inp.omega_in(shaft_of(g)) < cal.launch.close_abandon_shaft_rpm * RAD_S_PER_RPM:
+            # the shaft slows under the final approach (the car braked; a stall guard's hand-over
+            # that caught the driveline's ringing above close_min_shaft_rpm for a cycle): a lock now
+            # drags the engine below idle (brake_to_rest: stalled from 830 rpm in 0.25 s). Back to
+            # the launch's engine-speed control; the approach begins again once the shaft turns
+            self._restart_launch_reference(inp, g)
+            s.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
         warm = self._warm()
