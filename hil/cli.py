@@ -20,7 +20,7 @@ from tcm.calibration import CalibrationError, load_calibration
 from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_launch_table,
                       format_preselections, format_shift_table,
                       refused_requests, summarize)
-from .runner import run_lockstep, write_can_log, write_trace_csv
+from .runner import run_lockstep, tcm_adaptation, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
 
 
@@ -81,6 +81,16 @@ def format_frames_line(frames: dict[str, Any]) -> str:
     return text
 
 
+def format_adaptation(adapt: dict[str, Any] | None) -> str | None:
+    """The learned ratios and the --set options that start the next drive from them (a
+    production TCM keeps them in non-volatile memory)."""
+    if adapt is None:
+        return None
+    figs = ", ".join(f"{c.upper()} x{a['ratio']:.3f} ({a['learned_s']:.2f} s of slip)" for c, a in adapt.items())
+    carry = " ".join(f"--set tcm.adaptation.initial_ratio_{c}={a['ratio']:g}" for c, a in adapt.items())
+    return f"friction adaptation: {figs}; to start the next drive from it: {carry}"
+
+
 def run_summary(result, plant_params) -> dict[str, Any]:
     m = summarize(result.trace)
     pt = result.plant.powertrain
@@ -102,6 +112,7 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "launches": m["launches"],
         "shifts": m["shifts"],
         "preselections": m["preselections"],
+        "tcm_adaptation": tcm_adaptation(result),
         "frames": frames_summary(result),
         "clutch_temp_max_c": temps,
         "clutch_temp_estimate_error_max_c": temp_err,
@@ -125,6 +136,9 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "faults": "per injected fault: its class (loss, value, timing, foreign), the reaction expected for "
                       "that message, signal and kind, and the reaction the TCM status and plant showed",
             "fault_injection": "what the injector did to the frames, per fault, with the begin/end times",
+            "tcm_adaptation": "our TCM's learned friction per clutch (ratio of its k-factor to the calibrated "
+                              "one, learned_s of slip it learned from; tcm.adaptation.initial_ratio_c1/c2 "
+                              "start a drive from it); null when the TCM ran in another process",
             "frames.errors": "frames of the DBC's messages the receivers rejected; unknown ids counted apart",
         },
     }
@@ -162,6 +176,8 @@ def cmd_run(args) -> int:
         print(format_launch_table(summary["launches"]))
     print(format_shift_table(summary["shifts"]))
     print(format_preselections(summary["preselections"]))
+    if summary["tcm_adaptation"] is not None:
+        print(format_adaptation(summary["tcm_adaptation"]))
     if "realtime" in summary:
         from .realtime import format_realtime
         print(format_realtime(summary["realtime"]))

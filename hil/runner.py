@@ -88,6 +88,18 @@ class RunResult:
     frame_errors_by_kind: dict[str, int] = field(default_factory=dict)
 
 
+def tcm_adaptation(result) -> dict[str, Any] | None:
+    """What our TCM's friction adaptation learned in the drive, per clutch (``ratio``: learned
+    k-factor over the calibrated one; ``learned_s``: the slip it learned from), when the TCM ran in
+    this process (lockstep); None for a TCM in another process, whose state is its own."""
+    controller = getattr(result.tcm, "controller", None)
+    if controller is None:
+        return None
+    s = controller.s
+    return {f"c{h + 1}": {"ratio": round(s.friction_ratio[h], 4), "learned_s": round(s.adapted_s[h], 2)}
+            for h in (0, 1)}
+
+
 def initial_status(scenario: Scenario) -> dict[str, Any]:
     """TCM_Status signals the trace shows before the first status frame is heard."""
     return {"CurrentGear": 8, "TargetGear": 8, "ShiftPhase": 0, "DriveMode": 0, "LimpHome": 0,

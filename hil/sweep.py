@@ -70,6 +70,8 @@ METRICS: dict[str, str] = {
     "stalled": "the engine stalled",
     "energy_balance_error": "relative energy balance error of the plant",
     "frame_errors": "CAN frames of the DBC's messages rejected by the receivers (unknown ids not counted)",
+    "friction_ratio_c1": "our TCM's learned C1 friction at the end: k-factor over the calibrated one (tcm.adaptation)",
+    "friction_ratio_c2": "our TCM's learned C2 friction at the end: k-factor over the calibrated one (tcm.adaptation)",
 }
 FIXED_HEAD = ("run_id",)
 STATUS_COLS = ("status", "pass", "failed_limits")
@@ -255,6 +257,7 @@ def run_metrics(result) -> dict[str, Any]:
     """The :data:`METRICS` of one :class:`hil.runner.RunResult` (deterministic)."""
     import numpy as np
     from .metrics import summarize
+    from .runner import tcm_adaptation
     tr = result.trace
     m = summarize(tr)
     shifts = m["shifts"]
@@ -263,6 +266,7 @@ def run_metrics(result) -> dict[str, Any]:
     s12 = next((s for s in done if s["from_gear"] == 1 and s["to_gear"] == 2), None)
     fric = [s["friction_energy_j"] for s in done]
     launch = m["launch"] or {}
+    adapt = tcm_adaptation(result)
     return {
         "n_shifts": len(done),
         "n_incomplete_shifts": len(shifts) - len(done),
@@ -284,6 +288,8 @@ def run_metrics(result) -> dict[str, Any]:
         "stalled": bool(pt.stalled),
         "energy_balance_error": float(pt.energy_balance_error()),
         "frame_errors": int(result.frame_errors),
+        "friction_ratio_c1": adapt["c1"]["ratio"] if adapt else None,
+        "friction_ratio_c2": adapt["c2"]["ratio"] if adapt else None,
     }
 
 

@@ -33,11 +33,12 @@ from .inputs import TcmInputs
 from .launch import LaunchPhases
 from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
-from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
+from .state import BUS_PHASE, SHIFTING, AdaptWindow, Phase, TcmOutputs, TcmState
 
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
+_ADAPT_PHASES = frozenset({Phase.LAUNCH, Phase.INERTIA})   # one clutch slips alone under control
 
 
 def _sample_time(rx_s: float | None, valid: bool, t_s: float) -> float:
@@ -58,6 +59,8 @@ class TcmController(LaunchPhases, ShiftPhases):
     def __init__(self, cal: Calibration | None = None):
         self.cal = cal or load_calibration()
         self.s = TcmState()
+        self.s.friction_ratio = [self.cal.adaptation.initial_ratio_c1, self.cal.adaptation.initial_ratio_c2]
+        self.s.ratio_in_use = list(self.s.friction_ratio)
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -74,6 +77,7 @@ class TcmController(LaunchPhases, ShiftPhases):
         inp = self._plausibility(inp, dt)
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
+        self._adapt_friction(inp, dt)
         self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
@@ -159,7 +163,7 @@ class TcmController(LaunchPhases, ShiftPhases):
         if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
             return False
         force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal)
+        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, self._ratio(s.gear))
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
         """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
@@ -259,7 +263,8 @@ class TcmController(LaunchPhases, ShiftPhases):
             # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
             known = s.plaus.engine_known and (inp.shafts_valid or s.plaus.output_known)
             slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if known else 0.0
-            s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal)
+            s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal,
+                                                     s.friction_ratio[h])
         hottest = max(s.temp_c)
         if hottest > cal.thermal.critical_c:
             s.overheated = True
@@ -355,9 +360,54 @@ class TcmController(LaunchPhases, ShiftPhases):
                 self._enter(Phase.DRIVE)
                 return
 
+    def _adapt_friction(self, inp: TcmInputs, dt: float) -> None:
+        """Friction adaptation (calibration [adaptation]): while one clutch slips alone in a launch
+        or an inertia phase, with every speed, the engine torque and the actuator feedback at
+        hand and plausible, the engine torque and the clutch's actual force are integrated over a
+        window of adaptation.window_s; at its end (or when the slip ends, after min_window_s) the
+        clutch's k-factor over it is what the engine gave less what sped it up, over the force
+        (laws.friction_ratio_step)."""
+        s, cal = self.s, self.cal
+        a = cal.adaptation
+        if not a.enabled:
+            return
+        usable = (s.phase in _ADAPT_PHASES and not s.limp and inp.engine_valid
+                  and inp.shafts_valid and inp.feedback_valid and not s.plaus.failed_set())
+        if not usable and s.adapt_window[0] is None and s.adapt_window[1] is None:
+            return                       # the common case, driving: nothing to learn, no window to close
+        w_e, t_e = inp.omega_engine_rad_s, inp.torque_engine_nm
+        for h in (0, 1):
+            force = inp.force(h + 1)
+            slip = w_e - inp.omega_in(h + 1)
+            win = s.adapt_window[h]
+            alone = (usable and force >= a.min_force_n and abs(slip) >= a.min_slip_rpm * RAD_S_PER_RPM
+                     and inp.force(2 - h) <= a.max_other_force_n)
+            sign = math.copysign(1.0, slip)
+            if alone and win is not None and sign == win.sign:
+                win.add(w_e, t_e, force, dt)
+                if win.duration_s < a.window_s - 1e-9:
+                    continue
+            if win is not None and win.duration_s >= a.min_window_s - 1e-9:
+                self._learn_friction(h, win)
+            s.adapt_window[h] = AdaptWindow(sign, w_e, w_e, t_e, force) if alone else None
+
+    def _learn_friction(self, h: int, win: AdaptWindow) -> None:
+        """Learn clutch ``h``'s friction from a closed window."""
+        s, cal = self.s, self.cal
+        torque_impulse = win.sign * (win.torque_int_nm_s
+                                     - cal.model.engine_inertia_kgm2 * (win.omega_last_rad_s - win.omega_start_rad_s))
+        if torque_impulse <= 0.0 or win.force_int_n_s <= 0.0:
+            return                       # torque against the slip: the estimate went wrong, learn nothing
+        s.friction_ratio[h] = laws.friction_ratio_step(s.friction_ratio[h], torque_impulse, win.force_int_n_s,
+                                                       win.duration_s, cal)
+        s.adapted_s[h] += win.duration_s
+
     # ---- helpers -----------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
         self.s.phase = phase
+        # what the adaptation learned counts from the next phase on: a k-factor that moved under
+        # the launch's or a shift's closed loop would move its force for the same torque mid-way
+        self.s.ratio_in_use = list(self.s.friction_ratio)
         self.s.t_phase_s = 0.0
         self.s.integ = 0.0
         self.s.lock_timer_s = 0.0
@@ -426,8 +476,17 @@ class TcmController(LaunchPhases, ShiftPhases):
     def _select(self, gear: int) -> None:
         self.s.sync[shaft_of(gear) - 1] = gear
 
-    def _clamp_target(self, inp: TcmInputs) -> float:
-        return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal)
+    def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
+        return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal, self._ratio(gear))
+
+    def _ratio(self, gear: int) -> float:
+        """``gear``'s clutch's learned friction against the calibrated k-factors (1: as calibrated)."""
+        return self.s.ratio_in_use[shaft_of(gear) - 1]
+
+    def _force_for_torque(self, gear: int, torque_nm: float, slip_rad_s: float) -> float:
+        """Force for ``gear``'s clutch to transmit ``torque_nm`` slipping (laws.force_for_torque_n at
+        its learned friction)."""
+        return laws.force_for_torque_n(torque_nm, slip_rad_s, self.cal, self._ratio(gear))
 
     def _ramp_force(self, gear: int, target: float, dt: float, rate_down: float | None = None) -> None:
         rate = self.cal.clutch.clamp_ramp_n_s

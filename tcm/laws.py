@@ -36,22 +36,39 @@ def pi_step(err: float, integ: float, kp: float, ki: float, dt_s: float, limit: 
     return kp * err + integ, integ
 
 
-def force_for_torque_n(torque_nm: float, slip_rad_s: float, cal: Calibration) -> float:
+def force_for_torque_n(torque_nm: float, slip_rad_s: float, cal: Calibration, friction_ratio: float = 1.0) -> float:
     """Normal force that makes a slipping clutch transmit torque_nm (sign from the slip).
 
     A clutch can only transmit torque in the direction of its slip: a request of the other sign
-    gives zero force.
+    gives zero force. ``friction_ratio``: the clutch's learned friction against the calibrated
+    k-factor (:func:`friction_ratio_step`; 1 without adaptation).
     """
     if slip_rad_s < 0.0:
         torque_nm = -torque_nm
-    return max(0.0, torque_nm) / cal.clutch.torque_per_force_slip_nm_n
+    return max(0.0, torque_nm) / (cal.clutch.torque_per_force_slip_nm_n * friction_ratio)
 
 
-def clamp_force_n(torque_nm: float, cal: Calibration) -> float:
+def clamp_force_n(torque_nm: float, cal: Calibration, friction_ratio: float = 1.0) -> float:
     """Holding force of a locked clutch: the torque times a margin, within the actuator window."""
     c = cal.clutch
-    f = c.clamp_margin * max(abs(torque_nm), 0.0) / c.torque_per_force_static_nm_n
+    f = c.clamp_margin * max(abs(torque_nm), 0.0) / (c.torque_per_force_static_nm_n * friction_ratio)
     return min(max(f, c.clamp_force_min_n), c.clamp_force_max_n)
+
+
+def friction_ratio_step(ratio: float, torque_impulse_nm_s: float, force_impulse_n_s: float, window_s: float,
+                        cal: Calibration) -> float:
+    """One window of the friction adaptation of a clutch that slipped alone: the torque it
+    transmitted over the window (``torque_impulse_nm_s``: the engine's torque integrated, less
+    J_e x the engine's change of speed, in the direction of the slip) over its actual force
+    integrated is its k-factor; the learned ratio to the calibrated one moves towards that as a
+    first-order filter over adaptation.time_constant_s of such windows, within
+    adaptation.ratio_min..ratio_max. The engine's speed change, not its filtered derivative: no
+    lag, however fast the engine is pulled down. The ratio scales the slipping and the static
+    k-factor alike: one facing, one friction coefficient."""
+    a = cal.adaptation
+    measured = torque_impulse_nm_s / (force_impulse_n_s * cal.clutch.torque_per_force_slip_nm_n)
+    ratio = low_pass(ratio, measured, window_s, a.time_constant_s)
+    return min(max(ratio, a.ratio_min), a.ratio_max)
 
 
 def sync_fork_force_n(nothing_waits: bool, cal: Calibration) -> float:

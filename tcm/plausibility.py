@@ -107,12 +107,14 @@ def agree(a: float, b: float, tol_abs: float, tol_frac: float) -> bool:
     return abs(a - b) <= max(tol_abs, tol_frac * max(abs(a), abs(b)))
 
 
-def clutch_holds(force_actual_n: float, engine_torque_nm: float, cal: Calibration) -> bool:
+def clutch_holds(force_actual_n: float, engine_torque_nm: float, cal: Calibration,
+                 friction_ratio: float = 1.0) -> bool:
     """A clutch this tightly clamped cannot slip: its static capacity (actual force x the TCM's
-    static k-factor) exceeds the engine torque by the margin, and it is at least at the minimum
-    clamp force. Then engine and input shaft must turn together; a difference is a sensor error."""
+    static k-factor x its learned ``friction_ratio``) exceeds the engine torque by the margin, and
+    it is at least at the minimum clamp force. Then engine and input shaft must turn together; a
+    difference is a sensor error."""
     p = cal.plausibility
-    capacity = force_actual_n * cal.clutch.torque_per_force_static_nm_n
+    capacity = force_actual_n * cal.clutch.torque_per_force_static_nm_n * friction_ratio
     return force_actual_n >= cal.clutch.clamp_force_min_n and capacity >= p.lock_capacity_margin * abs(engine_torque_nm)
 
 

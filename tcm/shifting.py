@@ -52,7 +52,7 @@ class ShiftPhases:
             else:
                 self._enter(Phase.STANDSTILL)
             return
-        self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp), dt)
+        self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp, g), dt)
         other = self._preselect_beside(g)
         want = self._wanted_gear(inp)
         s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force
@@ -89,7 +89,7 @@ class ShiftPhases:
 
     def _preselect(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
-        self._ramp_force(s.gear, self._clamp_target(inp), dt)
+        self._ramp_force(s.gear, self._clamp_target(inp, s.gear), dt)
         self._set_force(s.target, 0.0)
         self._select(s.target)
         if inp.sync(shaft_of(s.target)) != s.target:
@@ -111,7 +111,7 @@ class ShiftPhases:
         if self._lost_power(inp):
             return
         slip_off = self._slip(inp, s.gear)
-        floor = 0.6 * laws.force_for_torque_n(inp.torque_engine_nm, 1.0, cal)
+        floor = 0.6 * self._force_for_torque(s.gear, inp.torque_engine_nm, 1.0)
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
         if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
             s.ramp = 0.0
@@ -128,7 +128,7 @@ class ShiftPhases:
         if s.kind is ShiftType.POWER_ON_UPSHIFT:
             # on-coming takes the torque; off-going slip held positive by a slip controller
             t_on = s.ramp * max(t_e, 0.0)
-            self._set_force(s.target, laws.force_for_torque_n(t_on, 1.0, cal))
+            self._set_force(s.target, self._force_for_torque(s.target, t_on, 1.0))
             slip_off = self._slip(inp, s.gear)
             err = slip_off - cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM
             corr, s.integ = laws.pi_step(err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
@@ -136,13 +136,13 @@ class ShiftPhases:
             # feed-forward: the rest of the engine torque; correction: more force when the slip runs
             # above its target, less when below (it must stay positive: no negative torque)
             t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
-            self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal) if s.ramp < 1.0 else 0.0)
+            self._set_force(s.gear, self._force_for_torque(s.gear, t_off, slip_off) if s.ramp < 1.0 else 0.0)
             if s.ramp >= 1.0:
                 self._begin_inertia(inp, controlling=s.target)
         elif s.kind is ShiftType.POWER_ON_DOWNSHIFT:
             # the engine is at the on-coming speed (+ overshoot): hand the torque over
             t_on = s.ramp * max(t_e, 0.0)
-            self._set_force(s.target, laws.force_for_torque_n(t_on, 1.0, cal))
+            self._set_force(s.target, self._force_for_torque(s.target, t_on, 1.0))
             self._set_force(s.gear, (1.0 - s.ramp) * s.force_entry_n)
             if s.ramp >= 1.0:
                 self._set_force(s.gear, 0.0)
@@ -208,7 +208,7 @@ class ShiftPhases:
                 s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
             t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
             slip_off = self._slip(inp, s.gear)
-            self._set_force(s.gear, laws.force_for_torque_n(t_off, slip_off, cal))
+            self._set_force(s.gear, self._force_for_torque(s.gear, t_off, slip_off))
             self._set_force(s.target, 0.0)
             if slip_on >= 0.5 * goal:
                 s.force_entry_n = self._force(s.gear)
@@ -233,7 +233,7 @@ class ShiftPhases:
         err = slip_on - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
-        f_on = min(laws.force_for_torque_n(t_on, slip_on, cal), cal.shift.oncoming_force_limit_n)
+        f_on = min(self._force_for_torque(s.target, t_on, slip_on), cal.shift.oncoming_force_limit_n)
         if abs(slip_on) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             f_on = max(f_on, self._force(s.target))      # at lock: never let go again
         self._set_force(s.target, f_on)
@@ -249,7 +249,7 @@ class ShiftPhases:
         s, cal = self.s, self.cal
         if s.gear != s.target:
             self._set_force(s.gear, 0.0)
-        target = self._clamp_target(inp)
+        target = self._clamp_target(inp, s.target)
         rate = cal.clutch.finish_ramp_n_s
         self._set_force(s.target, laws.rate_limit(self._force(s.target), target, rate, rate, dt))
         if self._force(s.target) >= target or s.t_phase_s >= 0.3:

@@ -6,15 +6,16 @@ from __future__ import annotations
 from .calibration import Calibration
 
 
-def clutch_torque_estimate_nm(force_n: float, cal: Calibration) -> float:
-    return cal.clutch.torque_per_force_slip_nm_n * max(force_n, 0.0)
+def clutch_torque_estimate_nm(force_n: float, cal: Calibration, friction_ratio: float = 1.0) -> float:
+    return cal.clutch.torque_per_force_slip_nm_n * friction_ratio * max(force_n, 0.0)
 
 
 def temperature_step_c(temp_c: float, force_n: float, slip_rad_s: float, ambient_c: float, dt_s: float,
-                       cal: Calibration) -> float:
-    """One step of dT/dt = (T_c |slip| - h (T - T_housing)) / C."""
+                       cal: Calibration, friction_ratio: float = 1.0) -> float:
+    """One step of dT/dt = (T_c |slip| - h (T - T_housing)) / C; T_c from the clutch's k-factor
+    times ``friction_ratio`` (its learned friction, 1 without adaptation)."""
     th = cal.thermal
-    power_w = clutch_torque_estimate_nm(force_n, cal) * abs(slip_rad_s)
+    power_w = clutch_torque_estimate_nm(force_n, cal, friction_ratio) * abs(slip_rad_s)
     if abs(slip_rad_s) < cal.clutch.lock_slip_rpm * 2.0 * 3.141592653589793 / 60.0:
         power_w = 0.0                      # locked: no slip power (the sensor sees damper ripple)
     t_housing = ambient_c + th.housing_offset_k

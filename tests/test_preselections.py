@@ -181,10 +181,17 @@ def test_the_plant_takes_the_fork_force_from_tcm_clutchcmd():
 
 
 @pytest.fixture(scope="module")
+def manual_tips_fixed_k():
+    """manual_tips without the friction adaptation: two drives that shift differently learn
+    different k-factors, and the force comparison below is of the fork force alone."""
+    return Rig().run("manual_tips", adaptation__enabled="false")
+
+
+@pytest.fixture(scope="module")
 def manual_tips_full_force():
-    """manual_tips with every synchronizer change at the actuator's full force (the TCM before
-    it commanded the fork force)."""
-    return Rig().run("manual_tips", gearbox__preselect_sync_force_n="0")
+    """manual_tips_fixed_k with every synchronizer change at the actuator's full force (the TCM
+    before it commanded the fork force)."""
+    return Rig().run("manual_tips", gearbox__preselect_sync_force_n="0", adaptation__enabled="false")
 
 
 def test_our_tcm_preselects_gently_unless_a_shift_waits(manual_tips):
@@ -204,10 +211,11 @@ def test_our_tcm_preselects_gently_unless_a_shift_waits(manual_tips):
     assert kinds == {True, False}, "manual_tips has both kinds of change"
 
 
-def test_gentle_preselection_softens_the_downshifts_and_slows_no_shift(manual_tips, manual_tips_full_force):
+def test_gentle_preselection_softens_the_downshifts_and_slows_no_shift(manual_tips_fixed_k, manual_tips_full_force):
     """Against the full-force run of the same drive: the 4-3, whose 0.3 s tail held the 2nd's
     preselection (1.5 m/s^2 dip, 43 m/s^3), is down to its own jerk; no shift takes longer and none
     is rougher; the gentle change takes as long as J dw / T at its torque (the trace's speeds)."""
+    manual_tips = manual_tips_fixed_k
     soft, hard = manual_tips.shifts, manual_tips_full_force.shifts
     assert [(s["from_gear"], s["to_gear"]) for s in soft] == [(s["from_gear"], s["to_gear"]) for s in hard]
     for a, b in zip(soft, hard):
