@@ -163,7 +163,7 @@ class TcmController(LaunchPhases, ShiftPhases):
         if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
             return False
         force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, self._ratio(s.gear))
+        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, min(self._ratio(s.gear), 1.0))
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
         """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
@@ -477,7 +477,10 @@ class TcmController(LaunchPhases, ShiftPhases):
         self.s.sync[shaft_of(gear) - 1] = gear
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal, self._ratio(gear))
+        # a locked clutch is clamped for the lower of the calibrated and the learned friction: an
+        # adaptation misled upwards (a wrong engine-torque signal) must not let a locked clutch slip
+        return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal,
+                                  min(self._ratio(gear), 1.0))
 
     def _ratio(self, gear: int) -> float:
         """``gear``'s clutch's learned friction against the calibrated k-factors (1: as calibrated)."""

@@ -140,3 +140,18 @@ def test_the_learned_ratios_are_reported_and_carry_over_as_printed():
     m = run_metrics(r)
     assert (m["friction_ratio_c1"], m["friction_ratio_c2"]) == (adapt["c1"]["ratio"], adapt["c2"]["ratio"])
     assert format_adaptation(None) is None
+
+
+def test_a_locked_clutch_is_never_clamped_for_more_friction_than_calibrated():
+    """A ratio learned upwards (a grabby facing, or an engine-torque signal that reads high) lowers
+    the slipping force for a torque, but a locked clutch keeps the calibrated clamp: a wrong
+    estimate must not let it slip. A ratio below 1 raises the clamp."""
+    from tcm.controller import TcmController
+    from tcm.inputs import TcmInputs
+    inp = TcmInputs(t_s=0.0, torque_engine_nm=150.0, torque_demand_nm=150.0)
+    forces = {}
+    for r in (0.8, 1.0, 1.3):
+        c = TcmController(load_calibration({"adaptation.initial_ratio_c1": str(r)}))
+        forces[r] = (c._clamp_target(inp, 1), c._force_for_torque(1, 60.0, 1.0))
+    assert forces[1.3][0] == forces[1.0][0] and forces[0.8][0] == pytest.approx(forces[1.0][0] / 0.8)
+    assert forces[1.3][1] == pytest.approx(forces[1.0][1] / 1.3)
