@@ -34,7 +34,7 @@ import re
 import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ClassVar, Iterable, Sequence
+from typing import Any, Callable, ClassVar, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -355,8 +355,11 @@ class Signals:
 class Drive:
     """One run of a scenario on the rig: trace, CAN log, metrics, faults, and the expectations."""
 
-    def __init__(self, scenario, builder: ScenarioBuilder | None, result, summary: dict[str, Any], mode: str) -> None:
+    def __init__(self, scenario, builder: ScenarioBuilder | None, result, summary: dict[str, Any], mode: str,
+                 overrides: Sequence[str] = ()) -> None:
         self.scenario = scenario
+        #: the drive's plant and TCM overrides as ``dct-hil run --set`` takes them (``plant.X=V``, ``tcm.Y=V``)
+        self.overrides = list(overrides)
         self.builder = builder
         self.result = result
         self.trace: dict[str, np.ndarray] = result.trace
@@ -563,7 +566,8 @@ class Drive:
 
     # ---- artifacts
     def write_artifacts(self, out: Path) -> list[Path]:
-        """trace.csv, can.log, summary.json, scenario.toml and plot.png (when matplotlib is there)."""
+        """trace.csv, can.log, summary.json, scenario.toml, plot.png (when matplotlib is there) and,
+        for a drive with plant or TCM overrides, run.txt: the dct-hil command that drives it again."""
         from .runner import write_can_log, write_trace_csv
         out.mkdir(parents=True, exist_ok=True)
         written = []
@@ -574,6 +578,10 @@ class Drive:
         if self.builder is not None:
             (out / "scenario.toml").write_text(self.builder.to_toml(), encoding="utf-8")
             written.append(out / "scenario.toml")
+        if self.overrides:
+            sets = " ".join(f"--set {shlex.quote(o)}" for o in self.overrides)
+            (out / "run.txt").write_text(f"dct-hil run scenario.toml {sets}\n", encoding="utf-8")
+            written.append(out / "run.txt")
         try:
             from .plot import plot_data
             plot_data(self.trace, out / "plot.png", title=f"{self.scenario.name} ({self.mode})")
@@ -619,8 +627,10 @@ class LiveDrive:
     current time and ramp like the builder's; the finished drive is :attr:`drive` (a
     :class:`Drive` with every expectation), also when the block ends early or by an exception."""
 
-    def __init__(self, rig: Rig, builder: ScenarioBuilder, params, cal, max_s: float) -> None:
+    def __init__(self, rig: Rig, builder: ScenarioBuilder, params, cal, max_s: float,
+                 overrides: Sequence[str] = ()) -> None:
         from .runner import COLUMN_INDEX, LockstepSession
+        self._overrides = list(overrides)
         self._columns = COLUMN_INDEX
         self._rig = rig
         self.builder = builder
@@ -725,7 +735,8 @@ class LiveDrive:
             result = self._session.result()
             result.scenario = self.builder.build()
             summary = run_summary(result, self._params)
-            self.drive = Drive(result.scenario, self.builder, result, summary, self._rig.mode + ", live")
+            self.drive = Drive(result.scenario, self.builder, result, summary, self._rig.mode + ", live",
+                               self._overrides)
             self._rig.drives.append(self.drive)
         return self.drive
 
@@ -775,25 +786,30 @@ class Rig:
             raise ValueError("live drives step the TCM with the plant (lockstep, our TCM); an external or "
                              "real-time TCM gets the whole drive as a scenario: rig.run(scenario)")
         builder = scenario or ScenarioBuilder("live")
-        params, cal = self._setup(calibration)
+        params, cal, sets = self._setup(calibration)
         builder.duration_s = max_s
-        return LiveDrive(self, builder, params, cal, max_s)
+        return LiveDrive(self, builder, params, cal, max_s, sets)
 
-    def _setup(self, calibration: dict[str, str]):
+    def _setup(self, calibration: dict[str, str], plant: Mapping[str, Any] | None = None):
         """Plant parameters and TCM calibration of one drive: the rig's overrides, then the drive's
-        (``shift__torque_phase_s`` for ``shift.torque_phase_s``)."""
+        (``plant``: parameter names as in plant/params.toml; ``shift__torque_phase_s`` for
+        ``shift.torque_phase_s``)."""
         from plant.params import load_params
         from tcm.calibration import load_calibration
         cal_over = dict(self.calibration)
         cal_over.update({k.replace("__", "."): str(v) for k, v in calibration.items()})
         if cal_over and self.tcm_command:
             raise ValueError("calibration overrides change our TCM; an external TCM has its own calibration")
-        return load_params().with_overrides(dict(self.params)), load_calibration(cal_over)
+        params = dict(self.params)
+        params.update({k: str(v) for k, v in (plant or {}).items()})
+        sets = [f"plant.{k}={v}" for k, v in params.items()] + [f"tcm.{k}={v}" for k, v in cal_over.items()]
+        return load_params().with_overrides(params), load_calibration(cal_over), sets
 
-    def run(self, scenario, **calibration: str) -> Drive:
+    def run(self, scenario, plant: Mapping[str, Any] | None = None, **calibration: str) -> Drive:
         """Drive ``scenario`` (a :class:`ScenarioBuilder`, a ``Scenario``, a built-in name or a .toml
-        path); keyword arguments are calibration overrides for this drive (``shift__torque_phase_s``
-        for ``shift.torque_phase_s``)."""
+        path); ``plant``: plant parameter overrides for this drive (``{"clutch.mu_static": 0.48}``,
+        on top of the rig's); other keyword arguments are calibration overrides of our TCM for this
+        drive (``shift__torque_phase_s`` for ``shift.torque_phase_s``)."""
         from .cli import run_summary
         from .scenario import Scenario, load_scenario
         builder = scenario if isinstance(scenario, ScenarioBuilder) else None
@@ -803,7 +819,7 @@ class Rig:
             scn = scenario
         else:
             scn = load_scenario(str(scenario))
-        params, cal = self._setup(calibration)
+        params, cal, sets = self._setup(calibration, plant)
         if self.tcm_command or self.realtime:
             from .buses import bus_settings
             from .realtime import RtOptions, run_realtime
@@ -819,6 +835,6 @@ class Rig:
         summary = run_summary(result, params)
         if getattr(result, "realtime", None):
             summary["realtime"] = result.realtime
-        drive = Drive(scn, builder, result, summary, self.mode)
+        drive = Drive(scn, builder, result, summary, self.mode, sets)
         self.drives.append(drive)
         return drive

@@ -3,6 +3,7 @@ scenario builder, and the assertions' failure messages."""
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 import textwrap
 import xml.etree.ElementTree as ET
@@ -363,3 +364,27 @@ def test_the_published_suite_fails_a_synchronizer_too_weak_to_preselect_in_time(
     res.assert_outcomes(failed=1)
     out = res.stdout.str()
     assert "preselection(s) outside the limits" in out and "> max 1 s" in out, out
+
+
+def test_a_drives_plant_overrides_and_their_artifact_drive_it_again(tmp_path):
+    """``rig.run(sc, plant={...})`` changes the plant of that drive only (on top of the rig's
+    overrides); the artifacts' run.txt is the dct-hil command that drives it again, and it does:
+    the same shifts."""
+    sc = ScenarioBuilder("grabby", duration_s=6.0).pedal(0.5, 80)
+    rig = Rig(params={"vehicle.mass_kg": "1500"})
+    grabby = rig.run(sc, plant={"clutch.mu_static": 0.48, "clutch.mu_coulomb": 0.36},
+                     adaptation__enabled="false")
+    plain = rig.run(sc, adaptation__enabled="false")
+    assert grabby.result.plant.powertrain.params["clutch.mu_coulomb"] == 0.36
+    assert plain.result.plant.powertrain.params["clutch.mu_coulomb"] == 0.30     # this drive only
+    assert grabby.shifts[0]["duration_s"] > plain.shifts[0]["duration_s"], (grabby.shifts, plain.shifts)
+    out = tmp_path / "art"
+    grabby.write_artifacts(out)
+    cmd = (out / "run.txt").read_text().split()
+    assert cmd[:3] == ["dct-hil", "run", "scenario.toml"]
+    assert cmd[3:] == ["--set", "plant.vehicle.mass_kg=1500", "--set", "plant.clutch.mu_static=0.48",
+                       "--set", "plant.clutch.mu_coulomb=0.36", "--set", "tcm.adaptation.enabled=false"]
+    subprocess.run([sys.executable, "-m", "hil", *cmd[1:], "--out", str(out / "again")], cwd=out, check=True,
+                   capture_output=True, timeout=120)
+    again = json.loads((out / "again" / "summary.json").read_text())
+    assert again["shifts"] == grabby.summary["shifts"]

@@ -50,6 +50,22 @@ def test_full_load_launch_and_upshifts(rig, scenario):
     drive.expect_always(lambda s: s["engine_rpm"] < MAX_ENGINE_RPM, what="engine below 6800 rpm")
 
 
+#: dry facings spread in friction with temperature, wear and bedding-in: this one is 20 % grabbier
+#: than a new clutch (mu 0.48 static / 0.36 kinetic against plant/params.toml's 0.40 / 0.30)
+GRABBY_CLUTCHES = {"clutch.mu_static": 0.48, "clutch.mu_coulomb": 0.36}
+
+
+def test_grabby_clutches_do_not_tie_up_the_upshifts(rig, scenario):
+    """Case 1's pedal on clutches 20 % grabbier than new: the power-on upshifts stay within their
+    limits, no negative off-going torque. A TCM that trusts a new clutch's torque per newton takes
+    the on-coming in too hard and the 1-2 fights itself (ours without its friction adaptation:
+    1.02 s with negative off-going torque; with it 0.72 s: the launch has taught it C1)."""
+    scenario.duration_s = 16.0
+    drive = rig.run(scenario.pedal(0.5, 80, ramp_s=0.0), plant=GRABBY_CLUTCHES)
+    drive.expect_shift(1, 2, within_s=6.0, kind="power_on_upshift")
+    drive.check_shift_quality(POWER_ON_UPSHIFT)
+
+
 def test_gentle_launch_no_stall_no_hunting(rig, scenario):
     """25 % pedal: a smooth launch, upshifts one gear at a time as the car gathers speed, and never a
     downshift at a steady pedal on the flat (hunting)."""
