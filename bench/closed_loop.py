@@ -17,6 +17,8 @@
 4. The same run with the TCM's control cycle frozen after 5 s (``TcmController.update`` returns its
    last outputs; everything else, frames included, runs as before), interleaved with the full run:
    the real-time factor the rest of the loop allows, whatever the control laws cost.
+5. The same run with the TCM's friction adaptation on (the default) and off
+   (``tcm.adaptation.enabled``), interleaved: what learning the clutches' friction costs.
 """
 from __future__ import annotations
 
@@ -291,6 +293,18 @@ def main(argv=None) -> int:
     print(f"   {'full loop':34s} {min(full):8.3f} s  {sim / min(full):7.1f}x real time")
     print(f"   {'control cycle frozen':34s} {min(frozen):8.3f} s  {sim / min(frozen):7.1f}x real time   "
           f"(the control cycle: {100 * (1 - min(frozen) / min(full)):.0f} % of the loop)")
+
+    # ---- 5. the friction adaptation -------------------------------------------------------
+    from tcm.calibration import load_calibration
+    cal_on, cal_off = load_calibration(), load_calibration({"adaptation.enabled": "false"})
+    on, off = [], []
+    for _ in range(args.runs):
+        on.append(run_lockstep(sc, cal=cal_on).wall_s)
+        off.append(run_lockstep(sc, cal=cal_off).wall_s)
+    print("\n5. the TCM's friction adaptation (tcm.adaptation.enabled), interleaved")
+    print(f"   {'adaptation on (default)':34s} {min(on):8.3f} s  {sim / min(on):7.1f}x real time")
+    print(f"   {'adaptation off':34s} {min(off):8.3f} s  {sim / min(off):7.1f}x real time   "
+          f"(on / off: {min(on) / min(off):.3f})")
     print(f"\nload average after: {load()}")
     return 0
 
