@@ -579,8 +579,10 @@ class Drive:
             (out / "scenario.toml").write_text(self.builder.to_toml(), encoding="utf-8")
             written.append(out / "scenario.toml")
         if self.overrides:
+            # a drive built in code has its scenario.toml here; one run by name is a built-in's
+            target = "scenario.toml" if self.builder is not None else shlex.quote(self.scenario.name)
             sets = " ".join(f"--set {shlex.quote(o)}" for o in self.overrides)
-            (out / "run.txt").write_text(f"dct-hil run scenario.toml {sets}\n", encoding="utf-8")
+            (out / "run.txt").write_text(f"dct-hil run {target} {sets}\n", encoding="utf-8")
             written.append(out / "run.txt")
         try:
             from .plot import plot_data
