@@ -8,7 +8,9 @@ what is not given comes from python-can's configuration (``can.util.load_config`
 Interfaces, as the rig uses them:
 
 - ``virtual``: python-can's in-process bus (plant and TCM in one process). Opened with
-  ``preserve_timestamps=False``: a frame carries the wall-clock time it was sent.
+  ``preserve_timestamps=False``: a frame carries the wall-clock time it was sent. Without a
+  channel given or configured, channel ``DEFAULT_VIRTUAL_CHANNEL`` (no process but this one can
+  hear it, so the name only has to be the same for the rig's nodes).
 - ``udp_multicast``: between processes on one machine. It sends UDP datagrams to a multicast
   group; outside a private network namespace they leave the machine through its network
   interface, so :func:`check_multicast_local` refuses a group whose route is not via loopback
@@ -32,6 +34,7 @@ from typing import Any
 import can
 
 DEFAULT_UDP_GROUP = "239.74.163.2"      # can.interfaces.udp_multicast.UdpMulticastBus.DEFAULT_GROUP_IPv4
+DEFAULT_VIRTUAL_CHANNEL = "dct_hil"     # the in-process bus of `dct-hil run --realtime` when none is named
 
 
 class BusError(Exception):
@@ -60,6 +63,8 @@ def bus_settings(interface: str | None = None, channel: str | None = None, bitra
     if cfg.get("channel") is None:
         if iface == "udp_multicast":
             cfg["channel"] = DEFAULT_UDP_GROUP
+        elif iface == "virtual":
+            cfg["channel"] = DEFAULT_VIRTUAL_CHANNEL
         else:
             raise BusError(f"no --channel given for interface {iface!r} and none in python-can's "
                            "configuration (CAN_CHANNEL, ~/.canrc)")

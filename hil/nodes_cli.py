@@ -101,7 +101,7 @@ def _write_json(path: str, doc) -> None:
 
 
 def cmd_tcm(args) -> int:
-    from .cli import UsageError, split_overrides
+    from .cli import UsageError, format_adaptation, split_overrides
     from .realtime import serve_tcm
     from .record import StopSignals
     from tcm.calibration import load_calibration
@@ -123,6 +123,7 @@ def cmd_tcm(args) -> int:
     print(f"tcm: {t['ticks']} ticks, {stats['frames_sent']} frames sent, {stats['frames_received']} received, "
           f"{stats['errors_total']} rejected, overruns {t['overruns']}, skipped ticks {t['skipped_ticks']}, "
           f"cpu {stats['cpu_pct']} %", file=sys.stderr)
+    print(format_adaptation(stats["tcm_adaptation"]), file=sys.stderr)
     return 0
 
 

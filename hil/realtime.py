@@ -68,7 +68,8 @@ from .rt_clock import (ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, 
                        lead_s_from_ms, realtime_setup)
 from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, SILENCE_CYCLES, TickLog, TxLog, analyse_arrivals, error_stats,
                        histogram, shift_agreement, silence_episodes, stalls_explaining)
-from .runner import FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, frame_error_counts, initial_status, trace_row
+from .runner import (FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, adaptation_of, frame_error_counts,
+                     initial_status, trace_row)
 from .scenario import Scenario
 
 # (pacing lives in hil.rt_clock, the statistics in hil.rt_stats; their public names are here too)
@@ -262,6 +263,7 @@ def serve_tcm(cfg: dict[str, Any], cal: Calibration | None = None, opts: RtOptio
             "frames_sent": bus.sent, "frames_received": tcm.frames_received, "errors_total": rx.errors_total,
             "receiver_errors": dict(rx.errors), "events": events,
             "plant_ok_at_end": bool(plant_ok), "limp_at_end": bool(limp),
+            "tcm_adaptation": adaptation_of(tcm.controller),
             "wall_s": round(_clock() - ticker.t0, 3)}
 
 
@@ -707,6 +709,8 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
         "bus_io": {"plant": bus.counters(), "tap": tap.counters(),
                    **({"tcm": child_stats["bus"]} if child_stats else {})},
         "sched": {"plant": notes, **({"tcm": child_stats["sched"]} if child_stats else {})},
+        # our TCM as a child process: what its friction adaptation learned (an external one: absent)
+        **({"tcm_adaptation": child_stats["tcm_adaptation"]} if child_stats and "tcm_adaptation" in child_stats else {}),
         "events": events,
         "startup_s": round(t0_plant, 3),
         "tcm_commanding_at_end": not plant.commands_lost,

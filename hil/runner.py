@@ -88,16 +88,22 @@ class RunResult:
     frame_errors_by_kind: dict[str, int] = field(default_factory=dict)
 
 
-def tcm_adaptation(result) -> dict[str, Any] | None:
-    """What our TCM's friction adaptation learned in the drive, per clutch (``ratio``: learned
-    k-factor over the calibrated one; ``learned_s``: the slip it learned from), when the TCM ran in
-    this process (lockstep); None for a TCM in another process, whose state is its own."""
-    controller = getattr(result.tcm, "controller", None)
-    if controller is None:
-        return None
+def adaptation_of(controller) -> dict[str, Any]:
+    """Our TCM controller's friction adaptation, per clutch: ``ratio`` (learned k-factor over the
+    calibrated one) and ``learned_s`` (the slip it learned from)."""
     s = controller.s
     return {f"c{h + 1}": {"ratio": round(s.friction_ratio[h], 4), "learned_s": round(s.adapted_s[h], 2)}
             for h in (0, 1)}
+
+
+def tcm_adaptation(result) -> dict[str, Any] | None:
+    """What our TCM's friction adaptation learned in the drive (:func:`adaptation_of`): from the
+    TCM in this process, or as our TCM in a child process reported it at its end (real time);
+    None for an external TCM, whose state is its own."""
+    controller = getattr(result.tcm, "controller", None)
+    if controller is not None:
+        return adaptation_of(controller)
+    return (getattr(result, "realtime", None) or {}).get("tcm_adaptation")
 
 
 def initial_status(scenario: Scenario) -> dict[str, Any]:

@@ -208,6 +208,19 @@ def test_udp_multicast_refused_unless_routed_via_loopback(monkeypatch):
         check_multicast_local(GROUP)
 
 
+def test_the_virtual_bus_has_a_channel_of_its_own_when_none_is_named(monkeypatch):
+    """`dct-hil run case1 --realtime` (the README's line) with no channel given or configured:
+    the in-process bus gets DEFAULT_VIRTUAL_CHANNEL; a socketcan bus without one is still refused."""
+    import hil.buses as buses
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(buses.can.util, "load_config", lambda config: dict(config))   # no ~/.canrc either
+    assert buses.bus_settings("virtual")["channel"] == buses.DEFAULT_VIRTUAL_CHANNEL
+    assert buses.bus_settings("virtual", "rt-test")["channel"] == "rt-test"
+    with pytest.raises(BusError, match="no --channel given for interface 'socketcan'"):
+        buses.bus_settings("socketcan")
+
+
 def test_run_options_need_realtime(short, tmp_path, capsys):
     path, _ = short
     assert main(["run", str(path), "--interface", "socketcan", "--out", str(tmp_path)]) == 2
@@ -341,6 +354,12 @@ def test_realtime_two_processes_on_udp_multicast_match_lockstep(short, tmp_path)
     rt = s["realtime"]
     assert rt["lead_ms"] == LEAD_S * 1e3                    # the default
     assert rt["tcm"] == "ours (process)" and rt["tcm_exit_code"] == 0
+    # what the TCM process learned comes back in its stats: the lockstep drive's, within the
+    # real-time drive's own differences
+    for c in ("c1", "c2"):
+        assert s["tcm_adaptation"][c]["ratio"] == pytest.approx(ref["tcm_adaptation"][c]["ratio"], abs=0.02), \
+            (s["tcm_adaptation"], ref["tcm_adaptation"])
+    assert s["tcm_adaptation"]["c1"]["learned_s"] > 1.0
     assert rt["per_message"]["TCM_Status"]["measured_by"] == "sender (tcm)"
     assert rt["cpu_pct"]["tcm"] > 0
     assert rt["bus_io"]["plant"]["own_dropped"] > 0          # its own datagrams came back and were dropped
