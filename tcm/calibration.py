@@ -103,4 +103,22 @@ def load_calibration(overrides: Mapping[str, Any] | None = None, text: str | Non
         axis = name.endswith("app_pct") and isinstance(value, list)
         if axis and any(not b > a for a, b in zip(value, value[1:])):
             raise CalibrationError(f"{name}: a table axis must be strictly increasing, got {value}")
+    _check_friction(flat)
     return Calibration(flat)
+
+
+def _check_friction(flat: Mapping[str, Any]) -> None:
+    """The k-factors and the friction adaptation's figures the controller divides by or filters
+    with: a zero k-factor or ratio would be a division by zero in the 10 ms cycle."""
+    for name in ("clutch.torque_per_force_slip_nm_n", "clutch.torque_per_force_static_nm_n",
+                 "adaptation.window_s", "adaptation.min_window_s", "adaptation.time_constant_s",
+                 "adaptation.ratio_min"):
+        if not flat[name] > 0.0:
+            raise CalibrationError(f"{name}: must be > 0, got {flat[name]!r}")
+    lo, hi = flat["adaptation.ratio_min"], flat["adaptation.ratio_max"]
+    for name in ("adaptation.initial_ratio_c1", "adaptation.initial_ratio_c2"):
+        if not lo <= flat[name] <= hi:
+            raise CalibrationError(f"{name}: must be within adaptation.ratio_min..ratio_max ({lo:g}..{hi:g}), "
+                                   f"got {flat[name]!r}")
+    if flat["adaptation.min_window_s"] > flat["adaptation.window_s"]:
+        raise CalibrationError("adaptation.min_window_s: must not exceed adaptation.window_s")

@@ -155,3 +155,19 @@ def test_a_locked_clutch_is_never_clamped_for_more_friction_than_calibrated():
         forces[r] = (c._clamp_target(inp, 1), c._force_for_torque(1, 60.0, 1.0))
     assert forces[1.3][0] == forces[1.0][0] and forces[0.8][0] == pytest.approx(forces[1.0][0] / 0.8)
     assert forces[1.3][1] == pytest.approx(forces[1.0][1] / 1.3)
+
+
+@pytest.mark.parametrize("over,needle", [
+    ({"adaptation.initial_ratio_c1": "0"}, "initial_ratio_c1: must be within"),
+    ({"adaptation.initial_ratio_c2": "1.5"}, "initial_ratio_c2: must be within"),
+    ({"adaptation.ratio_min": "0"}, "ratio_min: must be > 0"),
+    ({"adaptation.time_constant_s": "-1"}, "time_constant_s: must be > 0"),
+    ({"adaptation.min_window_s": "0.2"}, "min_window_s: must not exceed"),
+    ({"clutch.torque_per_force_slip_nm_n": "0"}, "torque_per_force_slip_nm_n: must be > 0"),
+])
+def test_a_calibration_the_adaptation_cannot_run_with_is_refused(over, needle):
+    """A zero k-factor or ratio would divide by zero in the 10 ms cycle: refused when loaded, with
+    the name, not as a traceback from the middle of a drive."""
+    from tcm.calibration import CalibrationError
+    with pytest.raises(CalibrationError, match=needle):
+        load_calibration(over)
