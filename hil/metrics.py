@@ -355,6 +355,9 @@ TCM_FAULT_FLAG = {"ECM_EngineData": ("fault_engine", "limp_home"), "HIL_ShaftSpe
                   "HIL_ActuatorFeedback": ("fault_feedback", "hold_gear")}
 #: value faults the TCM's plausibility checks can see (tcm.plausibility), with flag and reaction
 VALUE_FAULT_FLAG = {("ECM_EngineData", "EngineSpeed"): ("fault_engine", "limp_home"),
+                    # against the driver demand (tcm.plausibility.torque_check): flagged, the demand
+                    # stands in; a value within the check's tolerance of the demand is not seen
+                    ("ECM_EngineData", "EngineTorqueActual"): ("fault_engine", "engine_fault_flagged"),
                     ("ABS_VehicleData", "VehicleSpeed"): ("fault_vehicle", "vehicle_speed_from_output_shaft"),
                     ("HIL_ShaftSpeeds", "InputShaft1Speed"): ("fault_shafts", "shaft_speed_substituted"),
                     ("HIL_ShaftSpeeds", "InputShaft2Speed"): ("fault_shafts", "shaft_speed_substituted"),

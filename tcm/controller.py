@@ -179,11 +179,25 @@ class TcmController(LaunchPhases, ShiftPhases):
     def _plausibility(self, inp: TcmInputs, dt: float) -> TcmInputs:
         """Check the speed sensors against each other, then replace every failed or lost speed
         by its substitute (tcm.plausibility): lost or implausible ABS speed from the output shaft,
-        an input shaft from output x ratio, the engine from the locked input shaft."""
+        an input shaft from output x ratio, the engine from the locked input shaft. The engine's
+        torque signal against the driver demand of the same frame; failed, the demand stands in."""
         s = self.s
         locked = self._locked_gear(inp, dt)
         plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal)
+        # the request of the cycle before (this cycle's is decided later)
+        s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
+        plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
         sub = plausibility.substitute_speeds(s.plaus, inp, locked, self.cal)
+        if s.plaus.torque.failed:
+            # the demand, as the TCM's own request of the cycle before shapes it (a torque cut in
+            # the inertia phase, a blip): what the engine is asked to give
+            mode, value = s.request
+            t_sub = inp.torque_demand_nm
+            if mode is TorqueRequestMode.LIMIT:
+                t_sub = min(t_sub, value)
+            elif mode is TorqueRequestMode.RAISE:
+                t_sub = max(t_sub, value)
+            sub["torque_engine_nm"] = t_sub
         if sub:
             inp = inp._replace(**sub)
         s.guard_out_rad_s = plausibility.guard_output_speed_rad_s(s.plaus, inp, self.cal)
@@ -371,6 +385,9 @@ class TcmController(LaunchPhases, ShiftPhases):
         a = cal.adaptation
         if not a.enabled:
             return
+        if s.plaus.torque.fail_s > 0.0 or s.plaus.torque.failed:
+            s.adapt_window = [None, None]     # the torque signal under suspicion: learn nothing from it
+            return
         usable = (s.phase in _ADAPT_PHASES and not s.limp and inp.engine_valid
                   and inp.shafts_valid and inp.feedback_valid and not s.plaus.failed_set())
         if not usable and s.adapt_window[0] is None and s.adapt_window[1] is None:
@@ -531,7 +548,7 @@ class TcmController(LaunchPhases, ShiftPhases):
             drive_mode=DriveMode.LIMP_HOME if s.limp else mode,
             # a flag means the data is unusable: its message lost (E2E or timeout) or, for the
             # speeds, the value implausible (tcm.plausibility)
-            faults={"FaultEngineData": not inp.engine_valid or "engine" in bad,
+            faults={"FaultEngineData": not inp.engine_valid or bool(bad & {"engine", "engine_torque"}),
                     "FaultVehicleSpeed": not inp.vehicle_valid or "vehicle" in bad,
                     "FaultShaftSpeeds": not inp.shafts_valid or bool(bad & {"input1", "input2", "output"}),
                     "FaultActuatorFeedback": not inp.feedback_valid,

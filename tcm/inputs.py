@@ -27,6 +27,8 @@ class TcmInputs(NamedTuple):
     torque_demand_nm: float = 0.0          # driver demand before intervention
     app: float = 0.0                       # 0..1
     engine_running: bool = True
+    idle_active: bool = False              # ECM: its idle governor adds torque (actual above demand)
+    intervention_active: bool = False      # ECM: a torque request is being applied (actual off demand)
     engine_rx_s: float | None = None       # receive time of the ECM_EngineData frame in use
     v_vehicle_m_s: float = 0.0             # ABS: a magnitude
     accel_vehicle_m_s2: float = 0.0        # ABS: signed, along the car's forward axis
@@ -73,7 +75,9 @@ def read_inputs(rx: Receiver, now_s: float, last: TcmInputs | None = None) -> Tc
                   torque_engine_nm=float(eng["EngineTorqueActual"]),
                   torque_demand_nm=float(eng["EngineTorqueDriverDemand"]),
                   app=eng["AccelPedalPosition"] / 100.0,
-                  engine_running=bool(eng["EngineRunning"]), engine_rx_s=rx.last_rx("ECM_EngineData"))
+                  engine_running=bool(eng["EngineRunning"]), idle_active=bool(eng["IdleActive"]),
+                  intervention_active=bool(eng["TorqueInterventionActive"]),
+                  engine_rx_s=rx.last_rx("ECM_EngineData"))
     temp = rx.value("ECM_EngineTemp", now_s)
     if temp is not None:
         kw.update(coolant_c=float(temp["EngineCoolantTemp"]), ambient_c=float(temp["AmbientAirTemp"]))

@@ -25,6 +25,11 @@ Debounce per sensor, time based: +dt while blamed, -dt while cleared (down to 0)
 without interruption (a frozen value that the real speed only sweeps through never heals).
 
 Substitutes for a failed sensor come from the redundant ones (:func:`substitute_speeds`).
+
+The engine's torque signal has no redundant sensor, but the same frame carries the driver's
+demand, which the engine follows within its lag whenever nothing else acts on it (no idle
+governor, no torque intervention of the ECM's, no request of the TCM's just now):
+:func:`torque_check`, debounced as a sensor (``engine_torque``), with the demand as its substitute.
 """
 from __future__ import annotations
 
@@ -40,6 +45,7 @@ RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 SENSORS = ("engine", "input1", "input2", "output", "vehicle")
 SHAFT_SENSORS = frozenset(("input1", "input2", "output"))   # the three speeds of HIL_ShaftSpeeds
 REVERSE = 7
+_TORQUE_FAILED = frozenset(("engine_torque",))
 
 
 class Check(NamedTuple):
@@ -70,6 +76,7 @@ class PlausibilityState:
     output_sign: float = 1.0           # the direction of travel, for the ABS speed (a magnitude)
     v_signed_m_s: float = 0.0          # the output speed in use x r, signed (track_direction)
     direction_t_s: float | None = None
+    torque: Debounce = field(default_factory=Debounce)   # EngineTorqueActual against the demand
     engine_known: bool = True          # the engine speed in use is measured or substituted
     output_known: bool = True          # the output speed in use is measured or substituted (the
                                        # engaged input shafts then are too: output x ratio)
@@ -78,7 +85,8 @@ class PlausibilityState:
         return self.sensors[sensor].failed
 
     def failed_set(self) -> frozenset[str]:
-        return frozenset(n for n, d in self.sensors.items() if d.failed)
+        out = frozenset(n for n, d in self.sensors.items() if d.failed)
+        return out | _TORQUE_FAILED if self.torque.failed else out
 
     def pending(self) -> bool:
         """A sensor is blamed but not yet confirmed: the speeds disagree, which one is right is
@@ -198,6 +206,29 @@ def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
             debounce_step(d, name == culprit, name in cleared, name in implicated, dt,
                           debounce_time_s(name, cal), heal_s)
     return checks
+
+
+def torque_check(inp: TcmInputs, request_free_s: float, cal: Calibration) -> bool | None:
+    """EngineTorqueActual agrees with EngineTorqueDriverDemand within torque_tol_nm or
+    torque_tol_frac of the demand; None when the check cannot run (engine data lost, engine
+    stopped, its idle governor or a torque intervention at work, or a TCM torque request less
+    than request_settle_s ago: each moves the actual off the demand by design)."""
+    p = cal.plausibility
+    if not inp.engine_valid or not inp.engine_running or inp.idle_active or inp.intervention_active \
+            or request_free_s < p.request_settle_s:
+        return None
+    demand = inp.torque_demand_nm
+    return abs(inp.torque_engine_nm - demand) <= max(p.torque_tol_nm, p.torque_tol_frac * abs(demand))
+
+
+def torque_step(st: PlausibilityState, inp: TcmInputs, request_free_s: float, dt: float,
+                cal: Calibration) -> None:
+    """Advance the torque signal's debounce by :func:`torque_check` (fails at debounce_torque_s,
+    heals after heal_s of agreement)."""
+    ok = torque_check(inp, request_free_s, cal)
+    if ok is not None:
+        debounce_step(st.torque, not ok, ok, not ok, dt, cal.plausibility.debounce_torque_s,
+                      cal.plausibility.heal_s)
 
 
 # ---- substitutes ----------------------------------------------------------------------------

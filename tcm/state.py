@@ -126,6 +126,7 @@ class TcmState:
     temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
     overheated: bool = False
     request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
+    request_free_s: float = 1e9        # time since the TCM last sent a torque request
     cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
     lever_valid_t_s: float = -1e9
     creeping: bool = False

@@ -198,6 +198,57 @@ def test_abs_speed_stuck_at_zero_where_first_would_not_overrev_still_no_downshif
 
 # ---- no false alarms -----------------------------------------------------------------------------
 
+# ---- engine torque --------------------------------------------------------------------------------
+
+def test_engine_torque_stuck_low_is_flagged_and_the_demand_stands_in(run):
+    """EngineTorqueActual stuck at -50 N m from 6 s in 2nd at 80 % pedal (the engine gives ~140):
+    against the driver demand of the same frame it fails after debounce_torque_s; FaultEngineData
+    without limp-home (the speeds are good), the demand stands in, and the 2-3 and 3-4 are as in
+    the healthy drive: power-on, within 10 % of its durations, no negative off-going torque.
+    (With the -50 N m in use the TCM took the shifts for power-off and never completed the 1-2.)"""
+    r, s = run(fault("ECM_EngineData", "EngineTorqueActual", 6.0, value=-50.0))
+    _, healthy = run()
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 6.0)
+    assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_torque_s + STATUS_S + 0.01, t_det
+    assert first(tr, "limp_home", 6.0) is None
+    assert r.tcm.controller.s.plaus.failed_set() == {"engine_torque"}
+    after = [x for x in s["shifts"] if x["t_start_s"] > 6.0]
+    ref = [x for x in healthy["shifts"] if x["t_start_s"] > 6.0]
+    assert [(x["from_gear"], x["to_gear"], x["kind"]) for x in after] == \
+        [(x["from_gear"], x["to_gear"], x["kind"]) for x in ref] == [(2, 3, "power_on_upshift"), (3, 4, "power_on_upshift")]
+    for a, b in zip(after, ref):
+        assert a["duration_s"] == pytest.approx(b["duration_s"], rel=0.10) and not a["negative_offgoing_torque"], (a, b)
+    (f,) = s["faults"]
+    assert f["expected_reaction"] == "engine_fault_flagged" and f["as_expected"], f
+
+
+def test_a_torque_signal_that_agrees_again_is_trusted_after_heal_s(run):
+    """The same fault ending at 8 s: the flag clears once actual and demand have agreed for
+    heal_s, counted while the check can run (the 2-3 torque cut releases till ~8.2 s, then 0.3 s
+    of settling)."""
+    r, _ = run(fault("ECM_EngineData", "EngineTorqueActual", 6.0, value=-50.0, end_s=8.0))
+    tr = r.trace
+    on = window(tr, "fault_engine", 6.6, 8.0)
+    assert on.size and np.all(on == 1)
+    t = tr["t_s"]
+    cleared = t[(t > 8.0) & (tr["fault_engine"] == 0)]
+    assert cleared.size and 8.0 + CAL.plausibility.heal_s <= cleared[0] <= 8.0 + CAL.plausibility.heal_s + 0.5, cleared[:3]
+
+
+def test_the_torque_check_runs_only_where_the_actual_should_follow_the_demand():
+    base = TcmInputs(t_s=1.0, torque_engine_nm=100.0, torque_demand_nm=100.0, engine_valid=True)
+    tol = CAL.plausibility
+    assert P.torque_check(base, 1.0, CAL) is True
+    off = max(tol.torque_tol_nm, tol.torque_tol_frac * 100.0)
+    assert P.torque_check(base._replace(torque_engine_nm=100.0 + off - 0.1), 1.0, CAL) is True
+    assert P.torque_check(base._replace(torque_engine_nm=100.0 - off - 0.1), 1.0, CAL) is False
+    for why in ({"engine_valid": False}, {"engine_running": False}, {"idle_active": True},
+                {"intervention_active": True}):
+        assert P.torque_check(base._replace(torque_engine_nm=-50.0, **why), 1.0, CAL) is None, why
+    assert P.torque_check(base._replace(torque_engine_nm=-50.0), tol.request_settle_s - 0.01, CAL) is None
+
+
 @pytest.mark.parametrize("name", ["case2", "hill_launches", "lost_tcm_commands", "reverse"])
 def test_healthy_speeds_raise_no_flag(name):
     """Downshifts, hill starts, a clutch re-engaging after lost commands (its driven plate rings

@@ -59,7 +59,7 @@ def test_grabby_clutches_do_not_tie_up_the_upshifts(rig, scenario):
     """Case 1's pedal on clutches 20 % grabbier than new: the power-on upshifts stay within their
     limits, no negative off-going torque. A TCM that trusts a new clutch's torque per newton takes
     the on-coming in too hard and the 1-2 fights itself (ours without its friction adaptation:
-    1.02 s with negative off-going torque; with it 0.72 s: the launch has taught it C1)."""
+    1.02 s with negative off-going torque; with it 0.75 s: the launch has taught it C1)."""
     scenario.duration_s = 16.0
     drive = rig.run(scenario.pedal(0.5, 80, ramp_s=0.0), plant=GRABBY_CLUTCHES)
     drive.expect_shift(1, 2, within_s=6.0, kind="power_on_upshift")
