@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from dbc.enums import SYNCHRONIZING   # the synchronizer's state on the bus (trace sync_p1/p2) while a change runs
+
 POWER_ON_CLUTCH_TORQUE_NM = 10.0
 NEG_TORQUE_TOL_NM = 1.0
 JERK_TAIL_S = 0.3
@@ -214,8 +216,6 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         i = nxt
 
 
-#: the synchronizer's state on the bus (and in the trace's sync_p1/sync_p2) while a change runs
-SYNCHRONIZING = 8
 #: a preselection's jerk is taken to this long after its synchronizer reports the gear: the cone's
 #: torque ends in a step there, and the driveline's first swing after it is within ~0.1 s
 PRESELECT_TAIL_S = 0.1
