@@ -163,7 +163,7 @@ class TcmController(LaunchPhases, ShiftPhases):
         if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
             return False
         force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, min(self._ratio(s.gear), 1.0))
+        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, self._static_ratio(s.gear))
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
         """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
@@ -494,14 +494,18 @@ class TcmController(LaunchPhases, ShiftPhases):
         self.s.sync[shaft_of(gear) - 1] = gear
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        # a locked clutch is clamped for the lower of the calibrated and the learned friction: an
-        # adaptation misled upwards (a wrong engine-torque signal) must not let a locked clutch slip
         return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal,
-                                  min(self._ratio(gear), 1.0))
+                                  self._static_ratio(gear))
 
     def _ratio(self, gear: int) -> float:
         """``gear``'s clutch's learned friction against the calibrated k-factors (1: as calibrated)."""
         return self.s.ratio_in_use[shaft_of(gear) - 1]
+
+    def _static_ratio(self, gear: int) -> float:
+        """The learned friction as a locked clutch's capacity counts it (its clamp force, the lock
+        the plausibility checks trust): the lower of it and the calibration's. An adaptation misled
+        upwards (an engine-torque signal reading high) must not let a locked clutch slip."""
+        return min(self._ratio(gear), 1.0)
 
     def _force_for_torque(self, gear: int, torque_nm: float, slip_rad_s: float) -> float:
         """Force for ``gear``'s clutch to transmit ``torque_nm`` slipping (laws.force_for_torque_n at
