@@ -109,8 +109,9 @@ class LaunchPhases:
                                              cal.launch.close_accel_filter_s)
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
-        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal)
-        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, inp.torque_engine_nm)
+        cap = laws.launch_torque_cap_nm(inp.omega_engine_rad_s, inp.torque_engine_nm, cal)
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal, cap)
+        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, cap)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
         closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM

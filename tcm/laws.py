@@ -151,13 +151,25 @@ def final_approach_reference(t_s: float, slip0_rad_s: float, rate0_rad_s2: float
     return slip, rate
 
 
+def launch_torque_cap_nm(omega_engine_rad_s: float, torque_engine_nm: float, cal: Calibration) -> float:
+    """The most the launch floor's roll-back integral may make the clutch take: the engine's
+    torque, plus lug_gain_nm_s_rad per rad/s the engine turns above lug_engine_rpm (less, below
+    it). Taking more than the engine gives pulls it down, towards a stall (a limp-home launch in
+    2nd on a 15 % climb dragged it to 580 rpm), so the floor's pull ends at lug_engine_rpm; above
+    it the engine may be asked for more than it gives now, which its idle governor answers as the
+    speed droops. Capped at the engine's torque itself, the floor never asked for it: with 25 %
+    pedal on a 15 % climb (27 N m, ~40 needed) the car rolled back at 0.9 km/h for as long as the
+    pedal stayed, the engine at idle giving just what the floor took, 80 N m of governor unused."""
+    c = cal.launch
+    return torque_engine_nm + c.lug_gain_nm_s_rad * (omega_engine_rad_s - c.lug_engine_rpm * RAD_S_PER_RPM)
+
+
 def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0,
-                         engine_torque_nm: float = math.inf) -> float:
+                         torque_cap_nm: float = math.inf) -> float:
     """Least launch clutch torque: the creep torque while the car is slow, plus a correction for
     rolling against the selected direction (a hill start): proportional to the roll-back speed, and
     ``rollback_nm``, its integral (:func:`rollback_hold_step`), which raises the floor only up to
-    ``engine_torque_nm``: taking more than the engine gives would pull it down towards a stall
-    (a limp-home launch in 2nd on a 15 % climb dragged it to 580 rpm). Above ``hold_kmh`` it fades
+    ``torque_cap_nm`` (:func:`launch_torque_cap_nm`: no stall). Above ``hold_kmh`` it fades
     out over ``hold_fade_kmh`` (a step there made the clutch chatter); nothing once it moves off."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     over_kmh = v_fwd * 3.6 - cal.launch.hold_kmh
@@ -165,22 +177,32 @@ def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, 
     if over_kmh >= fade:
         return 0.0
     floor = cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
-    floor = max(floor, min(floor + rollback_nm, engine_torque_nm))
+    floor = max(floor, min(floor + rollback_nm, torque_cap_nm))
     return floor if over_kmh <= 0.0 else floor * (1.0 - over_kmh / fade)
 
 
 def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, dt_s: float,
-                       cal: Calibration) -> float:
+                       cal: Calibration, torque_cap_nm: float = math.inf) -> float:
     """The roll-back correction's integral, one step: the integral of the speed against the
     selected direction beyond +-rollback_deadband_kmh, never below 0. It grows while the car rolls
     back, so the launch floor comes to hold the slope (the proportional term alone holds it only
     while the car rolls: at ~1 km/h on a 15 % climb); it shrinks as the car moves off, so a floor
     grown while the car rolled back freely before the launch (the torque that stopped it, not the
-    slope's) does not hold the engine down, nor vanish in a step at hold_kmh."""
+    slope's) does not hold the engine down, nor vanish in a step at hold_kmh.
+
+    It grows no further than :func:`launch_min_torque_nm` lets it act: up to ``torque_cap_nm``
+    above the proportional floor. Without that bound it wound up while the engine could not give
+    the slope's torque (25 % pedal on a 15 % climb: 27 N m against ~40), and the idle governor's
+    boost as the engine was dragged down to idle let it clamp the clutch at once, 94 N m: the car
+    surged to 2 km/h, the floor faded, it rolled back, and the launch hunted so, every 2.7 s, for
+    as long as the pedal stayed."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     db = cal.launch.rollback_deadband_kmh / 3.6
     if -v_fwd > db:
-        return rollback_nm + cal.launch.rollback_ki_nm_m * (-v_fwd - db) * dt_s
+        room = torque_cap_nm - (cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * -v_fwd)
+        if rollback_nm >= room:
+            return rollback_nm                  # held, not shrunk: the cap dips with the engine's torque
+        return min(rollback_nm + cal.launch.rollback_ki_nm_m * (-v_fwd - db) * dt_s, room)
     if v_fwd > db:
         return max(0.0, rollback_nm - cal.launch.rollback_ki_nm_m * (v_fwd - db) * dt_s)
     return rollback_nm

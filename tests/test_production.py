@@ -667,10 +667,12 @@ def test_the_launch_floor_fades_out_above_its_hold_speed():
     assert laws.launch_min_torque_nm(-(hold + 0.5 * fade), True, CAL) == pytest.approx(0.5 * full)   # in R
 
 
-def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engine():
+def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_its_cap():
     """laws.rollback_hold_step integrates the speed against the gear beyond the deadband (both
-    ways, never below 0); laws.launch_min_torque_nm lets it raise the floor only up to the engine's
-    torque, never below the proportional floor."""
+    ways, never below 0), and grows no further than the cap lets the floor use it (no wind-up);
+    laws.launch_min_torque_nm lets it raise the floor only up to the cap, never below the
+    proportional floor; laws.launch_torque_cap_nm is the engine's torque at lug_engine_rpm, more
+    above it, less below."""
     from tcm import laws
     db = CAL.launch.rollback_deadband_kmh / 3.6
     ki = CAL.launch.rollback_ki_nm_m
@@ -681,9 +683,20 @@ def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_the_engi
     assert laws.rollback_hold_step(i, db + 1.0, False, 0.01, CAL) == 0.0         # moving off: shrinks, not below 0
     p_floor = CAL.launch.min_torque_nm + CAL.launch.rollback_gain_nm_s_m * 0.2
     assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0) == pytest.approx(p_floor + 30.0)
-    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=p_floor + 10.0) == pytest.approx(p_floor + 10.0)
-    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, engine_torque_nm=0.0) == pytest.approx(p_floor)
+    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, torque_cap_nm=p_floor + 10.0) == pytest.approx(p_floor + 10.0)
+    assert laws.launch_min_torque_nm(-0.2, False, CAL, 30.0, torque_cap_nm=0.0) == pytest.approx(p_floor)
     assert laws.launch_min_torque_nm(1.2, False, CAL, 30.0) == 0.0               # moving off (4.3 km/h): no floor
+    # the integral's wind-up: it stops where the floor stops using it, and is not shrunk by the cap
+    cap = p_floor + 5.0
+    assert laws.rollback_hold_step(4.99, -0.2, False, 0.01, CAL, cap) == pytest.approx(5.0)
+    assert laws.rollback_hold_step(5.0, -0.2, False, 0.01, CAL, cap) == 5.0
+    assert laws.rollback_hold_step(9.0, -0.2, False, 0.01, CAL, cap) == 9.0
+    assert laws.rollback_hold_step(9.0, -0.2, False, 0.01, CAL) > 9.0         # no cap: it grows
+    lug = CAL.launch.lug_engine_rpm * laws.RAD_S_PER_RPM
+    k = CAL.launch.lug_gain_nm_s_rad
+    assert laws.launch_torque_cap_nm(lug, 40.0, CAL) == pytest.approx(40.0)
+    assert laws.launch_torque_cap_nm(lug + 10.0, 40.0, CAL) == pytest.approx(40.0 + 10.0 * k)
+    assert laws.launch_torque_cap_nm(lug - 10.0, 40.0, CAL) == pytest.approx(40.0 - 10.0 * k)
 
 
 @pytest.mark.parametrize("slip_rpm, rate_rpm_s", [(250.0, -2100.0), (250.0, -270.0), (240.0, 0.0),

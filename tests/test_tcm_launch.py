@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 import pytest
 
 from dbc.enums import Lever
@@ -49,3 +51,40 @@ def test_a_final_approach_is_given_up_when_its_shaft_slows_below_the_abandon_spe
     assert c.s.closing is (not gives_up), (shaft_rpm, c.s.closing)
     if gives_up:
         assert c.s.w_ref >= (shaft_rpm + 150.0) * RPM - 1e-9    # from the engine, rising to its target
+
+
+# ---- hill starts the pedal cannot carry ---------------------------------------------------------
+def _hill_start(app_pct, grade_rad, duration_s=12.0):
+    from hil.testing import Rig, ScenarioBuilder
+    sb = (ScenarioBuilder("weak_hill_start", duration_s=duration_s).grade(0.0, grade_rad).lever(0.0, "D")
+          .brake(0.0, 100.0).brake(1.0, 0.0).pedal(1.2, app_pct, 0.2))
+    return Rig().run(sb)
+
+
+@pytest.mark.parametrize("app_pct, grade_rad, max_back_m", [(25.0, 0.15, 0.2), (10.0, 0.15, 0.2), (25.0, 0.22, 0.8)])
+def test_a_hill_start_the_pedal_cannot_carry_holds_the_car_without_hunting(app_pct, grade_rad, max_back_m):
+    """25 % pedal on a 15 % climb: the engine gives 27 N m at its launch speed, the slope takes ~40.
+    The roll-back integral wound up while the floor, capped at the engine's torque, could not use
+    it; the idle governor's boost then let it clamp the clutch at once (94 N m), the car surged to
+    2 km/h, the floor faded, the car rolled back, and so on every 2.7 s: the clutch force swung
+    212-1424 N for as long as the pedal stayed. At 10 % the car rolled back 2.9 m at 0.9 km/h, the
+    engine at idle giving just what the floor took. Now the integral stops where the floor stops
+    using it, and the floor may take the idle governor's torque above lug_engine_rpm: the car is
+    held, the engine at idle, and nothing swings."""
+    d = _hill_start(app_pct, grade_rad)
+    tr, t = d.trace, d.t
+    late = t >= 5.0
+    f = tr["force_c1_set_n"][late]
+    assert np.ptp(f) < 30.0, (f.min(), f.max())                       # no hunting
+    assert np.max(np.abs(tr["v_kmh"][late])) < 0.3                     # held
+    assert -np.min(tr["distance_m"]) < max_back_m                        # little roll-back
+    assert np.min(tr["engine_rpm"][t >= 1.2]) > CAL.launch.lug_engine_rpm - 25.0      # the lug, no stall
+    assert not d.fault_events
+
+
+def test_a_hill_start_the_pedal_can_carry_still_pulls_away():
+    """40 % pedal on a 12 % climb: the hold leaves the engine room to rise, the car moves off."""
+    d = _hill_start(40.0, 0.12, duration_s=8.0)
+    tr, t = d.trace, d.t
+    assert tr["distance_m"][-1] > 5.0 and tr["v_kmh"][-1] > 10.0
+    assert -np.min(tr["distance_m"]) < 0.15
