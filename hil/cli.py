@@ -128,6 +128,9 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "shift duration": "from the TCM's shift decision (target gear differs from current gear on TCM_Status, "
                               "preselection included) to the lock of the on-coming clutch in the plant",
             "kind": "power-on when the off-going clutch carried more than 10 N m in the first 50 ms",
+            "max_abs_jerk_lp_m_s3": "the largest |jerk| over the same span as max_abs_jerk_m_s3, of the acceleration "
+                                    "low-passed at 10 Hz (2nd-order Butterworth, forward and back): the jolt felt, "
+                                    "without the driveline's ringing at a lock",
             "preselections": "every synchronizer change in the plant, with the largest |jerk| from the frame before "
                              "it to 0.1 s after (its cone torque is reacted at the wheels); in_shift: within a "
                              "shift's window (decision to 0.3 s after lock), whose jerk then holds it too; open_s: "

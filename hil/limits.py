@@ -35,6 +35,7 @@ class ShiftLimits:
 
     max_duration_s: float | None = None
     max_jerk_m_s3: float | None = None
+    max_jerk_lp_m_s3: float | None = None          # the low-passed jerk (hil.metrics: a stable figure)
     max_friction_energy_j: float | None = None
     min_accel_m_s2: float | None = None
     no_negative_offgoing_torque: bool = False
@@ -49,6 +50,7 @@ class ShiftLimits:
             return []
         out = _over_maxima(shift, (("duration_s", self.max_duration_s, "s", "duration"),
                                    ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
+                                   ("max_abs_jerk_lp_m_s3", self.max_jerk_lp_m_s3, "m/s^3", "low-passed jerk"),
                                    ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy")))
         v = shift.get("min_accel_m_s2")
         if self.min_accel_m_s2 is not None and v is not None and v < self.min_accel_m_s2:
@@ -68,6 +70,7 @@ class LaunchLimits:
     max_duration_s: float | None = None
     max_lock_jerk_m_s3: float | None = None
     max_jerk_m_s3: float | None = None
+    max_jerk_lp_m_s3: float | None = None          # the low-passed jerk, start to 0.3 s after the lock
     max_friction_energy_j: float | None = None
     max_engagement_force_n: float | None = None
     max_rollback_kmh: float | None = None
@@ -84,6 +87,7 @@ class LaunchLimits:
         out += _over_maxima(launch, (("duration_s", self.max_duration_s, "s", "duration"),
                                      ("lock_jerk_m_s3", self.max_lock_jerk_m_s3, "m/s^3", "lock jerk"),
                                      ("max_abs_jerk_m_s3", self.max_jerk_m_s3, "m/s^3", "jerk"),
+                                     ("max_abs_jerk_lp_m_s3", self.max_jerk_lp_m_s3, "m/s^3", "low-passed jerk"),
                                      ("friction_energy_j", self.max_friction_energy_j, "J", "friction energy"),
                                      ("engagement_force_n", self.max_engagement_force_n, "N", "engagement force"),
                                      ("rollback_kmh", self.max_rollback_kmh, "km/h", "roll-back")))

@@ -9,9 +9,17 @@ Definitions (also in the README):
 - ``max_abs_jerk_m_s3`` and ``min_accel_m_s2``: over the shift and the JERK_TAIL_S after lock, from
   the vehicle acceleration averaged over each 10 ms frame; a car that comes to rest within that
   tail ends it there, as a shift that ends at rest does (below): the stop is the brakes'.
+- ``max_abs_jerk_lp_m_s3``: the same span's largest |jerk| of the acceleration low-passed at
+  JERK_LOWPASS_HZ (2nd-order Butterworth, run forward and back: no phase lag), filtered over the
+  span alone (with JERK_LOWPASS_LEAD_S before it) so that a stop at its end is not smeared into
+  it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: 2.5 % more clutch
+  friction moved case1's 4-5 from 16.5 to 28.0 m/s^3, the low-passed figure from 9.2 to 9.5. Set
+  limits on this one where the figure must be stable; the 10 ms one is the worst instant.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
+  A launch's ``max_abs_jerk_lp_m_s3`` is its ``max_abs_jerk_m_s3`` (start to JERK_TAIL_S after the
+  lock) low-passed, as a shift's.
 - ``interrupted``: the TCM gave the shift up before the on-coming clutch locked (the lever to N or P,
   or a new target gear: TCM_Status no longer shows the pair): the shift has no figures, only
   ``interrupted_at_s``, and the next shift is looked for from there.
@@ -43,6 +51,11 @@ from dbc.enums import SYNCHRONIZING   # the synchronizer's state on the bus (tra
 POWER_ON_CLUTCH_TORQUE_NM = 10.0
 NEG_TORQUE_TOL_NM = 1.0
 JERK_TAIL_S = 0.3
+#: the low-passed jerk's corner [Hz]: a jolt a passenger feels lies below it (the driveline's first
+#: shuffle mode, 2-8 Hz, included), the lock's ringing on the shafts (15-40 Hz here) above it
+JERK_LOWPASS_HZ = 10.0
+#: the acceleration filtered for it starts this long before the span (the filter's settling, ~3/f_c)
+JERK_LOWPASS_LEAD_S = 0.3
 LOCK_LEAD_S = 0.3
 LAUNCH_PHASE = 5
 #: the car counts as at rest at or below this speed [km/h] (the plant holds a stopped car at 0)
@@ -67,6 +80,54 @@ def _first(mask: np.ndarray, start: int = 0) -> int | None:
 def _jerk(accel: np.ndarray, dt: float) -> np.ndarray:
     """Vehicle jerk from the frame-averaged acceleration (zero for a trace too short to tell)."""
     return np.gradient(accel, dt) if len(accel) > 2 else np.zeros_like(accel)
+
+
+def butter2_lowpass(fc_hz: float, fs_hz: float) -> tuple[tuple[float, float, float], tuple[float, float]]:
+    """2nd-order Butterworth low-pass by the bilinear transform, pre-warped at ``fc_hz``:
+    ``(b0, b1, b2), (a1, a2)`` (a0 = 1), the coefficients of ``scipy.signal.butter(2, fc, fs=fs)``."""
+    k = math.tan(math.pi * fc_hz / fs_hz)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    b0 = k * k * norm
+    return (b0, 2.0 * b0, b0), (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
+
+
+def filtfilt_lowpass(x: np.ndarray, fc_hz: float, fs_hz: float) -> np.ndarray:
+    """``x`` low-passed forward and back (zero phase) by :func:`butter2_lowpass`, as
+    ``scipy.signal.sosfiltfilt`` does it: odd extension by 9 samples at each end, each pass started
+    in the steady state of its first sample (direct form II transposed). Needs 10 samples or more."""
+    (b0, b1, b2), (a1, a2) = butter2_lowpass(fc_hz, fs_hz)
+    edge = 9
+    x = np.asarray(x, dtype=float)
+    if len(x) <= edge:
+        raise ValueError(f"filtfilt_lowpass needs more than {edge} samples, got {len(x)}")
+    ext = np.concatenate((2.0 * x[0] - x[edge:0:-1], x, 2.0 * x[-1] - x[-2:-edge - 2:-1]))
+    zi0 = (b1 - a1 * b0 + b2 - a2 * b0) / (1.0 + a1 + a2)      # the steady state of a unit step
+    zi1 = b2 - a2 * b0 - a2 * zi0
+
+    def one_pass(u: list[float]) -> list[float]:
+        z0, z1 = zi0 * u[0], zi1 * u[0]
+        out = []
+        for v in u:
+            y = b0 * v + z0
+            z0 = b1 * v - a1 * y + z1
+            z1 = b2 * v - a2 * y
+            out.append(y)
+        return out
+
+    y = one_pass(ext.tolist())
+    y = one_pass(y[::-1])[::-1]
+    return np.asarray(y[edge:-edge])
+
+
+def _lowpass_jerk_max(accel: np.ndarray, dt: float, lo: int, hi: int) -> float | None:
+    """Largest |jerk| over frames lo..hi-1 of the acceleration low-passed at JERK_LOWPASS_HZ, the
+    filter run over that span and JERK_LOWPASS_LEAD_S before it only (None: too short a span)."""
+    start = max(0, lo - int(round(JERK_LOWPASS_LEAD_S / dt)))
+    seg = accel[start:hi]
+    if hi <= lo or len(seg) <= 9:
+        return None
+    jerk = np.gradient(filtfilt_lowpass(seg, JERK_LOWPASS_HZ, 1.0 / dt), dt)
+    return round(float(np.max(np.abs(jerk[lo - start:]))), 3)
 
 
 def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -101,15 +162,16 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         if given_up is not None:
             k = i + given_up
             shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "interrupted", "t_start_s": round(float(t[i]), 3),
-                           "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
-                           "min_accel_m_s2": None, "negative_offgoing_torque": None, "ended_at_rest": None,
-                           "interrupted_at_s": round(float(t[k]), 3)})
+                           "duration_s": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
+                           "friction_energy_j": None, "min_accel_m_s2": None, "negative_offgoing_torque": None,
+                           "ended_at_rest": None, "interrupted_at_s": round(float(t[k]), 3)})
             i = k
             continue
         if end is None and rest is None:
             shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "incomplete", "t_start_s": float(t[i]),
-                           "duration_s": None, "max_abs_jerk_m_s3": None, "friction_energy_j": None,
-                           "min_accel_m_s2": None, "negative_offgoing_torque": None, "ended_at_rest": None})
+                           "duration_s": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
+                           "friction_energy_j": None, "min_accel_m_s2": None, "negative_offgoing_torque": None,
+                           "ended_at_rest": None})
             break
         at_rest = rest is not None
         if at_rest:
@@ -149,6 +211,8 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
             "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),
             "duration_s": round(float(t[end] - t[i]), 3),
             "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:jerk_end]))), 3) if jerk_end > i else None,
+            # filtered up to the stop's frame, not across it: the brakes' shock stays out
+            "max_abs_jerk_lp_m_s3": _lowpass_jerk_max(accel, dt, i, tail),
             "friction_energy_j": round(float(e[end] - e[i]), 1),
             "min_accel_m_s2": round(float(np.min(accel[i:tail])), 3),
             "negative_offgoing_torque": neg,
@@ -192,7 +256,7 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
                               "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
                               "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
-                              "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None,
+                              "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
                               "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
                               "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1)}
         out.append(ev)
@@ -208,7 +272,8 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
                   engagement_force_n=round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
                   friction_energy_j=round(float(e[end] - e[start]), 1),
                   lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3),
-                  max_abs_jerk_m_s3=round(float(np.max(np.abs(jerk[start:tail]))), 3))
+                  max_abs_jerk_m_s3=round(float(np.max(np.abs(jerk[start:tail]))), 3),
+                  max_abs_jerk_lp_m_s3=_lowpass_jerk_max(tr["accel_m_s2"], dt, start, tail))
         # the next launch begins after this one locked and its launch phase ended
         nxt = _first(~in_launch, end)
         if nxt is None:
@@ -315,7 +380,8 @@ def summarize(tr: dict[str, np.ndarray]) -> dict[str, Any]:
 
 
 def format_shift_table(shifts: list[dict[str, Any]]) -> str:
-    head = f"{'shift':>6} {'kind':<23} {'t_start_s':>9} {'dur_s':>6} {'jerk_m_s3':>9} {'E_fric_kJ':>9} {'a_min':>6} {'neg_T':>5}"
+    head = (f"{'shift':>6} {'kind':<23} {'t_start_s':>9} {'dur_s':>6} {'jerk_m_s3':>9} {'lp_jerk':>7} {'E_fric_kJ':>9} "
+            f"{'a_min':>6} {'neg_T':>5}")
     lines = [head, "-" * len(head)]
     for s in shifts:
         def f(key, fmt, scale=1.0):
@@ -324,7 +390,7 @@ def format_shift_table(shifts: list[dict[str, Any]]) -> str:
             return format(val * scale, fmt) if isinstance(val, (int, float)) else "-".rjust(width)
         kind = s["kind"] + (" rest" if s.get("ended_at_rest") else "")
         lines.append(f"{s['from_gear']}-{s['to_gear']:<4} {kind:<23} {f('t_start_s', '9.2f')} "
-                     f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} "
+                     f"{f('duration_s', '6.2f')} {f('max_abs_jerk_m_s3', '9.1f')} {f('max_abs_jerk_lp_m_s3', '7.1f')} "
                      f"{f('friction_energy_j', '9.2f', 1e-3)} {f('min_accel_m_s2', '6.2f')} "
                      f"{'yes' if s.get('negative_offgoing_torque') else 'no' if s.get('negative_offgoing_torque') is False else '-':>5}")
     return "\n".join(lines)

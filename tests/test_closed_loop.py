@@ -247,6 +247,7 @@ def test_every_launch_is_reported_the_first_as_the_spine_gives_it():
     from hil.metrics import LAUNCH_KEYS, launch_event, launch_events
     tr = _two_launch_trace()
     first, second = launch_events(tr)
+    assert 0.0 < first.pop("max_abs_jerk_lp_m_s3") < first["max_abs_jerk_m_s3"]     # a step in 10 ms, smoothed
     assert first == {"t_start_s": 0.1, "gear": 1, "v_start_kmh": 0.0, "duration_s": 0.4,
                      "engagement_force_n": 2000.0, "friction_energy_j": 3500.0, "lock_jerk_m_s3": 25.0,
                      "max_abs_jerk_m_s3": 25.0, "rollback_kmh": 0.0, "engine_rpm_min": 1500.0}

@@ -470,6 +470,7 @@ def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
         assert x["max_abs_jerk_m_s3"] < 100.0, x                        # ...and not in the shift
         assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[i:stop - 1])), abs=1e-3)
         assert x["friction_energy_j"] < 1000.0, x                       # not the next launch's ~40 kJ
+        assert x["max_abs_jerk_lp_m_s3"] < 100.0, x                     # filtered up to the stop, not across it
     later = [x for x in s["shifts"] if not x["ended_at_rest"]]
     assert later and all(x["ended_at_rest"] is False for x in later if x["kind"] != "incomplete")
     _, c1 = run("case1")
@@ -507,6 +508,7 @@ def test_a_downshift_that_locks_just_before_a_stop_leaves_the_stop_out_of_its_je
     assert np.max(np.abs(jerk[48:52])) > 100.0                                # the stop is in the trace...
     assert x["max_abs_jerk_m_s3"] == pytest.approx(np.max(np.abs(jerk[10:49])), abs=1e-9)   # ...not in the shift
     assert x["max_abs_jerk_m_s3"] < 10.0
+    assert x["max_abs_jerk_lp_m_s3"] < 10.0                                   # nor in its low-passed jerk
     assert x["min_accel_m_s2"] == pytest.approx(np.min(tr["accel_m_s2"][10:50]))
 
 

@@ -84,7 +84,6 @@ def test_a_hill_start_the_pedal_cannot_carry_holds_the_car_without_hunting(app_p
 
 def test_a_hill_start_the_pedal_can_carry_still_pulls_away():
     """40 % pedal on a 12 % climb: the hold leaves the engine room to rise, the car moves off."""
-    d = _hill_start(40.0, 0.12, duration_s=8.0)
-    tr, t = d.trace, d.t
+    tr = _hill_start(40.0, 0.12, duration_s=8.0).trace
     assert tr["distance_m"][-1] > 5.0 and tr["v_kmh"][-1] > 10.0
     assert -np.min(tr["distance_m"]) < 0.15
