@@ -175,6 +175,29 @@ def test_hill_launch_does_not_roll_back(rig, scenario):
     drive.check_launch_quality(LAUNCH)
 
 
+def test_a_hill_start_on_too_little_pedal_neither_hunts_nor_rolls_away(rig, scenario):
+    """Brake released on a +0.15 rad climb, 25 % pedal: at its launch speed the engine gives less
+    than the slope takes (27 against ~40 N m at the clutch). The TCM may hold the car or let it
+    climb on the engine's idle governor, but it must not surge and roll back again (ours did,
+    every 2.7 s: a hold that wound up, then clamped the clutch on the governor's boost), nor let
+    the car drift back: never faster than 2 km/h, never more than 0.5 m (the car behind at a light
+    is a metre or two away), and no stall."""
+    import numpy as np
+    scenario.duration_s = 12.0
+    drive = rig.run(scenario.grade(0.0, 0.15).brake(0.0, 100).brake(1.0, 0.0).pedal(1.2, 25, ramp_s=0.2))
+    drive.expect_always(lambda s: s["v_kmh"] > -2.0, what="roll-back under 2 km/h", show=["v_kmh", "force_c1_n"])
+    drive.expect_always(lambda s: s["distance_m"] > -0.5, what="rolled back less than 0.5 m",
+                        show=["distance_m", "v_kmh"])
+    drive.expect_always(lambda s: s["engine_rpm"] > MIN_ENGINE_RPM, during=(1.0, 12.0), what="no stall",
+                        show=["engine_rpm", "force_c1_n"])
+    t, v = drive.t, drive.signal("v_kmh")
+    w = t >= 3.0
+    drop = np.maximum.accumulate(v[w]) - v[w]            # how far the speed fell from its best so far
+    k = int(np.argmax(drop))
+    assert drop[k] <= 1.0, (f"the car surged and rolled back: {drop[k]:.2f} km/h below its "
+                            f"{np.max(v[w][:k + 1]):.2f} km/h peak at {t[w][k]:.2f} s (hunting)")
+
+
 def test_creep_at_walking_pace(rig, scenario):
     """D, brake released, no pedal: the car creeps at walking pace (3-10 km/h) on the flat."""
     scenario.duration_s = 14.0
