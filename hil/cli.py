@@ -17,9 +17,8 @@ from typing import Any, Sequence
 from plant.params import ParamError, derived_figures, load_params
 from tcm.calibration import CalibrationError, load_calibration
 
-from .metrics import (clutch_temperature_summary, creep_speed_kmh, fault_reactions, format_launch_table,
-                      format_preselections, format_shift_table,
-                      refused_requests, summarize)
+from .metrics import format_launch_table, format_preselections, format_shift_table, summarize
+from .production_metrics import clutch_temperature_summary, creep_speed_kmh, fault_reactions, refused_requests
 from .runner import run_lockstep, tcm_adaptation, write_can_log, write_trace_csv
 from .scenario import ScenarioError, builtin_names, load_scenario
 

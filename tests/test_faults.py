@@ -12,7 +12,8 @@ import pytest
 from dbc import Encoder, Receiver, frame_crc, load_database
 from hil.faults import (FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, FaultInjector, parse_faults)
 from hil.cli import format_frames_line, main, run_summary
-from hil.metrics import fault_class, fault_reactions, shift_events
+from hil.metrics import shift_events
+from hil.production_metrics import fault_class, fault_reactions
 from hil.runner import TICK_S, run_lockstep
 from hil.scenario import ScenarioError, parse_scenario
 
