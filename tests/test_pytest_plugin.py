@@ -388,3 +388,11 @@ def test_a_drives_plant_overrides_and_their_artifact_drive_it_again(tmp_path):
                    capture_output=True, timeout=120)
     again = json.loads((out / "again" / "summary.json").read_text())
     assert again["shifts"] == grabby.summary["shifts"]
+
+
+def test_the_scenario_builders_docstring_examples_hold():
+    import doctest
+
+    import hil.builder
+    result = doctest.testmod(hil.builder)
+    assert result.attempted > 0 and result.failed == 0
