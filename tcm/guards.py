@@ -1,0 +1,142 @@
+"""The TCM's guards: a part of :class:`tcm.controller.TcmController`, split out to be read on its
+own -- the upshift's torque cut, limp-home (its gear and its engine-speed limit), the clutches'
+temperature estimate and their protection, and the actuator watch (a clutch whose actual force
+does not follow its command, and the engine torque limit while it does not). The methods use the
+controller's state (``self.s``), calibration (``self.cal``) and helpers, which live in
+controller.py.
+"""
+from __future__ import annotations
+
+import math
+
+from dbc.enums import TorqueRequestMode
+
+from . import laws, thermal
+from .inputs import TcmInputs
+from .schedule import shaft_of
+from .state import SHIFTING, Phase
+
+
+class Guards:
+    """Torque cut, limp-home, thermal protection, actuator watch (a mixin of TcmController)."""
+
+    def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
+        """Apply the power-on upshift torque cut [N m]; outside the inertia phase ramp it out."""
+        s, cal = self.s, self.cal
+        if s.cut <= 0.0:
+            return
+        demand = max(inp.torque_demand_nm, 0.0)
+        if s.phase is not Phase.INERTIA:
+            s.cut = max(0.0, s.cut - cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_release_s)
+        if s.request[0] is TorqueRequestMode.NONE and s.cut > 0.0:
+            s.request = (TorqueRequestMode.LIMIT, demand - s.cut)
+
+    def _limp_speed_limit(self, inp: TcmInputs, dt: float) -> None:
+        """Limp-home holds one gear: keep the engine below limp.engine_speed_max_rpm by a torque
+        limit request, on the engine speed the TCM trusts (the locked input shaft if need be). The
+        limit moves at limp.speed_limit_ramp_nm_s from the torque the engine gives: a step would
+        set the driveline shuffling."""
+        s, cal = self.s, self.cal
+        demand = max(inp.torque_demand_nm, 0.0)
+        if not s.limp or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
+            s.limp_limit_nm = None
+            return
+        target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal)
+        if s.limp_limit_nm is None:
+            if target >= demand:
+                return
+            s.limp_limit_nm = max(min(inp.torque_engine_nm, demand), 0.0)
+        rate = cal.limp.speed_limit_ramp_nm_s
+        s.limp_limit_nm = laws.rate_limit(s.limp_limit_nm, target, rate, rate, dt)
+        if s.limp_limit_nm >= demand:
+            s.limp_limit_nm = None                     # the driver asks for less: no limit
+            return
+        s.request = (TorqueRequestMode.LIMIT, s.limp_limit_nm)
+
+    def _thermal(self, inp: TcmInputs, dt: float) -> None:
+        s, cal = self.s, self.cal
+        for h in (0, 1):
+            if math.isnan(s.temp_c[h]):
+                s.temp_c[h] = inp.ambient_c + cal.thermal.housing_offset_k
+            force = inp.force(h + 1)
+            if not inp.feedback_valid:
+                force = s.force_n[h]
+            # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
+            known = s.plaus.engine_known and (inp.shafts_valid or s.plaus.output_known)
+            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if known else 0.0
+            s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal,
+                                                     s.friction_ratio[h])
+        hottest = max(s.temp_c)
+        if hottest > cal.thermal.critical_c:
+            s.overheated = True
+        elif hottest < cal.thermal.recover_c:
+            s.overheated = False
+
+    def _warm(self) -> bool:
+        return max(self.s.temp_c) > self.cal.thermal.warning_c
+
+    def _limp(self, inp: TcmInputs, dt: float) -> None:
+        """Engine speed/torque or shaft speeds lost: hold a safe gear, no slip control."""
+        s, cal = self.s, self.cal
+        bad = s.plaus.failed_set()
+        # an implausible engine speed has a substitute only while a clutch is locked: no slip
+        # control, so limp-home; one bad shaft sensor has one, two have not
+        ok = self._engine_speed_ok(inp) and inp.shafts_valid and len(bad & {"input1", "input2", "output"}) < 2
+        s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
+        changed = s.degraded == ok
+        s.degraded = not ok
+        if changed and s.phase is Phase.STANDSTILL and not s.reverse:
+            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
+        if not ok:
+            if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
+                if s.phase is not Phase.LAUNCH:
+                    self._abort()
+                elif not self._slip_known(inp, s.gear):
+                    self._enter(Phase.STANDSTILL)        # else the launch goes on (substitutes)
+            s.limp = True
+        elif s.limp and s.engine_valid_s >= cal.limp.recover_s:
+            s.limp = False
+
+    def _watch_actuators(self, inp: TcmInputs, dt: float) -> None:
+        """Time each clutch's actual force (feedback) has stayed well below what the TCM commanded
+        (its commands lost on the way, the actuator without power). Once it counts as not
+        following, it does until the feedback meets the command again: a small command that the
+        open clutch happens to be near must not end it."""
+        s, c = self.s, self.cal.clutch
+        for h in (0, 1):
+            actual = inp.force(h + 1)
+            # a healthy actuator rises at its rate: a command step is judged against where it
+            # could be by now, not against the step (else a healthy clutch would count as lost),
+            # and as of a cycle ago (the feedback comes a cycle or two after the command)
+            cmd = s.actuator_expect_n[h]
+            want = s.force_n[h]
+            s.actuator_expect_n[h] = want if want <= cmd else min(want, cmd + c.actuator_rise_rate_n_s * dt)
+            if not inp.feedback_valid:
+                s.actuator_lag_s[h] = 0.0
+            elif self._not_following_h(h):
+                meets = abs(actual - cmd) <= c.actuator_back_margin_n + c.actuator_back_fraction * cmd
+                s.actuator_lag_s[h] = 0.0 if meets else s.actuator_lag_s[h] + dt
+            else:
+                lagging = actual < c.actuator_lag_fraction * cmd - c.actuator_lag_margin_n
+                s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
+
+    def _actuator_torque_limit(self, inp: TcmInputs) -> None:
+        """While the clutch of the gear that should carry the drive does not follow, or while the
+        car waits in a gear with its engine speed unknown (engine frame lost: no launch can be
+        controlled), ask the engine for no more than clutch.actuator_lost_torque_nm: it would
+        flare to the fuel cut against an open clutch, and the clutch would have that much more
+        to pull down once it can act again. (The TCM's requests still reach the ECM when only
+        the ECM's frames to the TCM are lost.)"""
+        s = self.s
+        if s.request[0] is not TorqueRequestMode.NONE or not 1 <= s.gear <= 7:
+            return
+        driving = s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and self._not_following(s.gear)
+        waiting_blind = s.phase is Phase.STANDSTILL and not s.plaus.engine_known
+        if driving or waiting_blind:
+            s.request = (TorqueRequestMode.LIMIT, self.cal.clutch.actuator_lost_torque_nm)
+
+    def _not_following(self, gear: int) -> bool:
+        return self._not_following_h(shaft_of(gear) - 1)
+
+    def _not_following_h(self, h: int) -> bool:
+        return self.s.actuator_lag_s[h] >= self.cal.clutch.actuator_lost_s - 1e-9
