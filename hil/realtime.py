@@ -310,6 +310,30 @@ class _TcmChild:
         except (ProcessLookupError, PermissionError):
             return False
 
+    def _group_alive(self) -> bool:
+        """Whether a process of the child's group is left that has not exited. An orphaned member
+        that exited stays a zombie until init reaps it, and a zombie still answers signal 0: on
+        this machine PID 1 reaps them ~1.5 s late, and stop() waited for that. A zombie holds no
+        file (its stdout is closed), so it counts as gone; without /proc, any answer counts."""
+        if not self._signal_group(0):
+            return False
+        try:
+            entries = os.listdir("/proc")
+        except OSError:
+            return True
+        pgid = self.proc.pid
+        for name in entries:
+            if not name.isdigit():
+                continue
+            try:
+                with open(f"/proc/{name}/stat", encoding="ascii", errors="replace") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()     # after "pid (comm)"
+            except (OSError, IndexError):
+                continue
+            if len(fields) > 2 and fields[2] == str(pgid) and fields[0] != "Z":
+                return True
+        return False
+
     def stop(self, timeout_s: float = 20.0, group_grace_s: float = 2.0) -> int | None:
         """SIGTERM to the child's whole process group, SIGKILL after ``timeout_s``; then whatever
         of the group outlived the child (a TCM under a wrapper shell) gets ``group_grace_s`` and
@@ -329,7 +353,7 @@ class _TcmChild:
         if self._signal_group(signal.SIGTERM):      # members left: the leader is gone already
             self._signal_group(signal.SIGCONT)
             end = time.monotonic() + group_grace_s
-            while time.monotonic() < end and self._signal_group(0):
+            while time.monotonic() < end and self._group_alive():
                 time.sleep(0.02)
             self._signal_group(signal.SIGKILL)
         return self.rc

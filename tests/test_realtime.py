@@ -635,8 +635,9 @@ def test_stopping_a_tcm_leaves_nothing_of_its_process_group_even_a_stopped_membe
     t0 = tm.monotonic()
     child.stop(timeout_s=5.0, group_grace_s=2.0)
     took = tm.monotonic() - t0
+    assert not child._group_alive()    # no member left that has not exited (a zombie may wait for init)
     with pytest.raises(ProcessLookupError):
-        for _ in range(100):           # the SIGKILLed member may take a moment to be reaped
+        for _ in range(250):           # and init reaps it (this machine's PID 1 takes ~1.5 s)
             os.killpg(pgid, 0)
             tm.sleep(0.02)
     os.set_blocking(r, False)
