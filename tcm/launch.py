@@ -68,6 +68,7 @@ class LaunchPhases:
         s.tip_in = False
         s.launch_factor = self.cal.thermal.warning_launch_speed_factor if self._warm() else 1.0
         s.rollback_nm = 0.0
+        s.launch_behind_m = 0.0
         s.closing = False
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
@@ -110,7 +111,9 @@ class LaunchPhases:
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
         cap = laws.launch_torque_cap_nm(inp.omega_engine_rad_s, inp.torque_engine_nm, cal)
-        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal, cap)
+        v_fwd = -v_signed if s.reverse else v_signed
+        s.launch_behind_m = max(0.0, s.launch_behind_m - v_fwd * dt)
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal, cap, s.launch_behind_m)
         floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, cap)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once

@@ -182,7 +182,7 @@ def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, 
 
 
 def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, dt_s: float,
-                       cal: Calibration, torque_cap_nm: float = math.inf) -> float:
+                       cal: Calibration, torque_cap_nm: float = math.inf, behind_m: float = 0.0) -> float:
     """The roll-back correction's integral, one step: the integral of the speed against the
     selected direction beyond +-rollback_deadband_kmh, never below 0. It grows while the car rolls
     back, so the launch floor comes to hold the slope (the proportional term alone holds it only
@@ -195,9 +195,17 @@ def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, 
     the slope's torque (25 % pedal on a 15 % climb: 27 N m against ~40), and the idle governor's
     boost as the engine was dragged down to idle let it clamp the clutch at once, 94 N m: the car
     surged to 2 km/h, the floor faded, it rolled back, and the launch hunted so, every 2.7 s, for
-    as long as the pedal stayed."""
+    as long as the pedal stayed.
+
+    The speed deadband holds only until the car is ``behind_m`` (how far it rolled back since the
+    launch began) rollback_deadband_m or more behind: from there every backward speed counts. With
+    the deadband alone the hold settled just inside it, the car drifting back at 0.19 km/h for as
+    long as the pedal stayed (0.7 m in 13 s on a 20 % climb at 30 % pedal); the twitch it is there
+    for moves the car a few millimetres."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     db = cal.launch.rollback_deadband_kmh / 3.6
+    if behind_m >= cal.launch.rollback_deadband_m and v_fwd < 0.0:
+        db = 0.0
     if -v_fwd > db:
         room = torque_cap_nm - (cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * -v_fwd)
         if rollback_nm >= room:

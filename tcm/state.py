@@ -105,6 +105,7 @@ class TcmState:
     tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
     launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
+    launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])

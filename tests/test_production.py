@@ -694,6 +694,12 @@ def test_the_roll_back_integral_grows_back_shrinks_forward_and_stops_at_its_cap(
     assert laws.rollback_hold_step(5.0, -0.2, False, 0.01, CAL, cap) == 5.0
     assert laws.rollback_hold_step(9.0, -0.2, False, 0.01, CAL, cap) == 9.0
     assert laws.rollback_hold_step(9.0, -0.2, False, 0.01, CAL) > 9.0         # no cap: it grows
+    # inside the speed deadband only until the car is rollback_deadband_m behind: then it grows
+    slow = -0.5 * db
+    behind = CAL.launch.rollback_deadband_m
+    assert laws.rollback_hold_step(i, slow, False, 0.01, CAL, behind_m=0.5 * behind) == i
+    assert laws.rollback_hold_step(i, slow, False, 0.01, CAL, behind_m=behind) == pytest.approx(i + ki * 0.5 * db * 0.01)
+    assert laws.rollback_hold_step(i, -slow, False, 0.01, CAL, behind_m=behind) == i     # forward in it: kept
     lug = CAL.launch.lug_engine_rpm * laws.RAD_S_PER_RPM
     k = CAL.launch.lug_gain_nm_s_rad
     assert laws.launch_torque_cap_nm(lug, 40.0, CAL) == pytest.approx(40.0)

@@ -61,7 +61,8 @@ def _hill_start(app_pct, grade_rad, duration_s=12.0):
     return Rig().run(sb)
 
 
-@pytest.mark.parametrize("app_pct, grade_rad, max_back_m", [(25.0, 0.15, 0.2), (10.0, 0.15, 0.2), (25.0, 0.22, 0.8)])
+@pytest.mark.parametrize("app_pct, grade_rad, max_back_m", [(25.0, 0.15, 0.2), (10.0, 0.15, 0.2), (25.0, 0.22, 0.8),
+                                                          (30.0, 0.20, 0.3)])
 def test_a_hill_start_the_pedal_cannot_carry_holds_the_car_without_hunting(app_pct, grade_rad, max_back_m):
     """25 % pedal on a 15 % climb: the engine gives 27 N m at its launch speed, the slope takes ~40.
     The roll-back integral wound up while the floor, capped at the engine's torque, could not use
@@ -70,7 +71,9 @@ def test_a_hill_start_the_pedal_cannot_carry_holds_the_car_without_hunting(app_p
     212-1424 N for as long as the pedal stayed. At 10 % the car rolled back 2.9 m at 0.9 km/h, the
     engine at idle giving just what the floor took. Now the integral stops where the floor stops
     using it, and the floor may take the idle governor's torque above lug_engine_rpm: the car is
-    held, the engine at idle, and nothing swings."""
+    held, the engine at idle, and nothing swings. Nor does it drift: the integral's speed deadband
+    ends once the car is rollback_deadband_m behind (the hold had settled just inside it, 0.19 km/h
+    back for good: 0.7 m in 13 s on 20 % at 30 % pedal)."""
     d = _hill_start(app_pct, grade_rad)
     tr, t = d.trace, d.t
     late = t >= 5.0
@@ -78,6 +81,8 @@ def test_a_hill_start_the_pedal_cannot_carry_holds_the_car_without_hunting(app_p
     assert np.ptp(f) < 30.0, (f.min(), f.max())                       # no hunting
     assert np.max(np.abs(tr["v_kmh"][late])) < 0.3                     # held
     assert -np.min(tr["distance_m"]) < max_back_m                        # little roll-back
+    x = tr["distance_m"]
+    assert x[-1] - x[np.searchsorted(t, 5.0)] > -0.03                    # and no drift back once held
     assert np.min(tr["engine_rpm"][t >= 1.2]) > CAL.launch.lug_engine_rpm - 25.0      # the lug, no stall
     assert not d.fault_events
 
