@@ -111,7 +111,13 @@ class ShiftPhases:
         if self._lost_power(inp):
             return
         slip_off = self._slip(inp, s.gear)
-        floor = 0.6 * self._force_for_torque(s.gear, inp.torque_engine_nm, 1.0)
+        # the floor keeps 60 % of what the clutch carries: the engine's torque less what speeds
+        # up its own inertia. Of the engine's torque alone it held the clutch locked where the
+        # engine accelerates fast (80 % pedal down a 10 % slope in 1st: 134 N m given, 98 carried,
+        # and static friction holding a third more than slipping): the release waited 0.42 s, the
+        # engine ran into its fuel cut at 6800 rpm, and the 1-2 took 0.95 s with a 6.6 m/s^2 surge
+        carried = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * max(s.engine_accel, 0.0)
+        floor = 0.6 * self._force_for_torque(s.gear, carried, 1.0)
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
         if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
             s.ramp = 0.0
@@ -188,6 +194,7 @@ class ShiftPhases:
             if self._warm():
                 t_ip *= cal.thermal.warning_inertia_time_factor      # hot clutch: shorter slip phases
             s.slip_rate = abs(slip_on) / t_ip
+        s.inertia_slip_sign = -1.0 if slip_on < 0.0 else 1.0
         self._enter(Phase.INERTIA)
         s.controlling = controlling
 
@@ -234,8 +241,12 @@ class ShiftPhases:
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
         f_on = min(self._force_for_torque(s.target, t_on, slip_on), cal.shift.oncoming_force_limit_n)
-        if abs(slip_on) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
-            f_on = max(f_on, self._force(s.target))      # at lock: never let go again
+        if slip_on * s.inertia_slip_sign < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+            # at lock, or past it (the engine overshot the shaft, or the shaft's ringing reads so):
+            # never let go again. Within the lock band only, a reading 44 rpm past it gave a slip
+            # of the other sign, hence no force: the locked clutch let go for 40 ms and locked
+            # again as the engine flared back up (the downhill 1-2 above)
+            f_on = max(f_on, self._force(s.target))
         self._set_force(s.target, f_on)
         self._set_force(s.gear, 0.0)
         if self._locked(slip_on, dt):

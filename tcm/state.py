@@ -93,6 +93,7 @@ class TcmState:
     w_ref: float = 0.0
     slip_ref: float = 0.0
     slip_rate: float = 0.0
+    inertia_slip_sign: float = 1.0     # the on-coming slip's sign as the inertia phase began
     launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
     launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
     closing: bool = False              # the launch's final approach has begun (eq. 4.2)

@@ -92,11 +92,14 @@ def nominal_12():
     return _shift_12(_run().trace)
 
 
-def test_a_grabby_clutch_without_adaptation_ties_up_the_1_2(nominal_12):
-    """The bad shift the adaptation is for: the TCM's k-factors of a new clutch on facings 20 %
-    grabbier, and the 1-2 fights itself (negative off-going torque) and takes far longer."""
+def test_a_grabby_clutch_without_adaptation_slows_the_1_2(nominal_12):
+    """The shift the adaptation is for: the TCM's k-factors of a new clutch on facings 20 %
+    grabbier, and the 1-2 takes longer (0.75 s against 0.62). It used to fight itself as well
+    (negative off-going torque, 1.02 s): the release's floor counted the engine's torque, not the
+    clutch's, and the grabby facing's static friction held the off-going clutch locked the
+    longer. Since the floor counts what the clutch carries, that part is gone."""
     s12 = _shift_12(_run(GRABBY, **{"adaptation.enabled": "false"}).trace)
-    assert s12["negative_offgoing_torque"] or s12["duration_s"] > 1.3 * nominal_12["duration_s"], s12
+    assert s12["duration_s"] > 1.15 * nominal_12["duration_s"], (s12, nominal_12)
 
 
 def test_learned_ratios_carried_to_the_next_drive_give_a_clean_1_2(nominal_12):

@@ -92,3 +92,41 @@ def test_a_hill_start_the_pedal_can_carry_still_pulls_away():
     tr = _hill_start(40.0, 0.12, duration_s=8.0).trace
     assert tr["distance_m"][-1] > 5.0 and tr["v_kmh"][-1] > 10.0
     assert -np.min(tr["distance_m"]) < 0.15
+
+
+# ---- the end of an upshift's inertia phase ---------------------------------------------------------
+def _inertia_1_2(engine_rpm, shaft2_rpm, force_c2_n=1900.0):
+    """A controller in a power-on 1-2's inertia phase, C2 at ``force_c2_n`` pulling the engine
+    down, then one cycle with the engine at ``engine_rpm`` and P2 at ``shaft2_rpm``."""
+    from dbc.enums import ShiftType
+    w2 = shaft2_rpm * RPM
+    ratio = P.input_per_output(2, CAL)
+
+    def inputs(t_s, force_n):
+        return TcmInputs(t_s=t_s, omega_engine_rad_s=engine_rpm * RPM, torque_engine_nm=110.0,
+                         torque_demand_nm=110.0, app=0.8, lever=Lever.D,
+                         omega_in1_rad_s=w2 * P.input_per_output(1, CAL) / ratio, omega_in2_rad_s=w2,
+                         omega_out_rad_s=w2 / ratio, v_vehicle_m_s=w2 / ratio * CAL.vehicle.output_radius_m_per_rad,
+                         force_c1_n=0.0, force_c2_n=force_n, sync_p1=1, sync_p2=2, engine_valid=True,
+                         vehicle_valid=True, lever_valid=True, shafts_valid=True, feedback_valid=True)
+    c = TcmController()
+    c.update(inputs(0.0, 0.0))                      # the same speeds a cycle before: no accelerations
+    s = c.s
+    s.phase, s.gear, s.target, s.kind, s.controlling = Phase.INERTIA, 1, 2, ShiftType.POWER_ON_UPSHIFT, 2
+    s.force_n = [0.0, force_c2_n]
+    s.slip_ref, s.slip_rate, s.inertia_slip_sign = 5.0 * RPM, 2000.0 * RPM, 1.0
+    s.shaft_accel, s.engine_accel = [0.0, 0.0], 0.0
+    c.update(inputs(0.01, force_c2_n))
+    return c
+
+
+@pytest.mark.parametrize("past_rpm", [10.0, 44.0, 120.0])
+def test_an_upshift_clutch_at_or_past_its_lock_never_lets_go(past_rpm):
+    """The engine pulled down by the on-coming clutch reads past the shaft (an overshoot, or the
+    shaft's ringing): a slip of the other sign, for which the torque law gives no force. Only
+    within the lock band was the force kept: 44 rpm past it, a locked clutch was let go (1900 ->
+    0 N) for 40 ms and locked again as the engine flared back up, a second shock."""
+    c = _inertia_1_2(4600.0 - past_rpm, 4600.0)
+    assert c._force(2) >= 1900.0 - 1e-6, c._force(2)
+    far = _inertia_1_2(5600.0, 4600.0)                 # far from the lock: the law's force, not held
+    assert far.s.phase is Phase.INERTIA and far._force(2) != pytest.approx(1900.0)
