@@ -50,6 +50,23 @@ def test_full_load_launch_and_upshifts(rig, scenario):
     drive.expect_always(lambda s: s["engine_rpm"] < MAX_ENGINE_RPM, what="engine below 6800 rpm")
 
 
+def test_power_on_upshifts_down_a_slope(rig, scenario):
+    """80 % pedal from rest down a 10 % slope: the engine runs up faster in each gear than on the
+    flat, and much of its torque goes into its own inertia, so the clutch carries less than the
+    engine gives. The power-on upshifts stay within their limits and the engine out of its fuel
+    cut. (Ours released the 1st-gear clutch against the engine's torque, not the clutch's: static
+    friction held it locked for 0.42 s, the engine ran to 6830 rpm, and the 1-2 took 0.95 s with
+    a 6.6 m/s^2 surge.)"""
+    scenario.duration_s = 12.0
+    drive = rig.run(scenario.grade(0.0, -0.10).brake(0.0, 100).brake(0.5, 0.0).pedal(0.6, 80, ramp_s=0.0))
+    drive.expect_launch(within_s=1.0, max_duration_s=3.0)
+    s12 = drive.expect_shift(1, 2, within_s=6.0, kind="power_on_upshift")
+    drive.expect_shift(2, 3, after_s=s12["t_start_s"], within_s=6.0, kind="power_on_upshift")
+    drive.check_shift_quality(POWER_ON_UPSHIFT)
+    drive.expect_always(lambda s: s["engine_rpm"] < MAX_ENGINE_RPM, what="engine below 6800 rpm",
+                        show=["engine_rpm", "gear", "shift_phase"])
+
+
 #: dry facings spread in friction with temperature, wear and bedding-in: this one is 20 % grabbier
 #: than a new clutch (mu 0.48 static / 0.36 kinetic against plant/params.toml's 0.40 / 0.30)
 GRABBY_CLUTCHES = {"clutch.mu_static": 0.48, "clutch.mu_coulomb": 0.36}
