@@ -83,6 +83,8 @@ class LaunchLimits:
     def violations(self, launch: dict[str, Any]) -> list[str]:
         if not self.applies(launch):
             return []
+        if launch.get("interrupted_at_s") is not None:      # given up for another gear: no figures
+            return []
         out = ["the launch clutch never locked"] if launch["duration_s"] is None else []
         out += _over_maxima(launch, (("duration_s", self.max_duration_s, "s", "duration"),
                                      ("lock_jerk_m_s3", self.max_lock_jerk_m_s3, "m/s^3", "lock jerk"),
@@ -155,7 +157,9 @@ def describe_launch(lc: dict[str, Any]) -> str:
                      ("engine_rpm_min", "engine min {:.0f} rpm")):
         if lc.get(key) is not None:
             fig.append(fmt.format(lc[key]))
-    if lc.get("duration_s") is None:
+    if lc.get("interrupted_at_s") is not None:
+        fig.insert(0, f"given up for another gear at {lc['interrupted_at_s']:.2f} s")
+    elif lc.get("duration_s") is None:
         fig.insert(0, "never locked")
     return (f"launch in {gear_label(lc['gear'])} at {lc['t_start_s']:.2f} s from "
             f"{lc['v_start_kmh']:.1f} km/h ({', '.join(fig)})")

@@ -233,7 +233,10 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     module's definitions); ``max_abs_jerk_m_s3`` (the largest |jerk| from the start to JERK_TAIL_S
     after the lock: the pull-away and any lurch on the way); ``rollback_kmh`` (the largest speed
     against the gear's direction from the start to the lock, 0 if none: a hill start) and
-    ``engine_rpm_min`` (the lowest engine speed over that span: the stall margin)."""
+    ``engine_rpm_min`` (the lowest engine speed over that span: the stall margin). A launch given
+    up for another gear before its lock (the lever from R to D) ends there, without figures but
+    ``rollback_kmh`` and ``engine_rpm_min``, and with ``interrupted_at_s``; the next is looked for
+    from there."""
     t = tr["t_s"]
     n = len(t)
     if n < 2:
@@ -247,9 +250,27 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         start = _first(in_launch, i)
         if start is None:
             return out
-        gear = int(tr["gear"][start]) or 1
+        gear_code = tr["gear"][start]
+        gear = int(gear_code) or 1
         c = _shaft(gear)
         end = _first(tr[f"locked_c{c}"] == 1, start)
+        # the driver gave it up: another gear before the lock (the lever from R to D at a stop).
+        # Merged, the D launch's lock ended the R one, 10.5 s long, its roll-back the D drive's
+        # 21.9 km/h and its jerk a brake stop's
+        other = _first(tr["gear"] != gear_code, start)
+        if other is not None and (end is None or other < end):
+            span = slice(start, other)
+            v = tr["v_kmh"][span]
+            back = v if gear == 7 else -v
+            out.append({"t_start_s": round(float(t[start]), 3), "gear": gear,
+                        "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
+                        "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
+                        "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
+                        "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
+                        "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1),
+                        "interrupted_at_s": round(float(t[other]), 3)})
+            i = other
+            continue
         span = slice(start, n if end is None else end + 1)
         v = tr["v_kmh"][span]
         back = v if gear == 7 else -v            # in reverse a roll-back is forward

@@ -130,3 +130,22 @@ def test_an_upshift_clutch_at_or_past_its_lock_never_lets_go(past_rpm):
     assert c._force(2) >= 1900.0 - 1e-6, c._force(2)
     far = _inertia_1_2(5600.0, 4600.0)                 # far from the lock: the law's force, not held
     assert far.s.phase is Phase.INERTIA and far._force(2) != pytest.approx(1900.0)
+
+
+def test_a_launch_given_up_for_another_gear_is_its_own_event():
+    """Reversing up a 10 % slope at 25 % pedal, braked to a stop, the lever to D, and a launch in
+    1st: two launches. Merged, the R launch ran 10.5 s to the 1st-gear launch's lock, with the D
+    drive's 21.9 km/h as its 'roll-back' and a brake stop's 364 m/s^3 as its jerk."""
+    from hil.limits import LaunchLimits, describe_launch
+    from hil.testing import Rig, ScenarioBuilder
+    sb = (ScenarioBuilder("r_then_d", duration_s=16.0).grade(0.0, -0.10).lever(0.0, "D").brake(0.0, 100.0)
+          .lever(2.0, "R").brake(3.0, 0.0).pedal(3.2, 25.0, 0.3).pedal(7.0, 0.0).brake(7.2, 80.0)
+          .lever(9.0, "D").brake(10.0, 0.0).pedal(10.2, 30.0, 0.3))
+    d = Rig().run(sb)
+    r, fwd = d.launches
+    assert (r["gear"], r["duration_s"], r["interrupted_at_s"]) == (7, None, 9.0)
+    assert r["rollback_kmh"] < 1.0 and r["max_abs_jerk_m_s3"] is None
+    assert fwd["gear"] == 1 and fwd["t_start_s"] > 10.0 and fwd["duration_s"] < 3.0 and fwd["rollback_kmh"] == 0.0
+    strict = LaunchLimits(max_duration_s=3.0, max_rollback_kmh=1.0)
+    assert strict.violations(r) == [] and strict.violations(fwd) == []
+    assert "given up for another gear at 9.00 s" in describe_launch(r)
