@@ -13,7 +13,7 @@ Definitions (also in the README):
   JERK_LOWPASS_HZ (2nd-order Butterworth, run forward and back: no phase lag), filtered over the
   span alone (with JERK_LOWPASS_LEAD_S before it) so that a stop at its end is not smeared into
   it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: 2.5 % more clutch
-  friction moved case1's 4-5 from 16.5 to 28.0 m/s^3, the low-passed figure from 9.2 to 9.5. Set
+  friction moved case1's 4-5 from 16.5 to 29.4 m/s^3, the low-passed figure from 9.2 to 9.3. Set
   limits on this one where the figure must be stable; the 10 ms one is the worst instant.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to

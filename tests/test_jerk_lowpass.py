@@ -57,7 +57,7 @@ def test_ringing_at_a_lock_stays_out_of_the_low_passed_jerk_a_step_does_not():
 
 def test_case1_low_passed_jerks_hold_still_when_the_clutch_friction_moves_a_little(runs_mu):
     """2.5 % more clutch friction: the 10 ms jerk of some shift of case1 moves by over 10 m/s^3
-    (its lock rings differently; 4-5 went 16.5 -> 28.0), the low-passed one of every shift by less
+    (its lock rings differently; 4-5 went 16.5 -> 29.4, 1-2 35.8 -> 42.8), the low-passed one of every shift by less
     than 1. A limit on it does not flake."""
     base, more = runs_mu(0.40), runs_mu(0.41)
     pairs = list(zip(base.shifts, more.shifts, strict=True))
