@@ -122,6 +122,7 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         s.driver.mode = mode
         self._torque_cut(inp, dt)
         self._limp_speed_limit(inp, dt)
+        self._neutral_speed_limit(inp)
         self._actuator_torque_limit(inp)
         return self._outputs(inp, mode)
 

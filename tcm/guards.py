@@ -18,7 +18,8 @@ from .state import SHIFTING, Phase
 
 
 class Guards:
-    """Torque cut, limp-home, thermal protection, actuator watch (a mixin of TcmController)."""
+    """Torque cut, limp-home, the neutral speed limit, thermal protection, actuator watch (a mixin
+    of TcmController)."""
 
     def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
         """Apply the power-on upshift torque cut [N m]; outside the inertia phase ramp it out."""
@@ -52,6 +53,21 @@ class Guards:
             s.limp_limit_nm = None                     # the driver asks for less: no limit
             return
         s.request = (TorqueRequestMode.LIMIT, s.limp_limit_nm)
+
+    def _neutral_speed_limit(self, inp: TcmInputs) -> None:
+        """P or N (both clutches open): keep a free-revving engine below
+        driver.neutral_engine_speed_max_rpm by a torque limit request. Without it the pedal took
+        the engine to its fuel cut, 6936 rpm (the lever frame lost at 80 % pedal: N after
+        driver.lever_hold_s). No ramp: nothing is coupled to the wheels."""
+        s, cal = self.s, self.cal
+        if s.phase is not Phase.NEUTRAL or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
+            return
+        # below zero above the limit: a free engine held at zero net torque keeps its speed (it
+        # stayed at 4772 rpm), one asked for less than its friction is cut and comes down
+        target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, cal.driver.neutral_engine_speed_max_rpm,
+                                            cal.driver.neutral_limit_min_nm)
+        if target < max(inp.torque_demand_nm, 0.0):
+            s.request = (TorqueRequestMode.LIMIT, target)
 
     def _thermal(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal

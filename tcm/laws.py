@@ -252,7 +252,11 @@ def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: floa
         + cal.shift.slip_kp_nm_s_rad * err_rad_s + integ
 
 
-def speed_limit_torque_nm(omega_engine_rad_s: float, cal: Calibration) -> float:
-    """Limp-home engine speed limit as a torque limit: P governor, zero torque at the maximum."""
+def speed_limit_torque_nm(omega_engine_rad_s: float, cal: Calibration, max_rpm: float | None = None,
+                          floor_nm: float = 0.0) -> float:
+    """An engine speed limit as a torque limit: P governor, zero net torque at the maximum
+    (limp-home's limp.engine_speed_max_rpm unless ``max_rpm`` is given), never below ``floor_nm``.
+    A net limit of zero holds a free engine where it is; one below its friction is a fuel cut."""
     lp = cal.limp
-    return max(0.0, lp.speed_limit_gain_nm_s_rad * (lp.engine_speed_max_rpm * RAD_S_PER_RPM - omega_engine_rad_s))
+    w_max = (lp.engine_speed_max_rpm if max_rpm is None else max_rpm) * RAD_S_PER_RPM
+    return max(floor_nm, lp.speed_limit_gain_nm_s_rad * (w_max - omega_engine_rad_s))

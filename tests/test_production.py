@@ -792,3 +792,30 @@ def test_the_inertia_phase_slip_path_does_not_stall_where_its_ease_begins(rate_r
     ease_rate = (ease + 20.0 * laws.RAD_S_PER_RPM) / CAL.shift.ease_time_s   # the ease's own start
     lo, hi = min(ramp, eased), max(ramp, ease_rate)
     assert lo - 1e-6 <= crossing <= hi + 1e-6, np.round(rates, 1)
+
+
+@pytest.mark.parametrize("lever, pedal_pct", [("N", 80.0), ("P", 100.0)])
+def test_a_free_engine_in_p_or_n_is_held_below_the_neutral_limit(lever, pedal_pct):
+    """The pedal pressed in P or N took the engine to its fuel cut (6700 rpm, 6936 with the
+    limiter's overshoot). The TCM now asks for a torque limit that holds it at
+    driver.neutral_engine_speed_max_rpm, and lets go as the pedal lifts."""
+    from hil.testing import Rig, ScenarioBuilder
+    d = Rig().run(ScenarioBuilder("free_rev", duration_s=6.0).lever(0.0, lever).pedal(1.0, pedal_pct).pedal(4.0, 0.0))
+    rpm, t = d.trace["engine_rpm"], d.t
+    w_max = CAL.driver.neutral_engine_speed_max_rpm
+    assert w_max - 100.0 < rpm.max() < w_max + 100.0, rpm.max()
+    mode = d.signal("TorqueRequestMode")
+    assert np.all(mode[(t > 2.0) & (t < 4.0)] == 1)                 # LIMIT while the pedal holds it there
+    assert np.all(mode[t > 4.2] == 0) and rpm[-1] < 0.6 * w_max     # none once the pedal is up
+
+
+def test_a_lost_lever_frame_at_full_pedal_ends_in_n_without_a_free_rev():
+    """GSM_Lever lost for 2 s in 1st at 80 % pedal: the last lever for driver.lever_hold_s, then N
+    (both clutches open), and the engine, free, held below the neutral limit, not at its fuel cut."""
+    from hil.testing import Rig, ScenarioBuilder
+    d = Rig().run(ScenarioBuilder("lever_lost", duration_s=8.0).lever(0.0, "D").pedal(0.5, 80.0)
+                  .fault("GSM_Lever", "drop", 4.3, 6.3))
+    t, rpm = d.t, d.trace["engine_rpm"]
+    n_from = 4.3 + CAL.driver.lever_hold_s + 0.1
+    assert rpm[(t > n_from + 0.5) & (t < 6.3)].max() < CAL.driver.neutral_engine_speed_max_rpm + 100.0
+    assert rpm.max() < 6700.0
