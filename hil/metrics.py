@@ -91,12 +91,16 @@ def butter2_lowpass(fc_hz: float, fs_hz: float) -> tuple[tuple[float, float, flo
     return (b0, 2.0 * b0, b0), (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
 
 
+#: samples of odd extension at each end of :func:`filtfilt_lowpass` (scipy's padlen for one section)
+FILTFILT_EDGE = 9
+
+
 def filtfilt_lowpass(x: np.ndarray, fc_hz: float, fs_hz: float) -> np.ndarray:
     """``x`` low-passed forward and back (zero phase) by :func:`butter2_lowpass`, as
     ``scipy.signal.sosfiltfilt`` does it: odd extension by 9 samples at each end, each pass started
     in the steady state of its first sample (direct form II transposed). Needs 10 samples or more."""
     (b0, b1, b2), (a1, a2) = butter2_lowpass(fc_hz, fs_hz)
-    edge = 9
+    edge = FILTFILT_EDGE
     x = np.asarray(x, dtype=float)
     if len(x) <= edge:
         raise ValueError(f"filtfilt_lowpass needs more than {edge} samples, got {len(x)}")
@@ -124,7 +128,7 @@ def _lowpass_jerk_max(accel: np.ndarray, dt: float, lo: int, hi: int) -> float |
     filter run over that span and JERK_LOWPASS_LEAD_S before it only (None: too short a span)."""
     start = max(0, lo - int(round(JERK_LOWPASS_LEAD_S / dt)))
     seg = accel[start:hi]
-    if hi <= lo or len(seg) <= 9:
+    if hi <= lo or len(seg) <= FILTFILT_EDGE:
         return None
     jerk = np.gradient(filtfilt_lowpass(seg, JERK_LOWPASS_HZ, 1.0 / dt), dt)
     return round(float(np.max(np.abs(jerk[lo - start:]))), 3)
@@ -258,20 +262,11 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         # Merged, the D launch's lock ended the R one, 10.5 s long, its roll-back the D drive's
         # 21.9 km/h and its jerk a brake stop's
         other = _first(tr["gear"] != gear_code, start)
-        if other is not None and (end is None or other < end):
-            span = slice(start, other)
-            v = tr["v_kmh"][span]
-            back = v if gear == 7 else -v
-            out.append({"t_start_s": round(float(t[start]), 3), "gear": gear,
-                        "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
-                        "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
-                        "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
-                        "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
-                        "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1),
-                        "interrupted_at_s": round(float(t[other]), 3)})
-            i = other
-            continue
-        span = slice(start, n if end is None else end + 1)
+        given_up = other if other is not None and (end is None or other < end) else None
+        if given_up is not None:
+            span = slice(start, given_up)
+        else:
+            span = slice(start, n if end is None else end + 1)
         v = tr["v_kmh"][span]
         back = v if gear == 7 else -v            # in reverse a roll-back is forward
         ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
@@ -280,6 +275,11 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
                               "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
                               "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
                               "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1)}
+        if given_up is not None:
+            ev["interrupted_at_s"] = round(float(t[given_up]), 3)
+            out.append(ev)
+            i = given_up
+            continue
         out.append(ev)
         if end is None:
             return out
