@@ -164,6 +164,12 @@ def launch_torque_cap_nm(omega_engine_rad_s: float, torque_engine_nm: float, cal
     return torque_engine_nm + c.lug_gain_nm_s_rad * (omega_engine_rad_s - c.lug_engine_rpm * RAD_S_PER_RPM)
 
 
+def _proportional_floor_nm(v_fwd_m_s: float, cal: Calibration) -> float:
+    """The launch floor without its integral: the creep torque, plus rollback_gain_nm_s_m per m/s
+    rolled against the gear's direction (``v_fwd_m_s`` < 0)."""
+    return cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd_m_s)
+
+
 def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, rollback_nm: float = 0.0,
                          torque_cap_nm: float = math.inf) -> float:
     """Least launch clutch torque: the creep torque while the car is slow, plus a correction for
@@ -176,7 +182,7 @@ def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, 
     fade = cal.launch.hold_fade_kmh
     if over_kmh >= fade:
         return 0.0
-    floor = cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * max(0.0, -v_fwd)
+    floor = _proportional_floor_nm(v_fwd, cal)
     floor = max(floor, min(floor + rollback_nm, torque_cap_nm))
     return floor if over_kmh <= 0.0 else floor * (1.0 - over_kmh / fade)
 
@@ -207,7 +213,7 @@ def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, 
     if behind_m >= cal.launch.rollback_deadband_m and v_fwd < 0.0:
         db = 0.0
     if -v_fwd > db:
-        room = torque_cap_nm - (cal.launch.min_torque_nm + cal.launch.rollback_gain_nm_s_m * -v_fwd)
+        room = torque_cap_nm - _proportional_floor_nm(v_fwd, cal)
         if rollback_nm >= room:
             return rollback_nm                  # held, not shrunk: the cap dips with the engine's torque
         return min(rollback_nm + cal.launch.rollback_ki_nm_m * (-v_fwd - db) * dt_s, room)
