@@ -116,14 +116,14 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
                 self._enter(Phase.STANDSTILL)
             if step and not reverse and 1 <= s.gear <= 6:
                 self._tip(inp, mode, step)
-            if not self._stall_guard(inp):
+            if not self._stall_guard(inp) and not self._shift_actuator_lost(inp):
                 handler = getattr(self, "_" + s.phase.name.lower())
                 handler(inp, dt)
         s.driver.mode = mode
         self._torque_cut(inp, dt)
         self._limp_speed_limit(inp, dt)
         self._neutral_speed_limit(inp)
-        self._actuator_torque_limit(inp)
+        self._actuator_torque_limit(inp, dt)
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import TorqueRequestMode
+from dbc.enums import ShiftType, TorqueRequestMode
 
 from . import laws, thermal
 from .inputs import TcmInputs
@@ -34,20 +34,31 @@ class Guards:
 
     def _limp_speed_limit(self, inp: TcmInputs, dt: float) -> None:
         """Limp-home holds one gear: keep the engine below limp.engine_speed_max_rpm by a torque
-        limit request, on the engine speed the TCM trusts (the locked input shaft if need be). The
-        limit moves at limp.speed_limit_ramp_nm_s from the torque the engine gives: a step would
-        set the driveline shuffling."""
+        limit request, on the engine speed the TCM trusts (the locked input shaft if need be).
+        DRIVE with the actuator feedback lost holds its gear too (no shift decisions): there the
+        limit is limp.hold_engine_speed_max_rpm, below the fuel cut. Without it the engine ran into
+        its fuel cut in 1st (6851 rpm at 80 % pedal), and the 1-2 once the feedback was back began
+        with no engine torque: the car pushed shaft 1 past the governed engine, negative torque on
+        the off-going clutch and a 1.05 s shift. The limit moves at limp.speed_limit_ramp_nm_s from
+        the torque the engine gives, in and out: a step would set the driveline shuffling."""
         s, cal = self.s, self.cal
         demand = max(inp.torque_demand_nm, 0.0)
-        if not s.limp or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
+        if not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
             s.limp_limit_nm = None
             return
-        target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal)
-        if s.limp_limit_nm is None:
-            if target >= demand:
-                return
-            s.limp_limit_nm = max(min(inp.torque_engine_nm, demand), 0.0)
+        held = not inp.feedback_valid and s.phase is Phase.DRIVE
         rate = cal.limp.speed_limit_ramp_nm_s
+        if s.limp or held:
+            max_rpm = None if s.limp else cal.limp.hold_engine_speed_max_rpm
+            target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, max_rpm)
+            if s.limp_limit_nm is None:
+                if target >= demand:
+                    return
+                s.limp_limit_nm = max(min(inp.torque_engine_nm, demand), 0.0)
+        elif s.limp_limit_nm is None:
+            return
+        else:
+            target = demand                            # the gear is free again: ramp out
         s.limp_limit_nm = laws.rate_limit(s.limp_limit_nm, target, rate, rate, dt)
         if s.limp_limit_nm >= demand:
             s.limp_limit_nm = None                     # the driver asks for less: no limit
@@ -136,7 +147,7 @@ class Guards:
                 lagging = actual < c.actuator_lag_fraction * cmd - c.actuator_lag_margin_n
                 s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
 
-    def _actuator_torque_limit(self, inp: TcmInputs) -> None:
+    def _actuator_torque_limit(self, inp: TcmInputs, dt: float) -> None:
         """While the clutch of the gear that should carry the drive does not follow, or while the
         car waits in a gear with its engine speed unknown (engine frame lost: no launch can be
         controlled), ask the engine for no more than clutch.actuator_lost_torque_nm: it would
@@ -146,10 +157,61 @@ class Guards:
         s = self.s
         if s.request[0] is not TorqueRequestMode.NONE or not 1 <= s.gear <= 7:
             return
+        c = self.cal.clutch
         driving = s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and self._not_following(s.gear)
         waiting_blind = s.phase is Phase.STANDSTILL and not s.plaus.engine_known
         if driving or waiting_blind:
-            s.request = (TorqueRequestMode.LIMIT, self.cal.clutch.actuator_lost_torque_nm)
+            s.actuator_limit_nm = c.actuator_lost_torque_nm
+        elif s.actuator_limit_nm is not None:
+            # the clutch follows again: the limit goes out at clutch.actuator_back_ramp_nm_s. A step
+            # gave the re-engaging clutch the driver's whole torque at once (a kickdown with the
+            # commands lost 2 s: 0 -> 189 N m in 0.15 s, the car -1.2 -> +7 m/s^2)
+            s.actuator_limit_nm += c.actuator_back_ramp_nm_s * dt
+            if s.actuator_limit_nm >= max(inp.torque_demand_nm, 0.0):
+                s.actuator_limit_nm = None
+                return
+        else:
+            return
+        s.request = (TorqueRequestMode.LIMIT, s.actuator_limit_nm)
+
+    def _shift_actuator_lost(self, inp: TcmInputs) -> bool:
+        """The clutch a shift under way hangs on does not follow (its commands lost, the actuator
+        without power): the shift cannot be controlled. Before the off-going lets go (PRESELECT) the shift
+        is given up and DRIVE re-engages the gear once its clutch slips; from RELEASE on (the next
+        gear preselected) the target gear is re-engaged under engine-speed control, as after a
+        stall guard's hand-over. The shift went on blind before: the on-coming's slip controller
+        wound up to its force limit while the free engine ran into its fuel cut, and took the
+        engine down from 6832 rpm at once when the commands came back (1-2 at 80 % pedal, the
+        clutch commands lost 2 s: the shift took 2.46 s and jerked 76 m/s^3 low-passed)."""
+        s = self.s
+        if s.phase not in SHIFTING or s.target == s.gear:
+            return False
+        # the clutch the drive hangs on now: the off-going until it slips, the one controlling the
+        # engine in the inertia phase, else the on-coming. An off-going clutch let go early only
+        # flares the engine, which the shift's slip control takes care of
+        if s.phase in (Phase.PRESELECT, Phase.RELEASE):
+            carrying = s.gear
+        elif s.phase is Phase.INERTIA:
+            carrying = s.controlling
+        else:
+            carrying = s.target
+        if not self._not_following(carrying):
+            return False
+        if s.phase is Phase.PRESELECT:
+            self._abort()
+            return True
+        g = s.target
+        s.force_n[2 - shaft_of(g)] = 0.0       # the old gear's clutch opens; g's keeps its force
+        s.aborted_shifts += 1
+        s.gear = g
+        s.kind = ShiftType.NONE
+        s.t_since_shift_s = 0.0
+        if inp.app * 100.0 > self.cal.launch.app_min_pct and self._slip_known(inp, g):
+            self._restart_launch_reference(inp, g)
+            self._enter(Phase.LAUNCH)
+        else:
+            self._enter(Phase.STANDSTILL)
+        return True
 
     def _not_following(self, gear: int) -> bool:
         return self._not_following_h(shaft_of(gear) - 1)

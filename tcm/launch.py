@@ -62,6 +62,7 @@ class LaunchPhases:
         s = self.s
         s.w_ref = inp.omega_engine_rad_s
         s.slip_ref = 0.0
+        s.launch_on_shaft = inp.omega_in(shaft_of(gear)) >= self.cal.launch.reengage_shaft_rpm * RAD_S_PER_RPM
         s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
@@ -77,6 +78,10 @@ class LaunchPhases:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
+        # the free shaft holds the gear beside the launch's, never one that over-spins it: a
+        # re-engagement on a moving car (a shift given up, its clutch commands lost) left 1st in
+        # beside 2nd, and shaft 1 ran to 7516 rpm as the car drew away
+        self._select(self._preselect_beside(g))
         if self._not_following(g):
             # the clutch does not follow (commands lost, actuator without power): the engine flares
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
@@ -104,6 +109,8 @@ class LaunchPhases:
         factor = s.launch_factor
         target = laws.launch_target_speed_rad_s(app_eff, cal) * factor
         h = shaft_of(g)
+        if s.launch_on_shaft:
+            target = min(target, inp.omega_in(h))       # a re-engagement closes onto the turning shaft
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
         # would feed back through the final approach's references)
         s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,

@@ -63,6 +63,11 @@ class ShiftPhases:
             self._select(other)
         if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid):
             return                                        # no shift decisions on missing data
+        if self._not_following(g) or s.actuator_limit_nm is not None:
+            # nor while the gear's clutch does not follow, or the engine torque it took away is
+            # coming back: a kickdown asked for with the clutch commands lost began a 2-1 every few
+            # cycles, each given up at once (_shift_actuator_lost)
+            return
         if s.plaus.pending():
             return                                        # nor while the speed signals disagree
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:

@@ -107,6 +107,7 @@ class TcmState:
     launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
     launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
+    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.reengage_shaft_rpm
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
@@ -136,6 +137,7 @@ class TcmState:
     guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
     held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
     limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
+    actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
     actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
     actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
     friction_ratio: list[float] = field(default_factory=lambda: [1.0, 1.0])  # per clutch: learned k / calibrated k

@@ -398,6 +398,76 @@ def test_actuator_watch_thresholds_are_calibration(run):
     assert np.max(window(tr, "engine_rpm", 1.55, 2.05)) > w_loss + 1000.0
 
 
+FULL_LOAD_80 = 'duration_s = {d}\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n'
+KICKDOWN_30_100 = ('duration_s = 16.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 30.0], [11.0, 30.0], [11.2, 100.0]]\n'
+                   'lever = [[0.0, "D"]]\n')
+
+
+def _drop(message, start_s, end_s):
+    return f'[[faults]]\nmessage = "{message}"\nkind = "drop"\nstart_s = {start_s}\nend_s = {end_s}\n'
+
+
+def test_clutch_commands_lost_mid_upshift_hold_the_engine_and_re_engage_the_next_gear(run):
+    """TCM_ClutchCmd lost for 2 s just after the 1-2 at 80 % pedal began: the plant opens both
+    clutches. The TCM sees the shift's clutches not following, gives the shift up and re-engages
+    2nd (preselected already) under engine-speed control, asking the engine for no net torque
+    meanwhile. The shift used to run on blind: the engine flared into its fuel cut (6936 rpm, 36 N m
+    still asked), the shift was aborted after 2.5 s, 1st was slammed shut (6.5 m/s^2) and shaft 1
+    spun to 7411 rpm."""
+    r, s = run("upshift-commands-lost", FULL_LOAD_80.format(d=10.0) + _drop("TCM_ClutchCmd", 4.38, 6.38))
+    tr = r.trace
+    assert s["shifts"][0]["t_start_s"] < 4.38                                 # the loss hits the shift
+    assert np.all(window(tr, "commands_lost", 4.5, 6.38) == 1)
+    assert np.max(tr["engine_rpm"]) < 6700.0                                  # never in the fuel cut
+    assert np.max(np.abs(window(tr, "engine_torque_nm", 4.6, 6.3))) < 5.0    # the limit held
+    assert np.all(window(tr, "gear", 4.5, 6.3) == 2)                         # handed over to 2nd
+    assert np.max(window(tr, "input1_rpm", 4.4, 8.0)) < 6700.0               # 1st left on the free shaft
+    assert np.max(window(tr, "accel_m_s2", 6.3, 8.0)) < 5.0                  # no slam when back
+    locked = window(tr, "locked_c2", 7.9, 8.0)
+    assert np.all(locked == 1) and np.all(window(tr, "gear", 7.9, 8.0) == 2)
+
+
+def test_feedback_lost_in_a_held_gear_keeps_the_engine_off_its_fuel_cut(run):
+    """HIL_ActuatorFeedback lost for 2 s as the 1-2 falls due at 80 % pedal: without the
+    synchronizers' feedback the TCM shifts nothing and holds 1st, and limits the engine to
+    limp.hold_engine_speed_max_rpm. It used to run into the fuel cut (6851 rpm): the 1-2 once the
+    feedback was back began with no engine torque, the car pushed shaft 1 past the governed engine
+    (negative off-going torque) and the shift took 1.05 s."""
+    r, s = run("feedback-lost-held-gear", FULL_LOAD_80.format(d=10.0) + _drop("HIL_ActuatorFeedback", 4.3, 6.3))
+    tr = r.trace
+    assert np.all(window(tr, "gear", 4.4, 6.3) == 1)                         # held
+    assert np.max(window(tr, "engine_rpm", 4.3, 6.3)) < CAL.limp.hold_engine_speed_max_rpm + 50.0
+    up = next(x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (1, 2))
+    assert up["t_start_s"] >= 6.3 and not up["negative_offgoing_torque"] and up["duration_s"] < 0.8, up
+
+
+def test_a_kickdown_while_the_clutch_commands_are_lost_re_engages_onto_the_shaft(run):
+    """TCM_ClutchCmd lost 0.5 s during the 2-3 at 30 % pedal, the driver kicking down to 100 %
+    meanwhile: the re-engagement on the moving car aims the engine at the clutch's shaft
+    (launch.reengage_shaft_rpm), not at eq. 4.1's 3200 rpm for a full pedal, which kept the clutch
+    slipping until the car caught up: 42 kJ in the clutches then, ~4 now."""
+    r, s = run("kickdown-commands-lost", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", 10.88, 11.38))
+    tr = r.trace
+    heat = window(tr, "friction_energy_c1_j", 15.9, 16.0)[0] + window(tr, "friction_energy_c2_j", 15.9, 16.0)[0] \
+        - window(tr, "friction_energy_c1_j", 10.8, 10.81)[0] - window(tr, "friction_energy_c2_j", 10.8, 10.81)[0]
+    assert heat < 12e3, heat
+    t = tr["t_s"]
+    relock = t[(t > 11.4) & ((tr["locked_c1"] == 1) | (tr["locked_c2"] == 1))]
+    assert relock.size and relock[0] < 12.2, relock[:1]
+    assert not s["stalled"]
+
+
+def test_no_shift_is_begun_while_the_gear_s_clutch_does_not_follow(run):
+    """The commands lost 2 s from the 2-3's start, the driver kicking down meanwhile: the TCM waits
+    in 2nd (feedback and speeds are all there, only its clutch does not follow) and kicks down
+    once the clutch follows again. It used to begin a 2-1 every few cycles, each given up at once."""
+    r, s = run("kickdown-commands-lost-2s", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", 10.68, 12.68))
+    begun = [x for x in s["shifts"] if 10.7 <= x["t_start_s"] < 12.68]
+    assert len(begun) == 1 and begun[0]["from_gear"] == 2 and begun[0]["to_gear"] == 3, begun
+    later = [x for x in s["shifts"] if x["t_start_s"] >= 12.68]
+    assert later and (later[0]["from_gear"], later[0]["to_gear"]) == (2, 1) and later[0]["duration_s"] is not None
+
+
 def _launch_80(faults=""):
     sc = parse_scenario('name = "launch"\nduration_s = 5.0\napp_pct = [[0.0, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n'
                         + faults, "launch")
