@@ -212,7 +212,15 @@ class ShiftPhases:
             # power-on downshift, inertia phase first: off-going holds the flaring engine back
             goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
             prev = s.slip_ref
-            s.slip_ref = min(goal, s.slip_ref + s.slip_rate * dt)
+            # the flare no faster than takes at most shift.downshift_drive_drop_max_nm of the
+            # driver's torque (as it is now: the pedal may still be coming in) off the wheels; the
+            # blip above it is all for the flare. The whole of the engine's torque flaring it
+            # emptied the drive: a 2-1 kickdown at 100 % took the car from +4 to -0.9 m/s^2 in
+            # 0.1 s (76 m/s^3 low-passed), then back up as the on-coming came in
+            kept = max(min(inp.torque_demand_nm, t_e) - cal.shift.downshift_drive_drop_max_nm, 0.0)
+            spare = max(t_e - kept, 0.0) / cal.model.engine_inertia_kgm2
+            rate = min(s.slip_rate, max(spare - s.shaft_accel[h_on], 0.0))
+            s.slip_ref = min(goal, s.slip_ref + rate * dt)
             accel_ref = (s.slip_ref - prev) / dt + s.shaft_accel[h_on]
             err = slip_on - s.slip_ref
             _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)

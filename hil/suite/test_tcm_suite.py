@@ -122,6 +122,24 @@ def test_kickdown_is_a_quick_power_on_downshift(rig, scenario):
     drive.expect_always(lambda s: s["engine_rpm"] < MAX_ENGINE_RPM, what="engine below 6800 rpm")
 
 
+#: power-on downshifts (a kick-down): quick, and the drive kept through them -- the car never
+#: slows while the engine flares to the lower gear. Ours: 0.52-0.58 s, 38-41 m/s^3 low-passed, the
+#: car at +0.4 m/s^2 or more in the two drives below (a TCM that flares the engine on all of its
+#: torque: 0.31 s, 74-78 m/s^3, -0.6 to -0.9 m/s^2)
+POWER_ON_DOWNSHIFT = ShiftLimits(max_duration_s=0.8, max_jerk_lp_m_s3=50.0, min_accel_m_s2=0.0,
+                                 kinds=("power_on_downshift",))
+
+
+@pytest.mark.parametrize("cruise_pct, kick_s", [(30, 10.0), (45, 6.0)])
+def test_a_full_kickdown_to_first_keeps_the_drive(rig, scenario, cruise_pct, kick_s):
+    """Cruise in 2nd, then the pedal to the floor: a power-on 2-1 that keeps driving the car while
+    the engine flares, with no shock as 1st takes over."""
+    scenario.duration_s = kick_s + 3.0
+    drive = rig.run(scenario.pedal(0.5, cruise_pct).pedal(kick_s, 100, ramp_s=0.2))
+    drive.expect_shift(2, 1, after_s=kick_s, within_s=0.5, kind="power_on_downshift")
+    drive.check_shift_quality(POWER_ON_DOWNSHIFT)
+
+
 def test_kickdown_from_fourth_when_it_gets_there(rig, scenario):
     """A live drive: 30 % pedal until the TCM reports 4th on the bus, then floor it. The kick-down
     (to 3rd or lower) is decided within 0.3 s and done within 0.8 s."""
