@@ -457,6 +457,17 @@ def test_a_kickdown_while_the_clutch_commands_are_lost_re_engages_onto_the_shaft
     assert not s["stalled"]
 
 
+def test_a_downshift_s_flare_goes_on_when_the_off_going_stops_following(run):
+    """The commands lost for 0.1 s in the 3-2 kickdown's inertia phase, where the off-going clutch
+    holds the flaring engine back: its letting go only flares the engine sooner, so the downshift
+    goes on. Handed over to a re-engagement of 2nd instead, the launch's final approach met the
+    engine flaring through the shaft's speed and clamped C2 at 5500 N: 91 m/s^3 low-passed."""
+    r, s = run("kickdown-flare-commands-lost", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", 11.64, 11.74))
+    down = [x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (3, 2)]
+    assert down and down[0]["kind"] == "power_on_downshift" and down[0]["t_start_s"] < 11.64, down
+    assert down[0]["max_abs_jerk_lp_m_s3"] < 60.0 and np.max(window(r.trace, "force_c2_n", 11.6, 12.2)) < 5000.0, down
+
+
 def test_no_shift_is_begun_while_the_gear_s_clutch_does_not_follow(run):
     """The commands lost 2 s from the 2-3's start, the driver kicking down meanwhile: the TCM waits
     in 2nd (feedback and speeds are all there, only its clutch does not follow) and kicks down
