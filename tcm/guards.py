@@ -179,16 +179,17 @@ class Guards:
         without power): the shift cannot be controlled. Before the off-going lets go (PRESELECT)
         the shift is given up and DRIVE re-engages the gear once its clutch slips; from RELEASE on
         (the next gear preselected) the target gear is re-engaged under engine-speed control, as
-        after a stall guard's hand-over -- except in a power-on downshift's flare, which goes on. The shift went on blind before: the on-coming's slip controller
-        wound up to its force limit while the free engine ran into its fuel cut, and took the
-        engine down from 6832 rpm at once when the commands came back (1-2 at 80 % pedal, the
-        clutch commands lost 2 s: the shift took 2.46 s and jerked 76 m/s^3 low-passed)."""
+        after a stall guard's hand-over -- except in a power-on downshift's flare, which goes on.
+        The shift went on blind before: the on-coming's slip controller wound up to its force
+        limit while the free engine ran into its fuel cut, and took the engine down from 6832 rpm
+        at once when the commands came back (1-2 at 80 % pedal, the clutch commands lost 2 s: the
+        shift took 2.46 s and jerked 76 m/s^3 low-passed)."""
         s = self.s
         if s.phase not in SHIFTING or s.target == s.gear:
             return False
         # the clutch the drive hangs on now: the off-going until it slips, the on-coming bringing
-        # the engine down in an inertia phase, else the on-coming. An off-going clutch let go early only
-        # flares the engine, which the shift's slip control takes care of
+        # the engine down in an inertia phase, else the on-coming. An off-going clutch let go
+        # early only flares the engine, which the shift's slip control takes care of
         if s.phase in (Phase.PRESELECT, Phase.RELEASE):
             carrying = s.gear
         elif s.phase is Phase.INERTIA:
