@@ -29,7 +29,7 @@ from tcm.node import TcmNode
 
 from .faults import FaultEvent, FaultInjector
 from .lockstep_bus import LockstepBus
-from .scenario import Scenario
+from .scenario import Scenario, load_scenario
 
 TICK_S = 0.01
 _channel_ids = itertools.count()
@@ -159,8 +159,12 @@ class LockstepSession:
     callable t -> DriverInputs, the scenario by default). :meth:`close` it when done (it gives
     the garbage collector back the heap it froze); :func:`run_lockstep` and live drives do."""
 
-    def __init__(self, scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
+    def __init__(self, scenario: Scenario | str | Path, params: ParamSet | None = None, cal: Calibration | None = None,
                  bus: str = "lockstep", driver=None) -> None:
+        if isinstance(scenario, (str, Path)):
+            scenario = load_scenario(str(scenario))       # a built-in's name or a scenario file
+        elif not isinstance(scenario, Scenario):
+            raise TypeError(f"scenario: a Scenario, a built-in's name or a file's path, not {type(scenario).__name__}")
         self.scenario = scenario
         self.params = params or load_params()
         cal = cal or load_calibration()
@@ -251,7 +255,7 @@ class LockstepSession:
                          errors, self.wall_s, self.log, self.injector.events, by_kind)
 
 
-def run_lockstep(scenario: Scenario, params: ParamSet | None = None, cal: Calibration | None = None,
+def run_lockstep(scenario: Scenario | str | Path, params: ParamSet | None = None, cal: Calibration | None = None,
                  bus: str = "lockstep") -> RunResult:
     session = LockstepSession(scenario, params, cal, bus)
     try:

@@ -462,3 +462,21 @@ def test_fuzz_gz_damage_only_log_error(clean):
         check_read(mutate(raw, edits), ".log.gz")
 
     run()
+
+
+def test_run_lockstep_takes_a_name_or_a_path_and_says_what_else_it_wants(tmp_path):
+    """``run_lockstep("creep")`` died inside the session with AttributeError ('str' object has no
+    attribute 'ambient_c'). A built-in's name and a scenario file's path now load as the CLI loads
+    them; anything else is a TypeError naming what it takes; an unknown name the scenario error."""
+    from hil.runner import run_lockstep
+    from hil.scenario import ScenarioError, load_scenario
+    by_name = run_lockstep("creep")
+    assert by_name.scenario.name == "creep"
+    path = tmp_path / "short.toml"
+    path.write_text('name = "short"\nduration_s = 1.0\nlever = [[0.0, "D"]]\n')
+    assert run_lockstep(path).trace["t_s"][-1] == pytest.approx(1.0)
+    assert run_lockstep(load_scenario("creep")).trace["v_kmh"][-1] == pytest.approx(by_name.trace["v_kmh"][-1])
+    with pytest.raises(TypeError, match="a Scenario, a built-in's name or a file's path, not int"):
+        run_lockstep(3)
+    with pytest.raises(ScenarioError, match="no scenario 'nosuch'"):
+        run_lockstep("nosuch")
