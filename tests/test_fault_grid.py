@@ -1,0 +1,58 @@
+"""The clutch commands (TCM_ClutchCmd) or the actuator feedback (HIL_ActuatorFeedback) lost for
+0.1, 0.5 or 2 s, starting from 0.05 s before to 0.3 s into every shift of four drives: whatever the
+TCM then does, the engine stays out of its fuel cut's overshoot, no off-going clutch is dragged
+into negative torque, the engine does not stall and the car drives on. The grid found the blind
+shift of session 14 (6936 rpm, a 6.5 m/s^2 slam) and the 1-2 from the fuel cut after a feedback
+loss (negative off-going torque). About 300 drives, ~2.5 min: ``pytest -m slow tests/test_fault_grid.py``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hil.testing import Rig, ScenarioBuilder
+
+pytestmark = pytest.mark.slow
+
+#: the fuel cut starts at 6700 rpm; a decision of the TCM must never take the engine above this
+MAX_ENGINE_RPM = 6800.0
+
+DRIVES = {
+    "full_load_80": lambda: ScenarioBuilder("f", duration_s=14).lever(0, "D").pedal(0.5, 80),
+    "part_load_30": lambda: ScenarioBuilder("f", duration_s=20).lever(0, "D").pedal(0.5, 30),
+    "kickdown": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 30).pedal(11, 100, 0.2),
+    "lift_off": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 60).pedal(8, 0, 0.3),
+}
+OFFSETS_S = (-0.05, 0.05, 0.15, 0.3)
+LOSSES_S = (0.1, 0.5, 2.0)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return Rig()
+
+
+@pytest.mark.parametrize("message", ["TCM_ClutchCmd", "HIL_ActuatorFeedback"])
+@pytest.mark.parametrize("drive", sorted(DRIVES))
+def test_a_lost_actuator_frame_around_any_shift_is_survived(rig, drive, message):
+    base = rig.run(DRIVES[drive]())
+    assert base.shifts, f"{drive}: no shift to hit"
+    bad = []
+    for shift in base.shifts:
+        for off in OFFSETS_S:
+            t0 = round(shift["t_start_s"] + off, 2)
+            for loss in LOSSES_S:
+                d = rig.run(DRIVES[drive]().fault(message, "drop", t0, t0 + loss))
+                tr = d.trace
+                where = f"{shift['from_gear']}-{shift['to_gear']} lost {t0:.2f}+{loss} s"
+                rpm = float(np.max(tr["engine_rpm"]))
+                if rpm >= MAX_ENGINE_RPM:
+                    bad.append(f"{where}: engine {rpm:.0f} rpm")
+                neg = [f"{x['from_gear']}-{x['to_gear']}" for x in d.shifts if x.get("negative_offgoing_torque")]
+                if neg:
+                    bad.append(f"{where}: negative off-going torque in {', '.join(neg)}")
+                if d.summary.get("stalled"):
+                    bad.append(f"{where}: stalled")
+                if tr["v_kmh"][-1] < 20.0:
+                    bad.append(f"{where}: {tr['v_kmh'][-1]:.1f} km/h at the end")
+    assert not bad, f"{drive}, {message}:\n  " + "\n  ".join(bad)
