@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import ShiftType, TorqueRequestMode
+from dbc.enums import TorqueRequestMode
 
 from . import laws, thermal
 from .inputs import TcmInputs
@@ -207,17 +207,9 @@ class Guards:
         if s.phase is Phase.PRESELECT:
             self._abort()
             return True
-        g = s.target
-        s.force_n[2 - shaft_of(g)] = 0.0       # the old gear's clutch opens; g's keeps its force
         s.aborted_shifts += 1
-        s.gear = g
-        s.kind = ShiftType.NONE
         s.t_since_shift_s = 0.0
-        if inp.app * 100.0 > self.cal.launch.app_min_pct and self._slip_known(inp, g):
-            self._restart_launch_reference(inp, g)
-            self._enter(Phase.LAUNCH)
-        else:
-            self._enter(Phase.STANDSTILL)
+        self._reengage(inp, s.target)
         return True
 
     def _not_following(self, gear: int) -> bool:

@@ -208,6 +208,21 @@ class LaunchPhases:
             s.target = g
             s.kind = ShiftType.NONE
 
+    def _reengage(self, inp: TcmInputs, g: int) -> None:
+        """``g`` re-engaged on a rolling car under engine-speed control, as in a launch: the other
+        clutch opens (g's keeps its force) and g is the gear, no shift pending. Without the pedal,
+        or with g's slip unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over
+        and a shift given up for a clutch that does not follow.)"""
+        s = self.s
+        s.force_n[2 - shaft_of(g)] = 0.0
+        s.gear = s.target = g
+        s.kind = ShiftType.NONE
+        if inp.app * 100.0 > self.cal.launch.app_min_pct and self._slip_known(inp, g):
+            self._restart_launch_reference(inp, g)
+            self._enter(Phase.LAUNCH)
+        else:
+            self._enter(Phase.STANDSTILL)
+
     def _stall_guard(self, inp: TcmInputs) -> bool:
         """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
         every clutch at once, whatever the phase, and wait in the gear that fits the speed."""
@@ -227,11 +242,7 @@ class LaunchPhases:
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self._slip_known(inp, g):
                 return False
-            s.force_n[2 - shaft_of(g)] = 0.0       # the other clutch opens; g's keeps its force
-            s.gear = s.target = g
-            s.kind = ShiftType.NONE
-            self._restart_launch_reference(inp, g)
-            self._enter(Phase.LAUNCH)
+            self._reengage(inp, g)
             return True
         s.force_n = [0.0, 0.0]
         s.gear = self._start_gear(0.0, inp)
