@@ -155,8 +155,8 @@ class Guards:
         to pull down once it can act again. (The TCM's requests still reach the ECM when only
         the ECM's frames to the TCM are lost.)"""
         s = self.s
-        if s.request[0] is not TorqueRequestMode.NONE or not 1 <= s.gear <= 7:
-            return
+        if s.request[0] is TorqueRequestMode.RAISE or not 1 <= s.gear <= 7:
+            return                       # a shift's blip is its own (a power-on downshift's flare goes on)
         c = self.cal.clutch
         driving = s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and self._not_following(s.gear)
         waiting_blind = s.phase is Phase.STANDSTILL and not s.plaus.engine_known
@@ -172,7 +172,11 @@ class Guards:
                 return
         else:
             return
-        s.request = (TorqueRequestMode.LIMIT, s.actuator_limit_nm)
+        # with another limit asked for (a given-up upshift's torque cut ramping out) the lower one
+        # holds: the cut's ramp-out used to win, the engine flared into its fuel cut against the
+        # open clutches (100 % pedal, the commands lost in the 2-3's torque phase: 6967 rpm)
+        if s.request[0] is TorqueRequestMode.NONE or s.actuator_limit_nm < s.request[1]:
+            s.request = (TorqueRequestMode.LIMIT, s.actuator_limit_nm)
 
     def _shift_actuator_lost(self, inp: TcmInputs) -> bool:
         """The clutch a shift under way hangs on does not follow (its commands lost, the actuator

@@ -62,7 +62,7 @@ class LaunchPhases:
         s = self.s
         s.w_ref = inp.omega_engine_rad_s
         s.slip_ref = 0.0
-        s.launch_on_shaft = inp.omega_in(shaft_of(gear)) >= self.cal.launch.reengage_shaft_rpm * RAD_S_PER_RPM
+        s.launch_on_shaft = inp.omega_in(shaft_of(gear)) >= self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
         s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
@@ -110,7 +110,11 @@ class LaunchPhases:
         target = laws.launch_target_speed_rad_s(app_eff, cal) * factor
         h = shaft_of(g)
         if s.launch_on_shaft:
-            target = min(target, inp.omega_in(h))       # a re-engagement closes onto the turning shaft
+            # a re-engagement on a moving car closes onto the turning shaft, or onto
+            # launch.reengage_shaft_rpm below it: never up at eq. 4.1's target for the pedal. (A
+            # switch at that speed was a cliff: a kickdown with the commands lost 2 s re-engaged
+            # 3rd at 1496 rpm, aimed at 3200 and slipped 2.7 s, 47 kJ, waiting for the car)
+            target = min(target, max(inp.omega_in(h), cal.launch.reengage_shaft_rpm * RAD_S_PER_RPM))
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
         # would feed back through the final approach's references)
         s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,

@@ -107,7 +107,7 @@ class TcmState:
     launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
     rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
     launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
-    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.reengage_shaft_rpm
+    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])

@@ -441,20 +441,38 @@ def test_feedback_lost_in_a_held_gear_keeps_the_engine_off_its_fuel_cut(run):
     assert up["t_start_s"] >= 6.3 and not up["negative_offgoing_torque"] and up["duration_s"] < 0.8, up
 
 
-def test_a_kickdown_while_the_clutch_commands_are_lost_re_engages_onto_the_shaft(run):
-    """TCM_ClutchCmd lost 0.5 s during the 2-3 at 30 % pedal, the driver kicking down to 100 %
-    meanwhile: the re-engagement on the moving car aims the engine at the clutch's shaft
-    (launch.reengage_shaft_rpm), not at eq. 4.1's 3200 rpm for a full pedal, which kept the clutch
-    slipping until the car caught up: 42 kJ in the clutches then, ~4 now."""
-    r, s = run("kickdown-commands-lost", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", 10.88, 11.38))
+@pytest.mark.parametrize("start_s, end_s", [(10.88, 11.38), (10.78, 12.78)])
+def test_a_kickdown_while_the_clutch_commands_are_lost_re_engages_onto_the_shaft(run, start_s, end_s):
+    """TCM_ClutchCmd lost 0.5 or 2 s during the 2-3 at 30 % pedal, the driver kicking down to 100 %
+    meanwhile: the re-engagement of 3rd on the moving car aims the engine at the clutch's shaft,
+    or at launch.reengage_shaft_rpm below it, not at eq. 4.1's 3200 rpm for a full pedal, which
+    kept the clutch slipping until the car caught up: 42 kJ in the clutches then. The 2 s loss
+    leaves shaft 1 at 1496 rpm when the commands come back: with the shaft speed a switch between
+    the two aims (at 1500 rpm), it slipped 2.7 s and took 47 kJ."""
+    r, s = run(f"kickdown-commands-lost-{end_s - start_s:.1f}", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", start_s, end_s))
     tr = r.trace
     heat = window(tr, "friction_energy_c1_j", 15.9, 16.0)[0] + window(tr, "friction_energy_c2_j", 15.9, 16.0)[0] \
-        - window(tr, "friction_energy_c1_j", 10.8, 10.81)[0] - window(tr, "friction_energy_c2_j", 10.8, 10.81)[0]
+        - window(tr, "friction_energy_c1_j", 10.7, 10.71)[0] - window(tr, "friction_energy_c2_j", 10.7, 10.71)[0]
     assert heat < 12e3, heat
     t = tr["t_s"]
-    relock = t[(t > 11.4) & ((tr["locked_c1"] == 1) | (tr["locked_c2"] == 1))]
-    assert relock.size and relock[0] < 12.2, relock[:1]
+    relock = t[(t > end_s) & ((tr["locked_c1"] == 1) | (tr["locked_c2"] == 1))]
+    assert relock.size and relock[0] < end_s + 0.9, relock[:1]
     assert not s["stalled"]
+
+
+def test_commands_lost_in_a_full_load_torque_phase_keep_the_engine_off_its_fuel_cut(run):
+    """TCM_ClutchCmd lost 0.5 s in the torque phase of the 2-3 at 100 % pedal: the shift is given up
+    and 3rd re-engaged, the engine asked for no net torque meanwhile. The upshift's torque cut,
+    ramping out after the shift was given up, held the request instead of that limit: the engine
+    flared against the open clutches into its fuel cut (6967 rpm) and the re-engagement then had
+    it all to pull down (the 2-3 took 2.1 s, 38 kJ)."""
+    r, s = run("full-load-torque-phase-commands-lost",
+               'duration_s = 10.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 100.0]]\nlever = [[0.0, "D"]]\n'
+               + _drop("TCM_ClutchCmd", 6.26, 6.76))
+    up = next(x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (2, 3))
+    assert up["t_start_s"] < 6.2 and up["duration_s"] is not None, up
+    assert np.max(window(r.trace, "engine_rpm", 6.2, 8.0)) < 6700.0, up
+    assert up["friction_energy_j"] < 25e3 and up["duration_s"] < 1.8, up
 
 
 def test_a_downshift_s_flare_goes_on_when_the_off_going_stops_following(run):
