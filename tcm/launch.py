@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import RefuseReason, ShiftType
+from dbc.enums import DriveMode, RefuseReason, ShiftType
 
 from . import laws
 from .inputs import TcmInputs
-from .schedule import shaft_of
+from .schedule import desired_gear, shaft_of
 from .state import Phase
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
@@ -25,7 +25,7 @@ class LaunchPhases:
     def _standstill(self, inp: TcmInputs, dt: float) -> None:
         """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
         s, cal = self.s, self.cal
-        g = s.gear
+        g = s.gear = s.target = self._rolling_gear(inp, s.gear)
         other = self._preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
         self._set_force(other, 0.0)
         self._select(g)
@@ -55,6 +55,25 @@ class LaunchPhases:
         by_speed = not slow and not pedal and not inp.brake_pressed
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
                                            cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
+
+    def _rolling_gear(self, inp: TcmInputs, g: int) -> int:
+        """The gear a car rolling in STANDSTILL waits in, its clutch open: the schedule's, step by
+        step from ``g`` (its hysteresis counted from there), never one that over-revs; limp-home
+        and a creeping clutch keep ``g``. A shift given up with the pedal off (the clutch commands
+        lost in a braked 5-4) left the car waiting in 4th down to rest, and the next launch
+        slipped 4th for 7 s: 53 kJ, 11 km/h after 7 s at 40 % pedal."""
+        s, cal = self.s, self.cal
+        if s.reverse or s.limp or not 1 <= g <= 6 or self._force(g) > 0.0:
+            return g
+        table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
+        for _ in range(5):
+            w = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
+            if w == g or (w < g and self._overrevs(w)):
+                break
+            g = w
+        if s.degraded:
+            g = max(g, cal.limp.launch_gear)            # as _start_gear: limp-home's launch gear
+        return g
 
     def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
         """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's

@@ -475,6 +475,24 @@ def test_commands_lost_in_a_full_load_torque_phase_keep_the_engine_off_its_fuel_
     assert up["friction_energy_j"] < 25e3 and up["duration_s"] < 1.8, up
 
 
+def test_a_car_rolling_with_its_clutch_open_waits_in_the_gear_that_fits_its_speed(run):
+    """TCM_ClutchCmd lost 0.5 s in the 5-4 as the car brakes from 36 km/h, pedal off: the shift is
+    given up and the car rolls on with its clutch open (STANDSTILL), down to rest. The gear it
+    waits in follows the speed down to 1st, so the launch at 40 % pedal is the usual one. It used
+    to wait in 4th: the launch slipped 4th for 7 s, 53 kJ, and reached 11 km/h."""
+    r, s = run("braked-5-4-commands-lost",
+               'duration_s = 34.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 70.0], [14.0, 70.0], [14.3, 0.0], '
+               '[27.0, 0.0], [27.0, 40.0]]\nbrake_pct = [[0.0, 0.0], [14.5, 0.0], [14.8, 25.0], [26.0, 25.0], '
+               '[26.2, 0.0]]\nlever = [[0.0, "D"]]\n' + _drop("TCM_ClutchCmd", 19.85, 20.35))
+    tr = r.trace
+    assert any((x["from_gear"], x["to_gear"]) == (5, 4) and x["t_start_s"] < 19.85 + 0.1 for x in s["shifts"])
+    assert np.all(window(tr, "v_kmh", 25.0, 26.5) < 0.5) and np.all(window(tr, "gear", 25.0, 27.0) == 1)
+    heat = window(tr, "friction_energy_c1_j", 33.9, 34.0)[0] + window(tr, "friction_energy_c2_j", 33.9, 34.0)[0] \
+        - window(tr, "friction_energy_c1_j", 26.9, 27.0)[0] - window(tr, "friction_energy_c2_j", 26.9, 27.0)[0]
+    assert heat < 20e3, heat
+    assert tr["v_kmh"][-1] > 25.0 and not s["stalled"]
+
+
 def test_a_downshift_s_flare_goes_on_when_the_off_going_stops_following(run):
     """The commands lost for 0.1 s in the 3-2 kickdown's inertia phase, where the off-going clutch
     holds the flaring engine back: its letting go only flares the engine sooner, so the downshift
