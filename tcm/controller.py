@@ -154,7 +154,7 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         torque signal against the driver demand of the same frame; failed, the demand stands in."""
         s = self.s
         locked = self._locked_gear(inp, dt)
-        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal)
+        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self._ratio(1), self._ratio(2)))
         # the request of the cycle before (this cycle's is decided later)
         s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
         plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import TorqueRequestMode
+from dbc.enums import ShiftType, TorqueRequestMode
 
 from . import laws, thermal
 from .inputs import TcmInputs
@@ -116,10 +116,16 @@ class Guards:
             s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
         if not ok:
             if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
-                if s.phase is not Phase.LAUNCH:
+                if s.phase is Phase.LAUNCH:
+                    if not self._slip_known(inp, s.gear):
+                        self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
+                elif s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target != s.gear:
+                    # the on-coming carries the drive already: limp holds the target. Sent back to
+                    # the off-going, a 1-2 whose engine speed froze in its inertia phase clamped C1
+                    # onto a shaft 1400 rpm faster than the engine: -177 N m, -6.3 -> +5.8 m/s^2
+                    self._hold_target()
+                else:
                     self._abort()
-                elif not self._slip_known(inp, s.gear):
-                    self._enter(Phase.STANDSTILL)        # else the launch goes on (substitutes)
             s.limp = True
         elif s.limp and s.engine_valid_s >= cal.limp.recover_s:
             s.limp = False
@@ -191,21 +197,15 @@ class Guards:
         s = self.s
         if s.phase not in SHIFTING or s.target == s.gear:
             return False
-        # the clutch the drive hangs on now: the off-going until it slips, the on-coming bringing
-        # the engine down in an inertia phase, else the on-coming. An off-going clutch let go
-        # early only flares the engine, which the shift's slip control takes care of
-        if s.phase in (Phase.PRESELECT, Phase.RELEASE):
-            carrying = s.gear
-        elif s.phase is Phase.INERTIA:
-            if s.controlling == s.gear:
-                # a power-on downshift's flare: the off-going letting go only flares the engine
-                # sooner towards the on-coming's speed, which the shift waits for anyway. Handed
-                # over here, the launch's final approach met an engine flaring through the shaft
-                # speed and clamped the on-coming at 5500 N (a 3-2 kickdown: 91 m/s^3)
-                return False
-            carrying = s.controlling
-        else:
-            carrying = s.target
+        # an off-going clutch let go early only flares the engine, which the shift's slip control
+        # takes care of
+        if s.phase is Phase.INERTIA and s.controlling == s.gear:
+            # a power-on downshift's flare: the off-going letting go only flares the engine
+            # sooner towards the on-coming's speed, which the shift waits for anyway. Handed
+            # over here, the launch's final approach met an engine flaring through the shaft
+            # speed and clamped the on-coming at 5500 N (a 3-2 kickdown: 91 m/s^3)
+            return False
+        carrying = self._carrying_gear()
         if not self._not_following(carrying):
             return False
         if s.phase is Phase.PRESELECT:
@@ -215,6 +215,26 @@ class Guards:
         s.t_since_shift_s = 0.0
         self._reengage(inp, s.target)
         return True
+
+    def _carrying_gear(self) -> int:
+        """The gear whose clutch the drive hangs on in a shift: the off-going until it slips, the
+        clutch bringing the engine to its new speed in an inertia phase, else the on-coming."""
+        s = self.s
+        if s.phase in (Phase.PRESELECT, Phase.RELEASE):
+            return s.gear
+        if s.phase is Phase.INERTIA:
+            return s.controlling
+        return s.target
+
+    def _hold_target(self) -> None:
+        """A shift handed over to its target without slip control: the target is the gear, DRIVE
+        clamps its clutch and opens the off-going."""
+        s = self.s
+        s.gear = s.target
+        s.kind = ShiftType.NONE
+        s.t_since_shift_s = 0.0
+        s.aborted_shifts += 1
+        self._enter(Phase.DRIVE)
 
     def _not_following(self, gear: int) -> bool:
         return self._not_following_h(shaft_of(gear) - 1)

@@ -12,7 +12,27 @@ check                  sensors it ties            holds when
 ``input1_vs_output``   input shaft 1, output      a forward/reverse gear is engaged on P1
 ``input2_vs_output``   input shaft 2, output      a gear is engaged on P2
 ``vehicle_vs_output``  ABS vehicle speed, output  always (same wheel speed, rigid final drive)
+``engine_moves``       engine                     a clutch slips with torque: fails only (below)
+``engine_idle``        engine                     the ECM's idle governor on, both clutches
+                                                  open: passes only, in the idle band
 =====================  =========================  ==========================================
+
+``engine_moves`` is the one check that ties a speed to the torques, not to another speed: with
+every clutch that carries force slipping, J_e x the engine's acceleration is its torque less the
+clutches' (each its actual force x the slipping k-factor x its learned friction, against its slip).
+A value that stays bit-identical from one new sample to the next while that acceleration should
+have moved the engine by more than ``plausibility.frozen_engine_move_rpm`` is frozen (a stuck
+sensor, a sender repeating its last value): in a shift no other check can see it, since no clutch
+is locked, and the shift's slip control then acts on a speed that does not move (a 1-2 at 80 %
+pedal: the on-coming clamped to its limit, a 6.5 m/s^2 lock and 1.5 s of shuffle, shaft 1 at 8300
+rpm). It never passes: a changing value proves nothing, and a passing check would clear the engine
+of ``engine_vs_input``'s blame.
+
+``engine_idle`` lets a failed engine sensor heal at rest: ``engine_vs_input`` needs a locked clutch,
+and without a plausible engine speed no launch can be controlled, so an engine speed that froze for
+0.3 s in a braked 3-2 stranded the car for good. Idling with both clutches open, the engine turns
+at the ECM's idle set-point; a reading in ``plausibility.idle_min_rpm``..``idle_max_rpm`` there
+passes (one outside proves nothing: the governor may still be bringing it down).
 
 A check runs only when one of its two speeds is above the calibrated minimum (at standstill every
 sensor reads zero, a stuck-at-zero one too: no information). Blame, single-fault: the sensor that
@@ -60,6 +80,8 @@ class Check(NamedTuple):
 _INPUT_VS_OUTPUT = {h: (f"input{h}_vs_output", frozenset((f"input{h}", "output"))) for h in (1, 2)}
 _ENGINE_VS_INPUT = {h: ("engine_vs_input", frozenset(("engine", f"input{h}"))) for h in (1, 2)}
 _VEHICLE_VS_OUTPUT = ("vehicle_vs_output", frozenset(("vehicle", "output")))
+_ENGINE_MOVES = ("engine_moves", frozenset(("engine",)))
+_ENGINE_IDLE = ("engine_idle", frozenset(("engine",)))
 
 
 @dataclass
@@ -78,6 +100,9 @@ class PlausibilityState:
     direction_t_s: float | None = None
     torque: Debounce = field(default_factory=Debounce)   # EngineTorqueActual against the demand
     engine_known: bool = True          # the engine speed in use is measured or substituted
+    engine_last: tuple[float, float] | None = None   # (receive time, value) of the last engine sample
+    engine_frozen_move_rad_s: float = 0.0  # how far the clutches should have moved the engine since
+                                       # its value last changed (engine_moves_check)
     output_known: bool = True          # the output speed in use is measured or substituted (the
                                        # engaged input shafts then are too: output x ratio)
 
@@ -149,12 +174,57 @@ def speed_checks(inp: TcmInputs, locked_gear: int | None, cal: Calibration) -> l
         if max(w_e, w_in) >= w_min:
             ok = agree(w_e, w_in, p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac)
             out.append(Check(*_ENGINE_VS_INPUT[h], ok))
+    if inp.engine_valid and inp.engine_running and inp.idle_active and inp.feedback_valid \
+            and inp.force_c1_n <= p.max_open_force_n and inp.force_c2_n <= p.max_open_force_n \
+            and p.idle_min_rpm * RAD_S_PER_RPM <= inp.omega_engine_rad_s <= p.idle_max_rpm * RAD_S_PER_RPM:
+        out.append(Check(*_ENGINE_IDLE, True))
     if inp.vehicle_valid:
         v, v_out = inp.v_vehicle_m_s, w_out * cal.vehicle.output_radius_m_per_rad
         if max(v, v_out) >= p.min_vehicle_kmh / 3.6:
             ok = agree(v, v_out, p.vehicle_tol_kmh / 3.6, p.vehicle_tol_frac)
             out.append(Check(*_VEHICLE_VS_OUTPUT, ok))
     return out
+
+
+def engine_moves_check(st: PlausibilityState, inp: TcmInputs, friction_ratio: tuple[float, float],
+                       cal: Calibration) -> Check | None:
+    """The failing ``engine_moves`` check once the engine's value has stayed frozen while the
+    clutches should have moved it by frozen_engine_move_rpm (module text), else None. Advanced
+    on each new engine sample (a frame not renewed is no sample)."""
+    p = cal.plausibility
+    rx = inp.engine_rx_s
+    if not (inp.engine_valid and inp.engine_running and inp.feedback_valid and inp.shafts_valid) or rx is None:
+        st.engine_last, st.engine_frozen_move_rad_s = None, 0.0
+        return None
+    last = st.engine_last
+    if last is None or rx != last[0]:
+        w_e = inp.omega_engine_rad_s
+        if last is None or w_e != last[1]:
+            st.engine_frozen_move_rad_s = 0.0
+        else:
+            a = _engine_accel_slipping(inp, friction_ratio, cal)
+            st.engine_frozen_move_rad_s = 0.0 if a is None else st.engine_frozen_move_rad_s + abs(a) * (rx - last[0])
+        st.engine_last = (rx, w_e)
+    if st.engine_frozen_move_rad_s >= p.frozen_engine_move_rpm * RAD_S_PER_RPM:
+        return Check(*_ENGINE_MOVES, False)
+    return None
+
+
+def _engine_accel_slipping(inp: TcmInputs, friction_ratio: tuple[float, float], cal: Calibration) -> float | None:
+    """The engine's acceleration [rad/s^2] if every clutch that carries force slips (its torque then
+    follows from its force), None if one may be locked (the engine then turns with its shaft)."""
+    p, c = cal.plausibility, cal.clutch
+    w_e = inp.omega_engine_rad_s
+    torque = inp.torque_engine_nm
+    for h in (1, 2):
+        force = inp.force(h)
+        if force <= p.max_open_force_n:
+            continue
+        slip = w_e - inp.omega_in(h)
+        if agree(w_e, inp.omega_in(h), p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac):
+            return None
+        torque -= math.copysign(force * c.torque_per_force_slip_nm_n * friction_ratio[h - 1], slip)
+    return torque / cal.model.engine_inertia_kgm2
 
 
 def blame(checks: list[Check], known_bad: frozenset[str]) -> tuple[str | None, frozenset[str], frozenset[str]]:
@@ -196,9 +266,13 @@ def debounce_time_s(sensor: str, cal: Calibration) -> float:
 
 
 def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None, dt: float,
-                 cal: Calibration) -> list[Check]:
-    """Run the checks on the raw speeds and advance every sensor's debounce."""
+                 cal: Calibration, friction_ratio: tuple[float, float] = (1.0, 1.0)) -> list[Check]:
+    """Run the checks on the raw speeds and advance every sensor's debounce. ``friction_ratio``:
+    the clutches' learned friction (C1, C2), for ``engine_moves``."""
     checks = speed_checks(inp, locked_gear, cal)
+    frozen = engine_moves_check(st, inp, friction_ratio, cal)
+    if frozen is not None:
+        checks.append(frozen)
     culprit, cleared, implicated = blame(checks, st.failed_set())
     heal_s = cal.plausibility.heal_s
     for name, d in st.sensors.items():

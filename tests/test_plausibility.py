@@ -114,6 +114,97 @@ def test_frozen_engine_speed_is_caught_once_the_engine_moves_away(run):
     assert s["faults"][0]["as_expected"]
 
 
+def test_engine_speed_frozen_in_an_upshift_is_caught_by_the_torque_balance():
+    """EngineSpeed frozen 2 s from 4.38 s, just after the 1-2 at 80 % pedal began: no clutch is
+    locked in the shift, so no speed check can see it; the torque balance does (engine_moves). The
+    on-coming then holds 2nd in limp-home. Before: no flag; the shift's slip control clamped C2 to
+    its limit on a speed that did not move (123 m/s^3 low-passed), the shift hung in its torque
+    phase 1.8 s with the driveline shuffling, and shaft 1, still in 1st, ran to 8300 rpm."""
+    text = 'duration_s = 10.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n'
+    r = run_lockstep(parse_scenario(text + fault("ECM_EngineData", "EngineSpeed", 4.38, kind="freeze_value",
+                                                 end_s=6.38), "frozen-1-2"))
+    s = run_summary(r, None)
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 4.38)
+    assert t_det is not None and t_det - 4.38 <= 0.5
+    assert first(tr, "limp_home", 4.38) == t_det
+    assert np.all(window(tr, "gear", t_det + 0.01, 6.38) == 2)               # the on-coming holds 2nd
+    up = s["shifts"][0]
+    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 0.8, up
+    assert up["max_abs_jerk_lp_m_s3"] < 70.0 and not up["negative_offgoing_torque"], up
+    assert float(np.max(window(tr, "input1_rpm", 4.3, 8.0))) < 7000.0
+    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    assert s["faults"][0]["as_expected"]
+
+
+def test_an_engine_speed_failed_on_the_way_to_rest_heals_at_idle():
+    """EngineSpeed frozen 0.3 s in the 3-2 of a braked coast-down: blamed by engine_moves, limp-home.
+    No clutch locks again before the car stops, so engine_vs_input cannot heal it; idling with both
+    clutches open in its idle band (engine_idle) does, after heal_s, and the next launch is the
+    usual one. (Without engine_idle the car never drove off again: no launch without a plausible
+    engine speed.)"""
+    text = ('duration_s = 34.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 70.0], [14.0, 70.0], [14.3, 0.0], '
+            '[27.0, 0.0], [27.0, 40.0]]\nbrake_pct = [[0.0, 0.0], [14.5, 0.0], [14.8, 25.0], [26.0, 25.0], '
+            '[26.2, 0.0]]\nlever = [[0.0, "D"]]\n')
+    r = run_lockstep(parse_scenario(text + fault("ECM_EngineData", "EngineSpeed", 21.51, kind="freeze_value",
+                                                 end_s=21.81), "frozen-braked-3-2"))
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 21.51)
+    assert t_det is not None and t_det < 22.0
+    assert np.all(window(tr, "fault_engine", 26.0, 34.0) == 0)               # healed at rest
+    assert np.all(window(tr, "limp_home", 27.0, 34.0) == 0)
+    assert tr["v_kmh"][-1] > 25.0 and not r.plant.powertrain.stalled
+
+
+def test_engine_moves_fails_a_value_frozen_against_the_clutch_torque():
+    """The rule: with the clutch carrying force and slipping, J_e a = T_e - F k ratio; a value that
+    stays bit-identical over new samples accumulates how far the engine should have moved, and
+    fails once that passes frozen_engine_move_rpm. A changed value starts again; no new sample
+    (the same frame) adds nothing; a clutch at its shaft's speed may be locked (no prediction)."""
+    st = P.PlausibilityState()
+    base = dict(engine_valid=True, engine_running=True, feedback_valid=True, shafts_valid=True,
+                omega_engine_rad_s=600.0, omega_in2_rad_s=400.0, torque_engine_nm=60.0, force_c2_n=4000.0)
+    # (60 - 4000 x 0.066) / 0.2 = -1020 rad/s^2: 300 rpm (31.4 rad/s) in ~31 ms of frozen samples
+    a = abs(60.0 - 4000.0 * CAL.clutch.torque_per_force_slip_nm_n) / CAL.model.engine_inertia_kgm2
+    limit = CAL.plausibility.frozen_engine_move_rpm * RAD
+    results = []
+    for k in range(8):
+        results.append(P.engine_moves_check(st, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **base), (1.0, 1.0), CAL))
+    n_fail = next(k for k, c in enumerate(results) if c is not None)
+    assert n_fail == math.ceil(limit / (a * 0.01) - 1e-9)
+    assert results[n_fail] == P.Check("engine_moves", frozenset({"engine"}), False)
+    # the same frame again: nothing new; a new value: starts again
+    st2 = P.PlausibilityState()
+    for k in range(3):
+        P.engine_moves_check(st2, TcmInputs(t_s=k * 0.01, engine_rx_s=0.0, **base), (1.0, 1.0), CAL)
+    assert st2.engine_frozen_move_rad_s == 0.0
+    P.engine_moves_check(st2, TcmInputs(t_s=0.03, engine_rx_s=0.01, **base), (1.0, 1.0), CAL)
+    assert st2.engine_frozen_move_rad_s == pytest.approx(a * 0.01)
+    moved = {**base, "omega_engine_rad_s": 590.0}
+    P.engine_moves_check(st2, TcmInputs(t_s=0.04, engine_rx_s=0.02, **moved), (1.0, 1.0), CAL)
+    assert st2.engine_frozen_move_rad_s == 0.0
+    # at the shaft's speed the clutch may be locked: nothing predicted, however long it stays
+    st3 = P.PlausibilityState()
+    locked = {**base, "omega_in2_rad_s": 600.0}
+    for k in range(20):
+        assert P.engine_moves_check(st3, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **locked), (1.0, 1.0), CAL) is None
+    # a stopped engine reads 0 against its friction: not a frozen sensor
+    st4 = P.PlausibilityState()
+    stopped = {**base, "engine_running": False, "omega_engine_rad_s": 0.0, "force_c2_n": 0.0, "torque_engine_nm": -20.0}
+    for k in range(50):
+        assert P.engine_moves_check(st4, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **stopped), (1.0, 1.0), CAL) is None
+
+
+def test_engine_idle_passes_only_idling_with_both_clutches_open():
+    idle = TcmInputs(t_s=0.0, shafts_valid=True, feedback_valid=True, engine_valid=True, idle_active=True,
+                     omega_engine_rad_s=800.0 * RAD)
+    names = lambda inp: [c for c in P.speed_checks(inp, None, CAL) if c.name == "engine_idle"]  # noqa: E731
+    assert names(idle) == [P.Check("engine_idle", frozenset({"engine"}), True)]
+    assert names(idle._replace(omega_engine_rad_s=1300.0 * RAD)) == []      # out of the band: proves nothing
+    assert names(idle._replace(idle_active=False)) == []
+    assert names(idle._replace(force_c1_n=300.0)) == []                     # a clutch pressed: a load on it
+
+
 # ---- input and output shafts ---------------------------------------------------------------------
 
 def test_input_shaft_stuck_at_zero_is_substituted_and_the_drive_goes_on(run):
