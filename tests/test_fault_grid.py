@@ -2,8 +2,13 @@
 0.1, 0.5 or 2 s, starting from 0.05 s before to 0.3 s into every shift of four drives: whatever the
 TCM then does, the engine stays out of its fuel cut's overshoot, no off-going clutch is dragged
 into negative torque, the engine does not stall and the car drives on. The grid found the blind
-shift of session 14 (6936 rpm, a 6.5 m/s^2 slam) and the 1-2 from the fuel cut after a feedback
-loss (negative off-going torque). About 300 drives, ~2.5 min: ``pytest -m slow tests/test_fault_grid.py``.
+shift of session 14 (6936 rpm, a 6.5 m/s^2 slam), the 1-2 from the fuel cut after a feedback
+loss (negative off-going torque), and a braked 5-4 given up with the pedal off that left the car
+waiting in 4th down to rest (the next launch slipped 4th for 7 s and reached 11 km/h).
+
+A second grid freezes EngineSpeed (a stuck value in a healthy frame) 0.3 or 2 s from just after
+every shift's start: caught by the torque balance (tcm.plausibility's engine_moves) where no
+clutch is locked. About 600 drives, ~8 min: ``pytest -m slow tests/test_fault_grid.py``.
 """
 from __future__ import annotations
 
@@ -22,6 +27,9 @@ DRIVES = {
     "part_load_30": lambda: ScenarioBuilder("f", duration_s=20).lever(0, "D").pedal(0.5, 30),
     "kickdown": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 30).pedal(11, 100, 0.2),
     "lift_off": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 60).pedal(8, 0, 0.3),
+    # braked to rest through 5-4..2-1 with the pedal off, then driven off again at 40 %
+    "coast_brake": lambda: ScenarioBuilder("f", duration_s=34).lever(0, "D").pedal(0.5, 70).pedal(14, 0, 0.3)
+    .brake(14.5, 25, 0.3).brake(26, 0, 0.2).pedal(27, 40),
 }
 OFFSETS_S = (-0.05, 0.05, 0.15, 0.3)
 LOSSES_S = (0.1, 0.5, 2.0)
@@ -56,3 +64,28 @@ def test_a_lost_actuator_frame_around_any_shift_is_survived(rig, drive, message)
                 if tr["v_kmh"][-1] < 20.0:
                     bad.append(f"{where}: {tr['v_kmh'][-1]:.1f} km/h at the end")
     assert not bad, f"{drive}, {message}:\n  " + "\n  ".join(bad)
+
+
+@pytest.mark.parametrize("drive", ["full_load_80", "kickdown", "coast_brake"])
+def test_an_engine_speed_frozen_in_any_shift_is_survived(rig, drive):
+    """No off-going clutch dragged into negative torque, no stall, no shift jerking beyond
+    100 m/s^3 low-passed (before engine_moves: 133 and negative torque in the coast-down's 1-2 and
+    3-4), and the car drives on or off again (a 2 s freeze in the braked 2-1 stranded it at rest)."""
+    base = rig.run(DRIVES[drive]())
+    bad = []
+    for shift in base.shifts:
+        t0 = round(shift["t_start_s"] + 0.05, 2)
+        for freeze in (0.3, 2.0):
+            d = rig.run(DRIVES[drive]().fault("ECM_EngineData", "freeze_value", t0, t0 + freeze, signal="EngineSpeed"))
+            where = f"{shift['from_gear']}-{shift['to_gear']} frozen {t0:.2f}+{freeze} s"
+            neg = [f"{x['from_gear']}-{x['to_gear']}" for x in d.shifts if x.get("negative_offgoing_torque")]
+            if neg:
+                bad.append(f"{where}: negative off-going torque in {', '.join(neg)}")
+            jerk = max([x["max_abs_jerk_lp_m_s3"] or 0.0 for x in d.shifts] + [0.0])
+            if jerk >= 100.0:
+                bad.append(f"{where}: {jerk:.0f} m/s^3")
+            if d.summary.get("stalled"):
+                bad.append(f"{where}: stalled")
+            if d.trace["v_kmh"][-1] < 20.0:
+                bad.append(f"{where}: {d.trace['v_kmh'][-1]:.1f} km/h at the end")
+    assert not bad, f"{drive}:\n  " + "\n  ".join(bad)
