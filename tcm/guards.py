@@ -119,10 +119,14 @@ class Guards:
                 if s.phase is Phase.LAUNCH:
                     if not self._slip_known(inp, s.gear):
                         self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
-                elif s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target != s.gear:
-                    # the on-coming carries the drive already: limp holds the target. Sent back to
-                    # the off-going, a 1-2 whose engine speed froze in its inertia phase clamped C1
-                    # onto a shaft 1400 rpm faster than the engine: -177 N m, -6.3 -> +5.8 m/s^2
+                elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
+                        (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
+                        or self._overrevs(s.gear)):
+                    # the on-coming carries the drive already, or the gear the shift leaves would
+                    # over-rev: limp holds the target. Sent back to the off-going, a 1-2 whose
+                    # engine speed froze in its inertia phase clamped C1 onto a shaft 1400 rpm
+                    # faster than the engine (-177 N m, -6.3 -> +5.8 m/s^2), and one caught in
+                    # its release held 1st at 6500 rpm, 1.7 s in the fuel cut
                     self._hold_target()
                 else:
                     self._abort()

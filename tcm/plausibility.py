@@ -212,17 +212,23 @@ def engine_moves_check(st: PlausibilityState, inp: TcmInputs, friction_ratio: tu
 
 def _engine_accel_slipping(inp: TcmInputs, friction_ratio: tuple[float, float], cal: Calibration) -> float | None:
     """The engine's acceleration [rad/s^2] if every clutch that carries force slips (its torque then
-    follows from its force), None if one may be locked (the engine then turns with its shaft)."""
+    follows from its force), None if one may be locked (the engine then turns with its shaft). A
+    clutch whose static capacity is below the engine's torque cannot be locked, whatever the
+    speeds say: the engine overpowers it (a power-on downshift's flare, where the frozen value
+    sat within the tolerance of the off-going's shaft for a second and the flare went on to
+    4400 rpm unseen)."""
     p, c = cal.plausibility, cal.clutch
-    w_e = inp.omega_engine_rad_s
-    torque = inp.torque_engine_nm
+    w_e, t_e = inp.omega_engine_rad_s, inp.torque_engine_nm
+    torque = t_e
     for h in (1, 2):
         force = inp.force(h)
         if force <= p.max_open_force_n:
             continue
         slip = w_e - inp.omega_in(h)
         if agree(w_e, inp.omega_in(h), p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac):
-            return None
+            if force * c.torque_per_force_static_nm_n * friction_ratio[h - 1] >= abs(t_e):
+                return None
+            slip = t_e                             # overpowered: it slips the engine's way
         torque -= math.copysign(force * c.torque_per_force_slip_nm_n * friction_ratio[h - 1], slip)
     return torque / cal.model.engine_inertia_kgm2
 

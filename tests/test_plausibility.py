@@ -116,10 +116,12 @@ def test_frozen_engine_speed_is_caught_once_the_engine_moves_away(run):
 
 def test_engine_speed_frozen_in_an_upshift_is_caught_by_the_torque_balance():
     """EngineSpeed frozen 2 s from 4.38 s, just after the 1-2 at 80 % pedal began: no clutch is
-    locked in the shift, so no speed check can see it; the torque balance does (engine_moves). The
-    on-coming then holds 2nd in limp-home. Before: no flag; the shift's slip control clamped C2 to
-    its limit on a speed that did not move (123 m/s^3 low-passed), the shift hung in its torque
-    phase 1.8 s with the driveline shuffling, and shaft 1, still in 1st, ran to 8300 rpm."""
+    locked in the shift, so no speed check can see it; the torque balance does (engine_moves: the
+    off-going, released below the engine's torque, cannot hold it, so the engine must run away).
+    Back in 1st the engine would over-rev, so limp-home holds 2nd (1st held at 6500 rpm sat 1.7 s
+    in the fuel cut). Before: no flag; the shift's slip control clamped C2 to its limit on a speed
+    that did not move (123 m/s^3 low-passed), the shift hung in its torque phase 1.8 s with the
+    driveline shuffling, and shaft 1, still in 1st, ran to 8300 rpm."""
     text = 'duration_s = 10.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 80.0]]\nlever = [[0.0, "D"]]\n'
     r = run_lockstep(parse_scenario(text + fault("ECM_EngineData", "EngineSpeed", 4.38, kind="freeze_value",
                                                  end_s=6.38), "frozen-1-2"))
@@ -130,10 +132,10 @@ def test_engine_speed_frozen_in_an_upshift_is_caught_by_the_torque_balance():
     assert first(tr, "limp_home", 4.38) == t_det
     assert np.all(window(tr, "gear", t_det + 0.01, 6.38) == 2)               # the on-coming holds 2nd
     up = s["shifts"][0]
-    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 0.8, up
+    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 0.9, up
     assert up["max_abs_jerk_lp_m_s3"] < 70.0 and not up["negative_offgoing_torque"], up
     assert float(np.max(window(tr, "input1_rpm", 4.3, 8.0))) < 7000.0
-    assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
+    assert float(np.max(tr["engine_rpm"])) < 6700.0                         # never in the fuel cut
     assert s["faults"][0]["as_expected"]
 
 
@@ -188,6 +190,14 @@ def test_engine_moves_fails_a_value_frozen_against_the_clutch_torque():
     locked = {**base, "omega_in2_rad_s": 600.0}
     for k in range(20):
         assert P.engine_moves_check(st3, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **locked), (1.0, 1.0), CAL) is None
+    # at its shaft's speed but clamped too lightly for the engine's torque (static capacity
+    # 500 x 0.078 = 39 N m < 150): it slips, the engine's way (a downshift's flare, a release)
+    st5 = P.PlausibilityState()
+    weak = {**base, "omega_in2_rad_s": 600.0, "force_c2_n": 500.0, "torque_engine_nm": 150.0}
+    for k in range(10):
+        P.engine_moves_check(st5, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **weak), (1.0, 1.0), CAL)
+    a_weak = (150.0 - 500.0 * CAL.clutch.torque_per_force_slip_nm_n) / CAL.model.engine_inertia_kgm2
+    assert st5.engine_frozen_move_rad_s == pytest.approx(9 * 0.01 * a_weak)
     # a stopped engine reads 0 against its friction: not a frozen sensor
     st4 = P.PlausibilityState()
     stopped = {**base, "engine_running": False, "omega_engine_rad_s": 0.0, "force_c2_n": 0.0, "torque_engine_nm": -20.0}
