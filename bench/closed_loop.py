@@ -221,6 +221,7 @@ def replay_codec(ticks) -> float:
     """(b): the captured signal values encoded by fresh codecs, sent, received and fed."""
     from dbc.codec import Encoder, Receiver, load_database
     from hil.lockstep_bus import LockstepBus
+    from hil.runner import TICK_S
     from plant.node import RX_MESSAGES as PLANT_RX
     from tcm.inputs import RX_MESSAGES as TCM_RX
 
@@ -234,7 +235,7 @@ def replay_codec(ticks) -> float:
     sent = []
     t0 = time.perf_counter()
     for k, tick in enumerate(ticks):
-        now = k * 0.01
+        now = k * TICK_S
         for f in plant_bus.drain():
             rx_plant.feed(f, now)
         for f in tcm_bus.drain():

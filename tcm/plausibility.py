@@ -57,6 +57,7 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+from . import thermal
 from .calibration import Calibration
 from .inputs import TcmInputs
 from .schedule import shaft_of
@@ -229,7 +230,7 @@ def _engine_accel_slipping(inp: TcmInputs, friction_ratio: tuple[float, float], 
             if force * c.torque_per_force_static_nm_n * friction_ratio[h - 1] >= abs(t_e):
                 return None
             slip = t_e                             # overpowered: it slips the engine's way
-        torque -= math.copysign(force * c.torque_per_force_slip_nm_n * friction_ratio[h - 1], slip)
+        torque -= math.copysign(thermal.clutch_torque_estimate_nm(force, cal, friction_ratio[h - 1]), slip)
     return torque / cal.model.engine_inertia_kgm2
 
 
