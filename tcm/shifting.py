@@ -126,6 +126,7 @@ class ShiftPhases:
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
         if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
             s.ramp = 0.0
+            s.force_entry_n = self._force(s.gear)    # where it broke loose: the torque phase's ceiling
             self._enter(Phase.TORQUE)
 
     def _torque(self, inp: TcmInputs, dt: float) -> None:
@@ -144,10 +145,21 @@ class ShiftPhases:
             err = slip_off - cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM
             corr, s.integ = laws.pi_step(err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
                                          dt, 60.0)
-            # feed-forward: the rest of the engine torque; correction: more force when the slip runs
-            # above its target, less when below (it must stay positive: no negative torque)
+            # feed-forward: the rest of the engine torque, faded with the ramp once more, so the
+            # off-going gives its torque up faster than the on-coming takes it and the engine
+            # stays ahead of the off-going's shaft (60-105 rpm in case1's 1-2; with the rest alone,
+            # t_e - t_on, static friction held the off-going locked through most of the torque
+            # phase: case1's 1-2 jerk 36 -> 44 m/s^3). Correction: more force when the slip runs
+            # above its target, less when below. Two bounds, each from a chatter seen in every
+            # power-on upshift (set-points 1051 -> 2010 -> 1859 -> 1363 -> 0 -> 0 -> 631 N in
+            # case1's 1-2): the force never goes back above the one the clutch broke loose at (the
+            # feed-forward's k-factor asked for twice that, which re-locked it), and it is a forward
+            # torque's force whatever the slip reads (the off-going slips forwards by design; a
+            # slip read backwards, -0.3 rpm, is the input shaft ringing after the break-away, and
+            # with the slip's sign it opened the clutch for two ticks)
             t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
-            self._set_force(s.gear, self._force_for_torque(s.gear, t_off, slip_off) if s.ramp < 1.0 else 0.0)
+            f_off = min(self._force_for_torque(s.gear, t_off, 1.0), s.force_entry_n)
+            self._set_force(s.gear, f_off if s.ramp < 1.0 else 0.0)
             if s.ramp >= 1.0:
                 self._begin_inertia(inp, controlling=s.target)
         elif s.kind is ShiftType.POWER_ON_DOWNSHIFT:

@@ -107,6 +107,32 @@ def test_launch_engages_without_chatter(runs, name):
     assert np.max(np.abs(np.diff(cmd))) < 300.0, np.round(np.diff(cmd))
 
 
+@pytest.mark.parametrize("name", ["case1", "case3", "manual_tips"])
+def test_the_offgoing_only_lets_go_in_a_power_on_upshifts_torque_phase(runs, name):
+    """Once the off-going clutch has broken loose (the release), the torque phase only takes its
+    force down: it is never put back on, and never opened and then closed again. Before, the
+    torque phase's feed-forward asked for the engine's whole torque at the dynamic k-factor, twice
+    the force the clutch had just broken loose at (1051 -> 2010 N in Case 1's 1-2), which re-locked
+    it; and the force took the sign of a slip the shaft's ringing read backwards (-0.3 rpm), which
+    opened it for a tick: every power-on upshift of these drives re-applied it by 160-1155 N, and
+    most went 0 and back up."""
+    r, s = runs(name)
+    tr = r.trace
+    t = tr["t_s"]
+    ups = [x for x in s["shifts"] if x["kind"] == "power_on_upshift"]
+    assert ups
+    for x in ups:
+        off = 1 if x["from_gear"] % 2 else 2
+        cmd = tr[f"force_c{off}_set_n"]
+        in_shift = (t >= x["t_start_s"] - 1e-9) & (t <= x["t_start_s"] + x["duration_s"])
+        seg = cmd[in_shift & (tr["shift_phase"] == 2)]       # the bus's TORQUE: release + handover
+        assert len(seg) >= 10, x
+        rises = np.diff(seg)
+        assert np.max(rises) <= 50.0, (x["from_gear"], x["to_gear"], np.round(rises))
+        opened = np.flatnonzero(seg == 0.0)
+        assert len(opened) == 0 or np.all(seg[opened[0]:] == 0.0), (x["from_gear"], x["to_gear"], seg)
+
+
 def _launch_with_a_pedal_change(app_pct: float, to_pct: float, ramp_s: float, duration_s: float):
     """A launch at ``app_pct`` from 0.5 s; at 1.5 s, the clutch still slipping (checked), the pedal
     goes to ``to_pct`` over ``ramp_s``. The trace and the index of 1.5 s."""

@@ -448,15 +448,18 @@ def test_a_kickdown_while_the_clutch_commands_are_lost_re_engages_onto_the_shaft
     or at launch.reengage_shaft_rpm below it, not at eq. 4.1's 3200 rpm for a full pedal, which
     kept the clutch slipping until the car caught up: 42 kJ in the clutches then. The 2 s loss
     leaves shaft 1 at 1496 rpm when the commands come back: with the shaft speed a switch between
-    the two aims (at 1500 rpm), it slipped 2.7 s and took 47 kJ."""
+    the two aims (at 1500 rpm), it slipped 2.7 s and took 47 kJ. The heat counted is the
+    re-engagement's own, from the loss to 0.1 s after the relock (2-3 kJ, or 0.2 kJ where the 2-3
+    was given up before the off-going let go and 2nd was re-engaged); what the kickdown asks for
+    after it (then a 2-1 and a full-load 1-2, 20 kJ to 16 s) is the driver's."""
     r, s = run(f"kickdown-commands-lost-{end_s - start_s:.1f}", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", start_s, end_s))
     tr = r.trace
-    heat = window(tr, "friction_energy_c1_j", 15.9, 16.0)[0] + window(tr, "friction_energy_c2_j", 15.9, 16.0)[0] \
-        - window(tr, "friction_energy_c1_j", 10.7, 10.71)[0] - window(tr, "friction_energy_c2_j", 10.7, 10.71)[0]
-    assert heat < 12e3, heat
     t = tr["t_s"]
     relock = t[(t > end_s) & ((tr["locked_c1"] == 1) | (tr["locked_c2"] == 1))]
     assert relock.size and relock[0] < end_s + 0.9, relock[:1]
+    i0, i1 = np.searchsorted(t, [start_s - 0.1, relock[0] + 0.1])
+    heat = sum(tr[f"friction_energy_c{c}_j"][i1] - tr[f"friction_energy_c{c}_j"][i0] for c in (1, 2))
+    assert heat < 6e3, heat
     assert not s["stalled"]
 
 
