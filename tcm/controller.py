@@ -266,6 +266,8 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         self.s.integ = 0.0
         self.s.lock_timer_s = 0.0
         self.s.creeping = False
+        if phase is not Phase.DRIVE:
+            self.s.limp_hold_s = 0.0       # limp's open-loop inertia phase (_limp_inertia_hold) is DRIVE's
 
     def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
         """Filtered derivatives of the engine and input-shaft speeds, over the samples as they

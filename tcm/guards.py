@@ -121,12 +121,14 @@ class Guards:
                         self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
                 elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
                         (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
-                        or self._overrevs(s.gear)):
+                        or self._overrevs(s.gear)
+                        or (inp.engine_valid and inp.shafts_valid and self._limp_overrevs_upshift())):
                     # the on-coming carries the drive already, or the gear the shift leaves would
                     # over-rev: limp holds the target. Sent back to the off-going, a 1-2 whose
                     # engine speed froze in its inertia phase clamped C1 onto a shaft 1400 rpm
                     # faster than the engine (-177 N m, -6.3 -> +5.8 m/s^2), and one caught in
                     # its release held 1st at 6500 rpm, 1.7 s in the fuel cut
+                    self._limp_inertia_hold(inp)
                     self._hold_target()
                 else:
                     self._abort()
@@ -229,6 +231,63 @@ class Guards:
         if s.phase is Phase.INERTIA:
             return s.controlling
         return s.target
+
+    def _limp_overrevs_upshift(self) -> bool:
+        """An upshift whose gear left already turns its shaft above limp.engine_speed_max_rpm:
+        held there (limp-home makes no shifts), the limp's own speed limit would take the car down
+        to it. Caught in the torque phase of a 1-2 at 80 % pedal, 1st was kept at 6160 rpm: the
+        engine ran at the fuel cut's 6800 and the car ended 26 km/h slower. Only for an engine
+        speed in doubt with its frame and the shafts' in order (the open-loop inertia phase needs
+        the engine's torque and the shafts' speeds): with the engine frame or the shaft frame lost
+        in the torque phase, going back to the gear left stayed the gentler way (42-46 against
+        56-62 m/s^3 low-passed, 10 kJ less)."""
+        s = self.s
+        return s.target > s.gear and self._guard_shaft_speed(s.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
+
+    def _limp_inertia_hold(self, inp: TcmInputs) -> None:
+        """Limp-home takes a shift's target before the on-coming has brought the engine to its
+        shaft: the rest of the inertia phase runs open loop (the engine speed is no longer
+        trusted, _limp_inertia_step), along the slip reference the phase had, or, from a torque
+        phase whose gear left over-revs, along a new one: the engine still turns with the
+        off-going's shaft there, so the slip is the two shafts' difference, taken out over
+        limp.inertia_time_factor times the inertia phase's time for the pedal. Ramped at once to
+        the limp clamp instead, the on-coming yanked the engine down 900 rpm in a 1-2 at 40 %
+        pedal (230 N m, 79 m/s^3 low-passed); held at a constant force, it locked at full
+        deceleration (214 N m, 80 m/s^3)."""
+        s, cal = self.s, self.cal
+        if not (inp.engine_valid and inp.shafts_valid):
+            return               # the open loop needs the engine's torque and the shafts' speeds
+        if s.phase in (Phase.RELEASE, Phase.TORQUE):
+            slip = inp.omega_in(shaft_of(s.gear)) - inp.omega_in(shaft_of(s.target))
+            if slip <= 0.0:
+                return
+            s.slip_ref = slip
+            s.slip_rate = slip / (laws.inertia_time_s(inp.app, cal) * cal.limp.inertia_time_factor)
+            s.limp_hold_nm = 0.0
+        elif s.phase is not Phase.INERTIA or s.slip_rate <= 0.0 or s.slip_ref * s.inertia_slip_sign <= 0.0:
+            return
+        else:
+            s.limp_hold_nm = s.integ           # what the phase's PI had learned stays (without it: -507 N)
+        s.limp_hold_s = abs(s.slip_ref) / s.slip_rate + 5.0 * cal.shift.ease_time_s   # at most
+        s.limp_shaft_accel = s.shaft_accel[shaft_of(s.target) - 1]
+
+    def _limp_inertia_step(self, inp: TcmInputs, gear: int, dt: float) -> None:
+        """One cycle of the open-loop inertia phase (_limp_inertia_hold): the on-coming's torque
+        is what takes the engine along the slip reference (eq. 3.1 with the reference's
+        acceleration, no feedback), until the reference has crossed zero."""
+        s, cal = self.s, self.cal
+        prev = s.slip_ref
+        s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
+        s.limp_hold_s = max(s.limp_hold_s - dt, 0.0)
+        if prev * s.slip_ref <= 0.0:
+            s.limp_hold_s = 0.0                          # the reference is through: clamp from here
+        # the shaft's acceleration through the launch's final-approach filter: its ringing fed
+        # straight into an open-loop force stepped it by 630 N
+        s.limp_shaft_accel = laws.low_pass(s.limp_shaft_accel, s.shaft_accel[shaft_of(gear) - 1], dt,
+                                           cal.launch.close_accel_filter_s)
+        accel_ref = dslip + s.limp_shaft_accel
+        t_on = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, 0.0, s.limp_hold_nm, cal)
+        self._set_force(gear, min(self._force_for_torque(gear, t_on, 1.0), cal.shift.oncoming_force_limit_n))
 
     def _hold_target(self) -> None:
         """A shift handed over to its target without slip control: the target is the gear, DRIVE

@@ -284,8 +284,10 @@ def monitor_step(st: PlausibilityState, inp: TcmInputs, locked_gear: int | None,
     heal_s = cal.plausibility.heal_s
     for name, d in st.sensors.items():
         if d.failed or d.fail_s > 0.0 or name == culprit:   # else the step changes nothing
-            debounce_step(d, name == culprit, name in cleared, name in implicated, dt,
-                          debounce_time_s(name, cal), heal_s)
+            debounce_s = debounce_time_s(name, cal)
+            if frozen is not None and name == "engine":       # the frozen move was the debounce
+                debounce_s = min(debounce_s, cal.plausibility.debounce_frozen_engine_s)
+            debounce_step(d, name == culprit, name in cleared, name in implicated, dt, debounce_s, heal_s)
     return checks
 
 

@@ -52,7 +52,11 @@ class ShiftPhases:
             else:
                 self._enter(Phase.STANDSTILL)
             return
-        self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp, g), dt)
+        if s.limp and s.limp_hold_s > 0.0:
+            self._limp_inertia_step(inp, g, dt)              # limp took a shift mid-way: its inertia phase ends first
+        else:
+            s.limp_hold_s = 0.0                              # (limp over meanwhile: no open loop left for later)
+            self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp, g), dt)
         other = self._preselect_beside(g)
         want = self._wanted_gear(inp)
         s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force

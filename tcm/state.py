@@ -110,6 +110,9 @@ class TcmState:
     launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
+    limp_hold_s: float = 0.0           # limp-home took a shift's target mid-way: its open-loop inertia phase, at most
+    limp_hold_nm: float = 0.0          # ... with the inertia phase's PI integral kept [N m]
+    limp_shaft_accel: float = 0.0      # ... and its on-coming shaft's acceleration, low-passed [rad/s^2]
     shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
     shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
     engine_speed_prev: float = 0.0

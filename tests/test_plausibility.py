@@ -132,11 +132,64 @@ def test_engine_speed_frozen_in_an_upshift_is_caught_by_the_torque_balance():
     assert first(tr, "limp_home", 4.38) == t_det
     assert np.all(window(tr, "gear", t_det + 0.01, 6.38) == 2)               # the on-coming holds 2nd
     up = s["shifts"][0]
-    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 0.9, up
-    assert up["max_abs_jerk_lp_m_s3"] < 70.0 and not up["negative_offgoing_torque"], up
+    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 1.3, up
+    assert up["max_abs_jerk_lp_m_s3"] < 60.0 and not up["negative_offgoing_torque"], up
     assert float(np.max(window(tr, "input1_rpm", 4.3, 8.0))) < 7000.0
     assert float(np.max(tr["engine_rpm"])) < 6700.0                         # never in the fuel cut
     assert s["faults"][0]["as_expected"]
+
+
+COAST_AND_RELAUNCH = ('duration_s = 34.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 70.0], [14.0, 70.0], [14.3, 0.0], '
+                      '[27.0, 0.0], [27.0, 40.0]]\nbrake_pct = [[0.0, 0.0], [14.5, 0.0], [14.8, 25.0], [26.0, 25.0], '
+                      '[26.2, 0.0]]\nlever = [[0.0, "D"]]\n')
+
+
+def test_an_engine_speed_frozen_in_an_inertia_phase_is_brought_down_open_loop():
+    """The relaunch's 1-2 at 40 % pedal (from 31.01 s), EngineSpeed frozen 2 s from 31.06: caught
+    by engine_moves in the inertia phase, limp-home holds 2nd, and the on-coming takes the engine
+    the rest of the way along the slip reference it had, open loop (limp_hold_s). Before, DRIVE
+    ramped it straight to the limp clamp: 230 N m yanked the engine 900 rpm down onto its shaft,
+    79 m/s^3 low-passed; and engine_moves' blame waited out debounce_engine_s (0.1 s) on top of
+    the frozen move, so the freeze was confirmed 0.32 s in, in the shift's last part."""
+    r = run_lockstep(parse_scenario(COAST_AND_RELAUNCH + fault("ECM_EngineData", "EngineSpeed", 31.06,
+                                                               kind="freeze_value", end_s=33.06), "frozen-relaunch-1-2"))
+    s = run_summary(r, None)
+    tr = r.trace
+    t_det = first(tr, "fault_engine", 31.06)
+    assert t_det is not None and t_det - 31.06 <= 0.27, t_det
+    assert first(tr, "limp_home", 31.06) == t_det
+    assert np.all(window(tr, "gear", t_det + 0.01, 33.06) == 2)
+    up = next(x for x in s["shifts"] if x["t_start_s"] > 30.0)
+    assert (up["from_gear"], up["to_gear"]) == (1, 2) and up["duration_s"] is not None and up["duration_s"] < 0.8, up
+    assert up["max_abs_jerk_lp_m_s3"] < 40.0 and not up["negative_offgoing_torque"], up
+    # the on-coming's command follows the reference, not a ramp to the 3500 N clamp, while it
+    # slips (before: 3322 N at the lock), and locks on the engine's torque
+    locked = np.flatnonzero((tr["t_s"] > t_det) & (tr["locked_c2"] == 1))
+    cmd = window(tr, "force_c2_set_n", t_det - 0.01, float(tr["t_s"][locked[0]]))
+    assert np.max(cmd) < 2500.0 and cmd[-1] < 2000.0, np.round(cmd)
+
+
+def test_engine_moves_confirms_its_blame_faster_than_a_speed_check():
+    """The frozen move engine_moves accumulates (frozen_engine_move_rpm) is its debounce already:
+    its blame is confirmed after debounce_frozen_engine_s, a speed check's after
+    debounce_engine_s."""
+    p = CAL.plausibility
+    assert p.debounce_frozen_engine_s < p.debounce_engine_s
+
+    def confirmed_after(inputs):
+        st = P.PlausibilityState()
+        for k in range(60):
+            P.monitor_step(st, inputs(k), None, 0.01, CAL)
+            if st.failed("engine"):
+                return k
+        return None
+
+    frozen = dict(engine_valid=True, engine_running=True, feedback_valid=True, shafts_valid=True,
+                  omega_engine_rad_s=600.0, omega_in2_rad_s=400.0, torque_engine_nm=60.0, force_c2_n=4000.0)
+    a = abs(60.0 - 4000.0 * CAL.clutch.torque_per_force_slip_nm_n) / CAL.model.engine_inertia_kgm2
+    n_move = math.ceil(p.frozen_engine_move_rpm * RAD / (a * 0.01) - 1e-9)      # samples to the failing check
+    k = confirmed_after(lambda k: TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **frozen))
+    assert k == n_move + round(p.debounce_frozen_engine_s / 0.01) - 1, (k, n_move)
 
 
 def test_an_engine_speed_failed_on_the_way_to_rest_heals_at_idle():
