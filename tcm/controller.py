@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftType, TorqueRequestMode
 
-from . import laws, plausibility
+from . import laws, plausibility, substitutes
 from .calibration import Calibration, load_calibration
 from .driver import FORWARD, lever_mode, tip_edges, tip_target
 from .guards import Guards
@@ -158,7 +158,7 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         # the request of the cycle before (this cycle's is decided later)
         s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
         plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
-        sub = plausibility.substitute_speeds(s.plaus, inp, locked, self.cal)
+        sub = substitutes.substitute_speeds(s.plaus, inp, locked, self.cal)
         if s.plaus.torque.failed:
             # the demand, as the TCM's own request of the cycle before shapes it (a torque cut in
             # the inertia phase, a blip): what the engine is asked to give
@@ -171,7 +171,7 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
             sub["torque_engine_nm"] = t_sub
         if sub:
             inp = inp._replace(**sub)
-        s.guard_out_rad_s = plausibility.guard_output_speed_rad_s(s.plaus, inp, self.cal)
+        s.guard_out_rad_s = substitutes.guard_output_speed_rad_s(s.plaus, inp, self.cal)
         return inp
 
     def _engine_speed_ok(self, inp: TcmInputs) -> bool:
@@ -191,12 +191,12 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
 
     def _overrevs(self, gear: int) -> bool:
         """Over-rev guard: the engine would run above downshift_max_engine_rpm in ``gear``."""
-        w = plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
+        w = substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
         return w > self.cal.gearbox.downshift_max_engine_rpm * RAD_S_PER_RPM
 
     def _guard_shaft_speed(self, gear: int) -> float:
         """Input-shaft speed of ``gear`` from the guard's output speed (highest plausible)."""
-        return plausibility.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
+        return substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
 
     def _preselect_beside(self, gear: int) -> int:
         """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin

@@ -18,6 +18,7 @@ from hil.runner import run_lockstep
 from hil.metrics import SYNCHRONIZING
 from hil.scenario import load_scenario, parse_scenario
 from tcm import plausibility as P
+from tcm import substitutes as S
 from tcm.calibration import load_calibration
 from tcm.controller import TcmController
 from tcm.inputs import TcmInputs
@@ -474,14 +475,14 @@ def test_guard_uses_the_highest_plausible_speed_and_refuses_the_overrev():
                     v_vehicle_m_s=0.0, sync_p1=3, sync_p2=2, shafts_valid=True, feedback_valid=True,
                     vehicle_valid=True, engine_valid=True)
     st = P.PlausibilityState()
-    assert P.guard_output_speed_rad_s(st, inp, CAL) == pytest.approx(w_out, rel=1e-6)
+    assert S.guard_output_speed_rad_s(st, inp, CAL) == pytest.approx(w_out, rel=1e-6)
     c = TcmController(CAL)
-    c.s.guard_out_rad_s = P.guard_output_speed_rad_s(st, inp, CAL)
+    c.s.guard_out_rad_s = S.guard_output_speed_rad_s(st, inp, CAL)
     assert c._overrevs(1) and not c._overrevs(2)
     assert c._start_gear(0.0, inp) == 2                # the schedule alone says 1st (v = 0)
     # a sensor confirmed bad no longer counts
     st.sensors["output"].failed = True
-    assert P.guard_output_speed_rad_s(st, inp._replace(omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)
+    assert S.guard_output_speed_rad_s(st, inp._replace(omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)
 
 
 def test_substitutes_come_from_the_redundant_sensors():
@@ -492,7 +493,7 @@ def test_substitutes_come_from_the_redundant_sensors():
     st = P.PlausibilityState()
     for n in ("engine", "input1", "vehicle"):
         st.sensors[n].failed = True
-    sub = P.substitute_speeds(st, inp, 2, CAL)
+    sub = S.substitute_speeds(st, inp, 2, CAL)
     assert sub["omega_in1_rad_s"] == pytest.approx(w_out * P.input_per_output(3, CAL))
     assert sub["omega_engine_rad_s"] == pytest.approx(inp.omega_in2_rad_s)         # the locked shaft
     assert sub["v_vehicle_m_s"] == pytest.approx(w_out * CAL.vehicle.output_radius_m_per_rad)
@@ -500,7 +501,7 @@ def test_substitutes_come_from_the_redundant_sensors():
     # no clutch locked: no substitute for the engine speed, and the TCM knows it
     st2 = P.PlausibilityState()
     st2.sensors["engine"].failed = True
-    assert "omega_engine_rad_s" not in P.substitute_speeds(st2, inp, None, CAL) and not st2.engine_known
+    assert "omega_engine_rad_s" not in S.substitute_speeds(st2, inp, None, CAL) and not st2.engine_known
 
 
 def test_a_lost_shaft_speed_frame_is_substituted_from_abs_through_the_engaged_gears():
@@ -513,20 +514,20 @@ def test_a_lost_shaft_speed_frame_is_substituted_from_abs_through_the_engaged_ge
                     omega_out_rad_s=-77.0, v_vehicle_m_s=v, sync_p1=3, sync_p2=0, shafts_valid=False,
                     feedback_valid=True, engine_valid=True, vehicle_valid=True)
     st = P.PlausibilityState()
-    sub = P.substitute_speeds(st, inp, None, CAL)
+    sub = S.substitute_speeds(st, inp, None, CAL)
     assert sub["omega_out_rad_s"] == pytest.approx(w_out) and st.output_known       # last good sign: +
     assert sub["omega_in1_rad_s"] == pytest.approx(w_out * P.input_per_output(3, CAL))
     assert sub["omega_in2_rad_s"] == 0.0             # P2 in neutral: no speed to give, none needed
     assert "v_vehicle_m_s" not in sub and st.engine_known
     back = P.PlausibilityState()                     # it was rolling backwards when the frame went
-    P.substitute_speeds(back, inp._replace(t_s=0.99, shafts_valid=True, omega_out_rad_s=-w_out), None, CAL)
-    assert P.substitute_speeds(back, inp, None, CAL)["omega_out_rad_s"] == pytest.approx(-w_out)
+    S.substitute_speeds(back, inp._replace(t_s=0.99, shafts_valid=True, omega_out_rad_s=-w_out), None, CAL)
+    assert S.substitute_speeds(back, inp, None, CAL)["omega_out_rad_s"] == pytest.approx(-w_out)
     lost = P.PlausibilityState()
-    sub = P.substitute_speeds(lost, inp._replace(vehicle_valid=False), None, CAL)
+    sub = S.substitute_speeds(lost, inp._replace(vehicle_valid=False), None, CAL)
     assert not lost.output_known and "omega_out_rad_s" not in sub and "v_vehicle_m_s" not in sub
     # the same frame healthy: nothing replaced
     ok = P.PlausibilityState()
-    assert P.substitute_speeds(ok, inp._replace(shafts_valid=True), None, CAL) == {} and ok.output_known
+    assert S.substitute_speeds(ok, inp._replace(shafts_valid=True), None, CAL) == {} and ok.output_known
 
 
 def _abs_drive(profile_m_s, dt=0.01):
@@ -538,7 +539,7 @@ def _abs_drive(profile_m_s, dt=0.01):
         a = (v - profile_m_s[k - 1]) / dt if k else 0.0
         inp = TcmInputs(t_s=k * dt, v_vehicle_m_s=abs(v), accel_vehicle_m_s2=round(a, 1), shafts_valid=False,
                         vehicle_valid=True, engine_valid=True)
-        sub = P.substitute_speeds(st, inp, None, CAL)
+        sub = S.substitute_speeds(st, inp, None, CAL)
         out.append(sub["omega_out_rad_s"] * CAL.vehicle.output_radius_m_per_rad)
     return np.asarray(out)
 
