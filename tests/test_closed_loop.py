@@ -114,8 +114,8 @@ def test_the_offgoing_only_lets_go_in_a_power_on_upshifts_torque_phase(runs, nam
     torque phase's feed-forward asked for the engine's whole torque at the dynamic k-factor, twice
     the force the clutch had just broken loose at (1051 -> 2010 N in Case 1's 1-2), which re-locked
     it; and the force took the sign of a slip the shaft's ringing read backwards (-0.3 rpm), which
-    opened it for a tick: every power-on upshift of these drives re-applied it by 160-1155 N, and
-    most went 0 and back up."""
+    opened it for a tick: every power-on upshift of these drives re-applied it (by 47-959 N; 1155
+    in case2's 3-4), and half of them went to 0 and back up."""
     r, s = runs(name)
     tr = r.trace
     t = tr["t_s"]
