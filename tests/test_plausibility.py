@@ -172,8 +172,9 @@ def test_an_engine_speed_frozen_in_an_inertia_phase_is_brought_down_open_loop():
 
 def test_engine_moves_confirms_its_blame_faster_than_a_speed_check():
     """The frozen move engine_moves accumulates (frozen_engine_move_rpm) is its debounce already:
-    its blame is confirmed after debounce_frozen_engine_s, a speed check's after
-    debounce_engine_s."""
+    its blame is confirmed debounce_frozen_engine_s after the check first fails, not after the
+    debounce_engine_s a speed check's blame waits (with it, 0.1 s more: the relaunch's 1-2 above
+    had reached its end)."""
     p = CAL.plausibility
     assert p.debounce_frozen_engine_s < p.debounce_engine_s
 
