@@ -69,8 +69,10 @@ def test_a_lost_actuator_frame_around_any_shift_is_survived(rig, drive, message)
 @pytest.mark.parametrize("drive", ["full_load_80", "kickdown", "coast_brake"])
 def test_an_engine_speed_frozen_in_any_shift_is_survived(rig, drive):
     """No off-going clutch dragged into negative torque, no stall, no shift jerking beyond
-    100 m/s^3 low-passed (before engine_moves: 133 and negative torque in the coast-down's 1-2 and
-    3-4), and the car drives on or off again (a 2 s freeze in the braked 2-1 stranded it at rest)."""
+    60 m/s^3 low-passed (before engine_moves: 133 and negative torque in the coast-down's 1-2 and
+    3-4; before limp-home's open-loop inertia phase: 79 in the relaunch's 1-2, 68 in the kickdown's
+    1-2, 62 in its 2-3; now at most 53), and the car drives on or off again (a 2 s freeze in the
+    braked 2-1 stranded it at rest)."""
     base = rig.run(DRIVES[drive]())
     bad = []
     for shift in base.shifts:
@@ -82,7 +84,7 @@ def test_an_engine_speed_frozen_in_any_shift_is_survived(rig, drive):
             if neg:
                 bad.append(f"{where}: negative off-going torque in {', '.join(neg)}")
             jerk = max([x["max_abs_jerk_lp_m_s3"] or 0.0 for x in d.shifts] + [0.0])
-            if jerk >= 100.0:
+            if jerk >= 60.0:
                 bad.append(f"{where}: {jerk:.0f} m/s^3")
             if d.summary.get("stalled"):
                 bad.append(f"{where}: stalled")
