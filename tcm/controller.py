@@ -203,6 +203,10 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         that shaft past preselect_max_shaft_rpm at the guard's output speed."""
         return preselect_while_driving(gear, self.cal, self._guard_shaft_speed(gear))
 
+    def _schedule_table(self):
+        """The shift schedule the driver's mode selects (S: the sport table, else D's)."""
+        return self.cal.schedule_sport if self.s.driver.mode == DriveMode.S else self.cal.schedule
+
     def _start_gear(self, app: float, inp: TcmInputs) -> int:
         """Gear to engage while rolling: by the schedule, but never one that over-revs."""
         g = start_gear(self.cal, app, inp.v_vehicle_m_s)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import DriveMode, RefuseReason, ShiftType
+from dbc.enums import RefuseReason, ShiftType
 
 from . import laws
 from .inputs import TcmInputs
@@ -65,7 +65,7 @@ class LaunchPhases:
         s, cal = self.s, self.cal
         if s.reverse or s.limp or not 1 <= g <= 6 or self._force(g) > 0.0:
             return g
-        table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
+        table = self._schedule_table()
         for _ in range(5):
             w = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
             if w == g or (w < g and self._overrevs(w)):

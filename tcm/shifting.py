@@ -8,7 +8,7 @@ the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_
 """
 from __future__ import annotations
 
-from dbc.enums import DriveMode, ShiftType, TorqueRequestMode
+from dbc.enums import ShiftType, TorqueRequestMode
 
 from . import laws
 from .driver import forced_manual_gear
@@ -29,7 +29,7 @@ class ShiftPhases:
             return g
         if self._manual(inp):
             return s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
-        table = cal.schedule_sport if s.driver.mode == DriveMode.S else cal.schedule
+        table = self._schedule_table()
         want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
         if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
             return g              # braking: the car slows, an upshift now would be undone at once
