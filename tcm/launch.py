@@ -246,16 +246,34 @@ class LaunchPhases:
         else:
             self._enter(Phase.STANDSTILL)
 
+    def _oncoming_below_idle(self, inp: TcmInputs) -> bool:
+        """A shift whose on-coming clutch is to bring the engine to a shaft turning below
+        launch.close_min_shaft_rpm: the lock would drag the engine under idle."""
+        s = self.s
+        if s.phase not in (Phase.TORQUE, Phase.INERTIA) or s.target == s.gear:
+            return False
+        if s.phase is Phase.INERTIA and s.controlling != s.target:
+            return False
+        return inp.omega_in(shaft_of(s.target)) < self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
+
     def _stall_guard(self, inp: TcmInputs) -> bool:
         """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
-        every clutch at once, whatever the phase, and wait in the gear that fits the speed."""
+        every clutch at once, whatever the phase, and wait in the gear that fits the speed. Pedal
+        pressed at a crawl, with the engine pulled toward idle or a shift's on-coming about to pull
+        it to a shaft below launch.close_min_shaft_rpm: the start gear slips under engine-speed
+        control, as in a launch."""
         s, cal = self.s, self.cal
         if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not s.plaus.engine_known:
             return False
         # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
         # the speed alone decides, else the last pedal seen would hold the clutch into a stall
         pedal = inp.engine_valid and inp.app * 100.0 > cal.launch.app_min_pct
-        if inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM:
+        # with the pedal, a shift's on-coming about to lock onto a shaft below idle is not waited
+        # for: both feet in brake_to_rest, its 2-1 went on into an inertia phase that clamped C1
+        # from 324 to 1124 N against the engine (918 -> 828 rpm), let go to 70 N in 40 ms once the
+        # engine was down: 57 m/s^3 low-passed at 4 km/h
+        if inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM \
+                and not (pedal and self._oncoming_below_idle(inp)):
             return False
         if pedal:
             # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at

@@ -658,6 +658,23 @@ def test_both_feet_at_a_stop_do_not_stall_the_engine(run):
     assert np.all(tr["engine_rpm"][stood] > 1500.0)                           # at the launch speed
 
 
+def test_both_feet_2_1_hands_over_before_the_oncoming_drags_the_engine_down(run):
+    """The 2-1 of brake_to_rest (60 % brake, the pedal coming back at ~18 %) ends in a torque phase
+    with shaft 1 falling below launch.close_min_shaft_rpm: locking 1st there would drag the engine
+    under idle. The on-coming used to go on into an inertia phase, clamp C1 from 324 to 1124 N
+    against the engine (918 -> 828 rpm), and the stall guard then let it go 1124 -> 70 N in 40 ms:
+    57 m/s^3 low-passed at 4 km/h. The launch's engine-speed control takes 1st over as the shaft
+    passes that speed."""
+    r, s = run("brake_to_rest", BRAKE_TO_REST)
+    (x,) = [x for x in s["shifts"] if (x["from_gear"], x["to_gear"]) == (2, 1)]
+    tr = r.trace
+    t = tr["t_s"]
+    w = (t >= x["t_start_s"]) & (np.abs(tr["v_kmh"]) > 0.05)
+    assert np.max(tr["force_c1_n"][w]) < 500.0
+    assert np.min(tr["engine_rpm"][w]) > CAL.launch.disengage_engine_rpm
+    assert x["max_abs_jerk_lp_m_s3"] < 35.0
+
+
 def _creep_inputs(t_s, v_kmh, brake=False):
     from tcm.inputs import RAD_S_PER_RPM, TcmInputs
     return TcmInputs(t_s=t_s, omega_engine_rad_s=800 * RAD_S_PER_RPM, omega_in1_rad_s=300 * RAD_S_PER_RPM,
