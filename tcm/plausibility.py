@@ -36,8 +36,10 @@ passes (one outside proves nothing: the governor may still be bringing it down).
 
 A check runs only when one of its two speeds is above the calibrated minimum (at standstill every
 sensor reads zero, a stuck-at-zero one too: no information). Blame, single-fault: the sensor that
-is common to every failing check and absent from every passing one (a passing check clears both
-its sensors); a failing check explained by a sensor already confirmed bad is set aside, so a second
+is common to every failing check and absent from every passing one that is tighter than the
+failing residuals (a passing check bounds its two sensors' error by its tolerance, so it clears them
+of a larger residual only: the ABS check's 6 km/h cannot clear the output of a shaft check's 10 %
+at 25 km/h); a failing check explained by a sensor already confirmed bad is set aside, so a second
 fault is found too. If no single sensor is to blame nothing is blamed (the debounce waits).
 
 Debounce per sensor, time based: +dt while blamed, -dt while cleared (down to 0), confirmed
@@ -70,11 +72,16 @@ _TORQUE_FAILED = frozenset(("engine_torque",))
 
 
 class Check(NamedTuple):
-    """One check's outcome. (A NamedTuple: immutable like a frozen dataclass, and built without
-    its per-field ``object.__setattr__`` -- the TCM builds up to four every 10 ms.)"""
+    """One check's outcome, with its residual and tolerance relative to the larger of its two speeds
+    (:func:`blame` weighs a passing check against a failing one by them; a check on no residual,
+    ``engine_moves`` and ``engine_idle``, keeps the defaults: its failure is cleared by any passing
+    check, its pass clears against any failure). (A NamedTuple: immutable like a frozen dataclass,
+    and built without its per-field ``object.__setattr__`` -- the TCM builds up to four every 10 ms.)"""
     name: str
     sensors: frozenset[str]
     ok: bool
+    resid_rel: float = math.inf
+    tol_rel: float = 0.0
 
 
 #: (name, the two sensors) of each check; the input-shaft ones by shaft
@@ -141,6 +148,14 @@ def agree(a: float, b: float, tol_abs: float, tol_frac: float) -> bool:
     return abs(a - b) <= max(tol_abs, tol_frac * max(abs(a), abs(b)))
 
 
+def _compare(spec: tuple[str, frozenset[str]], a: float, b: float, tol_abs: float, tol_frac: float) -> Check:
+    """The check ``spec`` on two measurements of one speed (:func:`agree`), with its residual and
+    tolerance relative to the larger one (which a check only runs above a minimum speed)."""
+    m = max(abs(a), abs(b))
+    resid, tol = abs(a - b), max(tol_abs, tol_frac * m)
+    return Check(spec[0], spec[1], resid <= tol, resid / m, tol / m)
+
+
 def clutch_holds(force_actual_n: float, engine_torque_nm: float, cal: Calibration,
                  friction_ratio: float = 1.0) -> bool:
     """A clutch this tightly clamped cannot slip: its static capacity (actual force x the TCM's
@@ -167,14 +182,12 @@ def speed_checks(inp: TcmInputs, locked_gear: int | None, cal: Calibration) -> l
                 continue
             w_in, w_ref = inp.omega_in(h), w_out * r
             if max(w_in, w_ref) >= w_min:
-                ok = agree(w_in, w_ref, p.shaft_tol_rpm * RAD_S_PER_RPM, p.shaft_tol_frac)
-                out.append(Check(*_INPUT_VS_OUTPUT[h], ok))
+                out.append(_compare(_INPUT_VS_OUTPUT[h], w_in, w_ref, p.shaft_tol_rpm * RAD_S_PER_RPM, p.shaft_tol_frac))
     if inp.engine_valid and locked_gear is not None:
         h = shaft_of(locked_gear)
         w_e, w_in = inp.omega_engine_rad_s, inp.omega_in(h)
         if max(w_e, w_in) >= w_min:
-            ok = agree(w_e, w_in, p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac)
-            out.append(Check(*_ENGINE_VS_INPUT[h], ok))
+            out.append(_compare(_ENGINE_VS_INPUT[h], w_e, w_in, p.engine_tol_rpm * RAD_S_PER_RPM, p.engine_tol_frac))
     if inp.engine_valid and inp.engine_running and inp.idle_active and inp.feedback_valid \
             and inp.force_c1_n <= p.max_open_force_n and inp.force_c2_n <= p.max_open_force_n \
             and p.idle_min_rpm * RAD_S_PER_RPM <= inp.omega_engine_rad_s <= p.idle_max_rpm * RAD_S_PER_RPM:
@@ -182,8 +195,7 @@ def speed_checks(inp: TcmInputs, locked_gear: int | None, cal: Calibration) -> l
     if inp.vehicle_valid:
         v, v_out = inp.v_vehicle_m_s, w_out * cal.vehicle.output_radius_m_per_rad
         if max(v, v_out) >= p.min_vehicle_kmh / 3.6:
-            ok = agree(v, v_out, p.vehicle_tol_kmh / 3.6, p.vehicle_tol_frac)
-            out.append(Check(*_VEHICLE_VS_OUTPUT, ok))
+            out.append(_compare(_VEHICLE_VS_OUTPUT, v, v_out, p.vehicle_tol_kmh / 3.6, p.vehicle_tol_frac))
     return out
 
 
@@ -236,13 +248,22 @@ def _engine_accel_slipping(inp: TcmInputs, friction_ratio: tuple[float, float], 
 
 def blame(checks: list[Check], known_bad: frozenset[str]) -> tuple[str | None, frozenset[str], frozenset[str]]:
     """(the one sensor to blame or None, the sensors cleared by a passing check, the sensors in a
-    failing check)."""
+    failing check).
+
+    A passing check clears its sensors of the blame only where it is tighter than the failing
+    checks' residuals: it bounds its sensors' error by its tolerance, so a sensor it passed can
+    explain a residual no larger than that. The ABS check (8 %, 6 km/h) passes an output speed
+    frozen in a braked 4-3 for 0.3 s after the shaft checks (3 %, 100 rpm) fail on it: clearing
+    the output on it, the monitor blamed both healthy input shafts, one after the other, and
+    limp-home then held 2nd down to rest and into the next launch (6 s of slip, +19 kJ)."""
     cleared = frozenset().union(*(c.sensors for c in checks if c.ok))
     implicated = frozenset().union(*(c.sensors for c in checks if not c.ok))
-    failing = [c.sensors for c in checks if not c.ok and not (c.sensors & known_bad)]
+    failing = [c for c in checks if not c.ok and not (c.sensors & known_bad)]
     if not failing:
         return None, cleared, implicated
-    common = frozenset.intersection(*failing) - cleared
+    resid = min(c.resid_rel for c in failing)
+    clearing = frozenset().union(*(c.sensors for c in checks if c.ok and c.tol_rel < resid))
+    common = frozenset.intersection(*(c.sensors for c in failing)) - clearing
     return (next(iter(common)) if len(common) == 1 else None), cleared, implicated
 
 

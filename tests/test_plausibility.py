@@ -322,6 +322,40 @@ def test_output_shaft_stuck_at_zero_is_blamed_by_both_input_shafts_and_abs(run):
     assert float(np.max(tr["engine_rpm"])) < FUEL_CUT_RPM
 
 
+def test_an_output_speed_frozen_in_a_braked_downshift_is_blamed_not_the_input_shafts():
+    """OutputShaftSpeed frozen 2 s from the 4-3 of a braked coast-down. The ABS check (8 %, 6 km/h)
+    still passed the frozen output while the shaft checks (3 %, 100 rpm) failed on it, and cleared
+    it: input1 was blamed, then input2, two shaft sensors failed meant limp-home, whose 2nd held the
+    car to rest and into the next launch (6 s of slip, +19 kJ, no 1-2). The output is blamed once
+    both shaft checks fail on it, and the relaunch is the usual one from 1st."""
+    text = ('duration_s = 34.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 70.0], [14.0, 70.0], [14.3, 0.0], '
+            '[27.0, 0.0], [27.0, 40.0]]\nbrake_pct = [[0.0, 0.0], [14.5, 0.0], [14.8, 25.0], [26.0, 25.0], '
+            '[26.2, 0.0]]\nlever = [[0.0, "D"]]\n')
+    failed = []
+    orig = P.monitor_step
+
+    def watch(st, *args, **kw):
+        checks = orig(st, *args, **kw)
+        failed.append(st.failed_set())
+        return checks
+    P.monitor_step = watch
+    try:
+        r = run_lockstep(parse_scenario(text + fault("HIL_ShaftSpeeds", "OutputShaftSpeed", 20.76, kind="freeze_value",
+                                                     end_s=22.76), "frozen-output-braked-4-3"))
+    finally:
+        P.monitor_step = orig
+    seen = frozenset().union(*failed)
+    assert seen == {"output"}, seen
+    tr = r.trace
+    assert first(tr, "fault_shafts", 20.76) is not None
+    assert not np.any(tr["limp_home"] == 1)
+    s = run_summary(r, None)
+    assert (1, 2) in pairs(s, after_s=27.0)
+    launch_heat = tr["friction_energy_c1_j"][-1] + tr["friction_energy_c2_j"][-1] - (
+        tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"])[np.searchsorted(tr["t_s"], 27.0)]
+    assert launch_heat < 15e3              # 12.4 kJ, as without the fault (limp's 2nd: 32 kJ to 33.8 s, no 1-2)
+
+
 # ---- vehicle speed -------------------------------------------------------------------------------
 
 def test_abs_speed_stuck_at_zero_at_65_kmh_no_downshift_no_overrev(run):
@@ -437,6 +471,39 @@ def test_blame_is_the_one_sensor_in_every_failing_check_and_no_passing_one():
     # a check explained by a known bad sensor is set aside: a second fault is found
     assert P.blame([e_bad, i1_ok, i2_bad, v_ok], frozenset({"input2"}))[0] is None
     assert P.blame([e_bad, i1_bad, i2_bad, v_ok], frozenset({"input2"}))[0] == "input1"
+
+
+def test_a_passing_check_clears_a_sensor_only_of_a_residual_larger_than_its_tolerance():
+    """The output frozen in a braked downshift: input1_vs_output fails by 10 % while the ABS check,
+    whose tolerance is 24 % of the speed there (6 km/h at 25 km/h), still passes. The ABS check
+    cannot tell a 10 % error of the output's, so nothing is blamed yet (it blamed input1); with
+    input2_vs_output failing too the output is. A residual larger than the ABS tolerance the
+    output cannot have: input1 is blamed."""
+    i1_bad = P.Check("input1_vs_output", frozenset(("input1", "output")), False, 0.10, 0.03)
+    i2_bad = P.Check("input2_vs_output", frozenset(("input2", "output")), False, 0.12, 0.03)
+    v_ok = P.Check("vehicle_vs_output", frozenset(("vehicle", "output")), True, 0.05, 0.24)
+    assert P.blame([i1_bad, v_ok], frozenset())[0] is None
+    assert P.blame([i1_bad, i2_bad, v_ok], frozenset())[0] == "output"
+    assert P.blame([i1_bad._replace(resid_rel=0.30), v_ok], frozenset())[0] == "input1"
+    # a shaft check as tight as the failing one clears the output: input1 is the one
+    i2_ok = P.Check("input2_vs_output", frozenset(("input2", "output")), True, 0.0, 0.03)
+    assert P.blame([i1_bad, i2_ok, v_ok], frozenset())[0] == "input1"
+    # cleared still counts every passing check (the debounce's side)
+    assert P.blame([i1_bad, v_ok], frozenset())[1] == {"vehicle", "output"}
+
+
+def test_checks_carry_their_residual_and_tolerance_relative_to_the_speed():
+    inp = TcmInputs(t_s=0.0, shafts_valid=True, feedback_valid=True, vehicle_valid=True, sync_p1=3,
+                    omega_in1_rad_s=1200.0 * RAD, omega_out_rad_s=1000.0 * RAD / P.input_per_output(3, CAL),
+                    v_vehicle_m_s=25.0 / 3.6)
+    by_name = {c.name: c for c in P.speed_checks(inp, None, CAL)}
+    c = by_name["input1_vs_output"]
+    assert not c.ok and c.resid_rel == pytest.approx(200.0 / 1200.0)
+    assert c.tol_rel == pytest.approx(max(CAL.plausibility.shaft_tol_rpm / 1200.0, CAL.plausibility.shaft_tol_frac))
+    v = by_name["vehicle_vs_output"]
+    v_out = inp.omega_out_rad_s * CAL.vehicle.output_radius_m_per_rad
+    big = max(inp.v_vehicle_m_s, v_out)
+    assert v.tol_rel == pytest.approx(max(CAL.plausibility.vehicle_tol_kmh / 3.6 / big, CAL.plausibility.vehicle_tol_frac))
 
 
 def test_debounce_counts_up_down_confirms_and_heals():
