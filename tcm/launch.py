@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from dbc.enums import RefuseReason, ShiftType
+from dbc.enums import RefuseReason, ShiftType, TorqueRequestMode
 
 from . import laws
 from .inputs import TcmInputs
@@ -82,6 +82,7 @@ class LaunchPhases:
         s.w_ref = inp.omega_engine_rad_s
         s.slip_ref = 0.0
         s.launch_on_shaft = inp.omega_in(shaft_of(gear)) >= self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
+        s.launch_descent, s.launch_descent_s = self._reengage_descent(inp, gear), 0.0
         s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
@@ -90,6 +91,44 @@ class LaunchPhases:
         s.rollback_nm = 0.0
         s.launch_behind_m = 0.0
         s.closing = False
+
+    def _reengage_descent(self, inp: TcmInputs, gear: int) -> float:
+        """How fast a re-engagement brings a flared engine down onto its clutch's shaft [rad/s^2]:
+        the slip over a power-on upshift's inertia time for the pedal (with intervention, its
+        shorter one), as that phase takes the engine down, with the same torque cut
+        (:meth:`_reengage_cut`). At eq. 4.1's own rate (1530 rpm/s) a 2-3 at full pedal given up
+        for commands lost 0.5 s slipped 3rd 1.3 s down from 6700 rpm: 17 kJ more than the shift.
+        0 for a launch from rest, or with the engine at or below the shaft."""
+        s, cal = self.s, self.cal
+        if not s.launch_on_shaft or not cal.intervention.enabled:
+            return 0.0
+        slip = inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))
+        t_ip = laws.inertia_time_s(inp.app, cal) * cal.intervention.inertia_time_factor
+        return max(slip, 0.0) / t_ip
+
+    def _reengage_allowed_nm(self, inp: TcmInputs) -> float:
+        """The clutch torque a re-engagement may give the wheels now: the driver's demand, or the
+        actuator watch's limit while it ramps back in after the clutch followed again (its
+        drivability ramp, _actuator_torque_limit)."""
+        demand = max(inp.torque_demand_nm, 0.0)
+        lim = self.s.actuator_limit_nm
+        return demand if lim is None else min(demand, lim)
+
+    def _reengage_cut(self, inp: TcmInputs, decel: float) -> None:
+        """A re-engagement bringing a flared engine down (:meth:`_reengage_descent`) at ``decel``
+        [rad/s^2]: the engine gives up the torque that decelerates its own inertia, J_e x decel, so
+        the clutch carries what the wheels may have (:meth:`_reengage_allowed_nm`) and no more (as an
+        upshift's inertia phase does with its cut: no surge). A first cut taken from the driver's
+        demand (at most upshift_cut_fraction of it), with the reference descending whatever room it
+        had made, surged the car when 2nd was re-engaged at full pedal: the torque limit's ramp had
+        the engine near zero already, so the engine's inertia went to the wheels (4.7 -> 6.3 m/s^2,
+        24 -> 78 m/s^3 low-passed)."""
+        s = self.s
+        if s.launch_descent <= 0.0 or decel <= 0.0 or s.request[0] is not TorqueRequestMode.NONE:
+            return
+        want = max(0.0, self._reengage_allowed_nm(inp) - self.cal.model.engine_inertia_kgm2 * decel)
+        if want < max(inp.torque_demand_nm, 0.0):
+            s.request = (TorqueRequestMode.LIMIT, want)
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -147,7 +186,14 @@ class LaunchPhases:
         floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, cap)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
-        closing = s.closing or (slip <= cal.launch.close_slip_rpm * RAD_S_PER_RPM
+        close_slip = cal.launch.close_slip_rpm * RAD_S_PER_RPM
+        if s.launch_descent > 0.0:
+            # a flared engine coming down fast begins its final approach where the approach, over
+            # launch.reengage_close_s, can take that rate out: begun at close_slip_rpm it had 0.1 s,
+            # and the engine's torque, coming back as the cut went out, lagged the clutch's (a dip,
+            # 2.2 -> 1.3 -> 2.5 m/s^2 in 3rd, 10-18 m/s^3 more low-passed in 16 of 100 re-engagements)
+            close_slip = max(close_slip, 0.5 * s.launch_descent * cal.launch.reengage_close_s)
+        closing = s.closing or (slip <= close_slip
                                 and inp.omega_in(h) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
         if closing:
             # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
@@ -173,7 +219,23 @@ class LaunchPhases:
             # or too little of it at a low pedal) left the engine lagging and the PI then took it
             # in a rush (Case 1's pull-away: 31.8 m/s^3, now 17.5, its launch heat 22.3 -> 18.5 kJ)
             accel_max = max(0.0, inp.torque_engine_nm - floor) / cal.model.engine_inertia_kgm2
-            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal, accel_max)
+            descent = 0.0
+            if s.launch_descent > 0.0 and s.w_ref > target:
+                # the engine asked to give up J_e x the descent wanted (ramped in over the cut's ramp
+                # time); the reference falls as fast as the engine's torque has made room for under
+                # what the wheels may have, never slower than eq. 4.1 (the old way)
+                s.launch_descent_s += dt
+                a = cal.launch.engine_accel_rad_s2
+                wanted = a + (s.launch_descent - a) * min(1.0, s.launch_descent_s / cal.intervention.cut_ramp_s)
+                self._reengage_cut(inp, wanted)
+                room = (self._reengage_allowed_nm(inp) - inp.torque_engine_nm) / cal.model.engine_inertia_kgm2
+                descent = min(wanted, max(a, room))
+            s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal, accel_max, descent)
+            if descent > 0.0:
+                # never more than close_slip_rpm / 4 ahead of the engine: as fast as the clutch can
+                # take it (its actuator's rise, the engine's torque coming back), no faster, or the
+                # PI winds up (the set-point went to its 5500 N limit, the lock at 4.7 m/s^2)
+                s.w_ref = max(s.w_ref, inp.omega_engine_rad_s - 0.25 * cal.launch.close_slip_rpm * RAD_S_PER_RPM)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
         # which the PI and the feed-forward would answer by clamping the clutch harder: the car
@@ -196,6 +258,8 @@ class LaunchPhases:
             s.w_ref = min(w_ref_prev, max(s.w_ref, inp.omega_engine_rad_s))
         if not closing:
             accel_ref = s.launch_accel = (s.w_ref - w_ref_prev) / dt
+        if closing:
+            self._reengage_cut(inp, min(-accel_ref, s.launch_descent))   # the final approach: it fades
         integ_prev = s.integ
         err = inp.omega_engine_rad_s - s.w_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)

@@ -85,7 +85,7 @@ def launch_target_speed_rad_s(app: float, cal: Calibration) -> float:
 
 
 def launch_speed_reference(w_ref: float, target: float, dt_s: float, cal: Calibration,
-                           accel_max_rad_s2: float = math.inf) -> float:
+                           accel_max_rad_s2: float = math.inf, descent_rad_s2: float = 0.0) -> float:
     """Engine speed reference of the launch's first part (eq. 4.1), one step: it rises (or falls)
     at ``a`` to ``target``, the APP-dependent constant speed (:func:`launch_target_speed_rad_s`),
     and holds it. The last ``target_approach_s`` of
@@ -93,10 +93,13 @@ def launch_speed_reference(w_ref: float, target: float, dt_s: float, cal: Calibr
     steps the feed-forward's J_e dw/dt (32 N m at full pedal), and the clutch torque with it
     (48 m/s^3 at the wheels when the corner fell within 0.3 s of the lock). A rise is also no
     faster than ``accel_max_rad_s2``: what the engine can do (its torque less the clutch's floor,
-    over J_e)."""
+    over J_e); a fall at least as fast as ``descent_rad_s2`` (a flared engine brought down onto its
+    shaft in a re-engagement)."""
     step = cal.launch.engine_accel_rad_s2 * dt_s
     if w_ref < target:
         step = min(step, accel_max_rad_s2 * dt_s)
+    else:
+        step = max(step, descent_rad_s2 * dt_s)
     tau = cal.launch.target_approach_s
     if tau > 0.0:
         step = min(step, abs(target - w_ref) * -math.expm1(-dt_s / tau))

@@ -478,6 +478,33 @@ def test_commands_lost_in_a_full_load_torque_phase_keep_the_engine_off_its_fuel_
     assert up["friction_energy_j"] < 25e3 and up["duration_s"] < 1.8, up
 
 
+def test_a_flared_engine_is_re_engaged_with_the_torque_cut_and_no_surge(run):
+    """TCM_ClutchCmd lost 0.5 s as the 2-3 falls due at 100 % pedal: the shift is given up and 3rd
+    re-engaged with the engine held at 6700 rpm, 2600 rpm above shaft 1. Brought down at eq. 4.1's
+    rate (1530 rpm/s) it slipped 1.3 s, 30 kJ from the commands' return to the relock, 17 kJ more
+    than the drive without the fault. Now it comes down at a power-on upshift's inertia rate, the
+    engine giving up the torque that decelerates its own inertia (as in an upshift's inertia phase),
+    so the clutch gives the wheels what the actuator watch's ramp allows and no more: relocked
+    within 0.6 s, 7 kJ, and the car's acceleration no higher than before (2.6 against 3.1 m/s^2
+    low-passed)."""
+    from hil.metrics import filtfilt_lowpass
+    back_s = 6.42
+    r, s = run("full-load-2-3-commands-lost",
+               'duration_s = 9.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 100.0]]\nlever = [[0.0, "D"]]\n'
+               + _drop("TCM_ClutchCmd", back_s - 0.5, back_s))
+    tr = r.trace
+    t = tr["t_s"]
+    assert np.max(window(tr, "engine_rpm", 6.3, 6.42)) - np.max(window(tr, "input1_rpm", 6.3, 6.42)) > 2000.0
+    relock = t[(t > back_s) & (tr["locked_c1"] == 1)]
+    assert relock.size and relock[0] < back_s + 0.8, relock[:1]
+    i0, i1 = np.searchsorted(t, [back_s, relock[0] + 0.1])
+    heat = sum(tr[f"friction_energy_c{c}_j"][i1] - tr[f"friction_energy_c{c}_j"][i0] for c in (1, 2))
+    assert heat < 12e3, heat
+    a = filtfilt_lowpass(tr["accel_m_s2"], 10.0, 1.0 / (t[1] - t[0]))
+    assert np.max(a[(t >= back_s) & (t < back_s + 2.0)]) < 2.9
+    assert not s["stalled"] and np.max(tr["engine_rpm"]) < 6800.0
+
+
 def test_a_car_rolling_with_its_clutch_open_waits_in_the_gear_that_fits_its_speed(run):
     """TCM_ClutchCmd lost 0.5 s in the 5-4 as the car brakes from 36 km/h, pedal off: the shift is
     given up and the car rolls on with its clutch open (STANDSTILL), down to rest. The gear it
