@@ -232,10 +232,10 @@ class LaunchPhases:
                 descent = min(wanted, max(a, room))
             s.w_ref = laws.launch_speed_reference(s.w_ref, target, dt, cal, accel_max, descent)
             if descent > 0.0:
-                # never more than close_slip_rpm / 4 ahead of the engine: as fast as the clutch can
-                # take it (its actuator's rise, the engine's torque coming back), no faster, or the
-                # PI winds up (the set-point went to its 5500 N limit, the lock at 4.7 m/s^2)
-                s.w_ref = max(s.w_ref, inp.omega_engine_rad_s - 0.25 * cal.launch.close_slip_rpm * RAD_S_PER_RPM)
+                # never more than launch.reengage_lead_rpm ahead of the engine: as fast as the clutch
+                # can take it (its actuator's rise, the engine's torque coming back), no faster, or
+                # the PI winds up (the set-point went to its 5500 N limit, the lock at 4.7 m/s^2)
+                s.w_ref = max(s.w_ref, inp.omega_engine_rad_s - cal.launch.reengage_lead_rpm * RAD_S_PER_RPM)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
         # which the PI and the feed-forward would answer by clamping the clutch harder: the car
