@@ -262,8 +262,11 @@ def test_monitor_in_a_pty_against_the_running_plant():
         # case1 at 3x real time: launch in 1st, the 1-2 upshift after ~4 s simulated. Any gear past
         # 1st while the feed still runs: 2nd alone lasts ~1.3 s of wall time, and on a loaded
         # machine the screen did not settle (80 ms without output) inside it once
+        # (and the sparkline's row: under three test processes on two cores, CI once got a screen
+        # with the table row and without that row)
         text = scr.wait_for(lambda s: re.search(r"Gear: Gear[2-6]\b", s) and "EngineSpeed" in s
-                            and re.search(r"ECM_EngineData +0x100 .*OK", s))
+                            and re.search(r"ECM_EngineData +0x100 .*OK", s)
+                            and re.search(r"EngineSpeed [▁▂▃▄▅▆▇█]+ \d+\.\d+ rpm", s))
         rpm = float(re.search(r"EngineSpeed (\d+\.\d+) rpm", text).group(1))
         assert 800 <= rpm <= 7000, text
         kmh = float(re.search(r"VehicleSpeed (\d+\.\d+) km/h", text).group(1))
