@@ -252,10 +252,10 @@ def blame(checks: list[Check], known_bad: frozenset[str]) -> tuple[str | None, f
 
     A passing check clears its sensors of the blame only where it is tighter than the failing
     checks' residuals: it bounds its sensors' error by its tolerance, so a sensor it passed can
-    explain a residual no larger than that. The ABS check (8 %, 6 km/h) passes an output speed
-    frozen in a braked 4-3 for 0.3 s after the shaft checks (3 %, 100 rpm) fail on it: clearing
-    the output on it, the monitor blamed both healthy input shafts, one after the other, and
-    limp-home then held 2nd down to rest and into the next launch (6 s of slip, +19 kJ)."""
+    explain a residual no larger than that. The ABS check (8 %, 6 km/h) still passed an output
+    speed frozen in a braked 4-3 while the shaft checks (3 %, 100 rpm) failed on it: clearing the
+    output on it, the monitor blamed both healthy input shafts, one after the other, and limp-home
+    then held 2nd down to rest and into the next launch (6 s of slip, +19 kJ)."""
     cleared = frozenset().union(*(c.sensors for c in checks if c.ok))
     implicated = frozenset().union(*(c.sensors for c in checks if not c.ok))
     failing = [c for c in checks if not c.ok and not (c.sensors & known_bad)]
