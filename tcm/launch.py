@@ -103,8 +103,7 @@ class LaunchPhases:
         if not s.launch_on_shaft or not cal.intervention.enabled:
             return 0.0
         slip = inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))
-        t_ip = laws.inertia_time_s(inp.app, cal) * cal.intervention.inertia_time_factor
-        return max(slip, 0.0) / t_ip
+        return max(slip, 0.0) / laws.power_on_inertia_time_s(inp.app, cal)
 
     def _reengage_allowed_nm(self, inp: TcmInputs) -> float:
         """The clutch torque a re-engagement may give the wheels now: the driver's demand, or the

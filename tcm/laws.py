@@ -253,6 +253,15 @@ def inertia_time_s(app: float, cal: Calibration) -> float:
     return interp(100.0 * app, cal.shift.inertia_app_pct, cal.shift.inertia_time_s)
 
 
+def power_on_inertia_time_s(app: float, cal: Calibration) -> float:
+    """The time for the pedal of an inertia phase the on-coming leads under power (a power-on
+    upshift's, a power-on downshift's after its flare): shorter with torque intervention, whose cut
+    or blip lets the clutch move the engine faster. (A hot clutch shortens a shift's further:
+    _begin_inertia.)"""
+    t_ip = inertia_time_s(app, cal)
+    return t_ip * cal.intervention.inertia_time_factor if cal.intervention.enabled else t_ip
+
+
 def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: float, err_rad_s: float,
                                  integ: float, cal: Calibration) -> float:
     """Torque a clutch must take from the engine so the engine follows its acceleration reference

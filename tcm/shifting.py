@@ -207,11 +207,10 @@ class ShiftPhases:
             s.slip_rate = max(goal - slip_on, 0.0) / t_ip
         else:
             s.slip_ref = slip_on
-            t_ip = laws.inertia_time_s(inp.app, cal)
             if s.kind in (ShiftType.POWER_OFF_UPSHIFT, ShiftType.POWER_OFF_DOWNSHIFT):
                 t_ip = cal.shift.inertia_time_poweroff_s
-            elif cal.intervention.enabled:
-                t_ip *= cal.intervention.inertia_time_factor
+            else:
+                t_ip = laws.power_on_inertia_time_s(inp.app, cal)
             if self._warm():
                 t_ip *= cal.thermal.warning_inertia_time_factor      # hot clutch: shorter slip phases
             s.slip_rate = abs(slip_on) / t_ip
