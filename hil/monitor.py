@@ -40,9 +40,11 @@ import signal
 import sys
 import time
 from collections import Counter, deque
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 import can
+
+from .monitor_view import render, sparkline
 
 __all__ = ["BusMonitor", "MessageState", "render", "sparkline", "load_dbcs", "add_subparser", "cmd_monitor",
            "frame_bits"]
@@ -53,7 +55,6 @@ RECENT_ERROR_S = 1.0
 UNKNOWN_CYCLE_TIMEOUT_S = 1.0
 SPARK_DT_S = 0.1
 SPARK_LEN = 120
-_SPARK_CHARS = "▁▂▃▄▅▆▇█"
 
 _COUNTER_RE = re.compile(r"(_Counter|_No_Cnt|_Cnt|^COUNTER)$", re.IGNORECASE)
 _CHECKSUM_RE = re.compile(r"(_CRC|_No_Cs|_Cs|CHECKSUM|_Chksum)$", re.IGNORECASE)
@@ -377,13 +378,14 @@ class BusMonitor:
         #: label -> the (message, signal) candidates the DBCs have; the first one seen is shown
         self.spark_candidates = {k: c for k, c in ((k, self._present(v)) for k, v in SPARK_SIGNALS.items()) if c}
         self.gear_candidates = {k: c for k, c in ((k, self._present(v)) for k, v in GEAR_SIGNALS.items()) if c}
-        #: (message, signal) -> values sampled every SPARK_DT_S
+        #: (message, signal) -> the last spark_len values, sampled every SPARK_DT_S
+        self.spark_len = SPARK_LEN
         self.spark: dict[tuple[str, str], deque[float]] = {}
         self._spark_t: dict[tuple[str, str], float] = {}
         self._spark_by_msg: dict[str, list[tuple[str, str]]] = {}
         for cands in self.spark_candidates.values():
             for key in cands:
-                self.spark[key] = deque(maxlen=SPARK_LEN)
+                self.spark[key] = deque(maxlen=self.spark_len)
                 self._spark_t[key] = -math.inf
                 self._spark_by_msg.setdefault(key[0], []).append(key)
 
@@ -435,7 +437,8 @@ class BusMonitor:
                     self.spark[key].append(float(v))
                     self._spark_t[key] = t
 
-    def _window(self, now: float) -> float:
+    def window_s(self, now: float) -> float:
+        """The span the rates and the bus load are taken over now [s]."""
         if self.first_t is None:
             return RATE_WINDOW_S
         return min(RATE_WINDOW_S, max(now - self.first_t, 1e-3))
@@ -445,17 +448,17 @@ class BusMonitor:
         b = self._bits
         while b and b[0][0] < now - RATE_WINDOW_S:
             self._bits_sum -= b.popleft()[1]
-        return self._bits_sum / (self.bitrate * self._window(now))
+        return self._bits_sum / (self.bitrate * self.window_s(now))
 
     def frame_rate(self, now: float) -> float:
         self.bus_load(now)
-        return len(self._bits) / self._window(now)
+        return len(self._bits) / self.window_s(now)
 
     def unknown_rate(self, now: float) -> float:
         u = self._unknown_times
         while u and u[0] < now - RATE_WINDOW_S:
             u.popleft()
-        return len(u) / self._window(now)
+        return len(u) / self.window_s(now)
 
     def errors(self) -> dict[str, int]:
         sts = self.by_name.values()
@@ -481,161 +484,6 @@ def _dbc_bitrate(dbs) -> int | None:
             except (TypeError, ValueError):
                 pass
     return None
-
-
-# --------------------------------------------------------------------------
-# rendering (rich)
-# --------------------------------------------------------------------------
-
-_STATUS_STYLE = {"OK": "bold green", "TIMEOUT": "bold white on red", "CRC ERR": "bold red",
-                 "CNT ERR": "bold yellow", "BAD FRAME": "bold red", "NO DATA": "dim"}
-
-
-def sparkline(values: Iterable[float], width: int, lo: float | None = None, hi: float | None = None) -> str:
-    """The last ``width`` values as block characters (``lo``/``hi``: scale; default their range).
-
-    >>> sparkline([0, 1, 2, 3, 4, 5, 6, 7], 8, 0, 7)
-    '▁▂▃▄▅▆▇█'
-    """
-    vals = list(values)[-width:] if width > 0 else []
-    if not vals:
-        return ""
-    lo = min(vals) if lo is None else lo
-    hi = max(vals) if hi is None else hi
-    span = hi - lo
-    n = len(_SPARK_CHARS) - 1
-    out = []
-    for v in vals:
-        k = 0 if span <= 0 else int(round((min(max(v, lo), hi) - lo) / span * n))
-        out.append(_SPARK_CHARS[k])
-    return "".join(out)
-
-
-def _age_text(age: float | None) -> str:
-    if age is None:
-        return "-"
-    if age < 1.0:
-        return f"{age * 1000:.0f} ms"
-    if age < 100:
-        return f"{age:.1f} s"
-    return f"{age:.0f} s"
-
-
-def render(mon: BusMonitor, now: float, width: int = 160, height: int = 50, title: str = "",
-           footer: str = ""):
-    """The screen: a rich renderable of ``mon`` at ``now`` for a ``width`` x ``height`` terminal."""
-    from rich import box
-    from rich.console import Group
-    from rich.table import Table
-    from rich.text import Text
-
-    parts = []
-    head = Text()
-    head.append(" dct-hil monitor ", style="bold reverse")
-    head.append(f"  {title}" if title else "")
-    head.append("   q quit", style="dim")
-    if footer:
-        head.append(f"   {footer}", style="cyan")
-    parts.append(head)
-
-    # transmission and bus
-    top = Table.grid(padding=(0, 3))
-    gear = Text()
-    for label in ("gear", "target", "phase", "type", "lever", "mode"):
-        if mon.gear_source(label) is None:
-            continue
-        value, st = mon.gear_text(label, now)
-        gear.append(f"{label.capitalize()}: ", style="bold")
-        style = "bold" if st == "OK" else ("dim" if st == "NO DATA" else "red")
-        gear.append(value + ("" if st in ("OK", "NO DATA") else f" ({st})"), style=style)
-        gear.append("  ")
-    load = mon.bus_load(now)
-    err = mon.errors()
-    bus = Text()
-    bus.append("Bus load: ", style="bold")
-    bus.append(f"{100 * load:5.1f} %", style="red" if load > 0.8 else "")
-    bus.append(f" of {mon.bitrate // 1000} kbit/s   ")
-    bus.append("Frames: ", style="bold")
-    bus.append(f"{mon.frame_rate(now):6.0f}/s ({mon.frames} total)   ")
-    bus.append("Errors: ", style="bold")
-    bus.append(f"CRC {err['crc']}  counter {err['counter']}  bad frame {err['bad']}",
-               style="red" if any(err.values()) else "")
-    unk = Text()
-    unk.append("Unknown ids: ", style="bold")
-    unk.append(f"{mon.unknown_frames} frames, {mon.unknown_rate(now):.0f}/s, {len(mon.unknown_ids)} ids")
-    if mon.unknown_ids:
-        most = mon.unknown_ids.most_common(max(1, (width - 50) // 13))
-        unk.append("  " + " ".join(f"{k}:{v}" for k, v in most)
-                   + (" ..." if len(mon.unknown_ids) > len(most) else ""))
-    top.add_row(gear)
-    top.add_row(bus)
-    top.add_row(unk)
-    parts.append(top)
-
-    # sparklines
-    spark_w = max(10, min(SPARK_LEN, width - 40))
-    sp = Table.grid(padding=(0, 1))
-    for label in mon.spark_candidates:
-        msg_name, sig = mon.spark_source(label)
-        st = mon.by_name[msg_name]
-        hist = mon.spark[(msg_name, sig)]
-        cur = st.value_text(sig) if st.values else "-"
-        unit = next((s.unit for s in st.signals if s.name == sig), "")
-        lo = min(0.0, min(hist)) if hist else 0.0
-        hi = max(hist) if hist else 1.0
-        sp.add_row(Text(f"{sig:>17}", style="bold"), Text(sparkline(hist, spark_w, lo, hi or 1.0), style="cyan"),
-                   Text(f"{cur} {unit}".strip() + (f"  (scale {round(lo)}..{round(hi)})" if hist else ""), style="bold"))
-    if mon.spark_candidates:
-        parts.append(sp)
-
-    # messages: fixed column widths; the signals are packed into lines here (never split inside)
-    states = sorted(mon.by_name.values(), key=lambda s: (s.last_t is None, s.frame_id))
-    name_w = max([7] + [len(s.name) for s in states[:200]])
-    id_w = 10 if any(s.extended for s in states) else 5
-    cols = (("Message", name_w, "left"), ("ID", id_w, "left"), ("Hz", 4, "right"), ("Age", 7, "right"),
-            ("Counter", 13, "left"), ("CRC", 6, "left"), ("Status", 9, "left"))
-    # every column but the last costs a divider (1) and a space (1)
-    sig_w = max(24, width - sum(w for _, w, _ in cols) - 2 * len(cols) - 1)
-    table = Table(box=box.SIMPLE_HEAD, expand=False, pad_edge=False, show_edge=False, padding=(0, 1, 0, 0))
-    for title_, w, justify in cols:
-        table.add_column(title_, min_width=w, max_width=w, no_wrap=True, justify=justify, overflow="ellipsis",
-                         style="bold" if title_ == "Message" else None)
-    table.add_column("Signals", min_width=sig_w, max_width=sig_w, overflow="fold")
-    # lines left for message rows: header 1, panel 3, sparklines, table head 2, trailer 1, spare 1
-    budget = max(4, height - 1 - 3 - len(mon.spark_candidates) - 2 - 1 - 1)
-    shown = 0
-    for st in states:
-        sig_text = Text()
-        line_len = 0
-        rows = 1
-        for name, value, unit in st.signal_texts():
-            entry = f"{value} {unit}" if unit and value != "-" else value
-            n = len(name) + 1 + len(entry)
-            if line_len and line_len + 2 + n > sig_w:
-                sig_text.append("\n")
-                rows += 1
-                line_len = 0
-            elif line_len:
-                sig_text.append("  ")
-                line_len += 2
-            sig_text.append(name, style="dim")
-            sig_text.append(" " + entry)
-            line_len += n
-        if rows > budget:
-            break
-        budget -= rows
-        status = st.status(now)
-        width_id = 8 if st.extended else 3
-        table.add_row(st.name, f"0x{st.frame_id:0{width_id}X}", f"{st.rate_hz(now, mon._window(now)):.0f}",
-                      _age_text(st.age_s(now)), st.counter_text(), st.crc_text(),
-                      Text(status, style=_STATUS_STYLE.get(status, "")), sig_text)
-        shown += 1
-    parts.append(table)
-    if shown < len(states):
-        never = sum(1 for s in states[shown:] if s.last_t is None)
-        parts.append(Text(f"... {len(states) - shown} more messages not shown ({never} never seen); "
-                          "a taller terminal shows more", style="dim"))
-    return Group(*parts)
 
 
 # --------------------------------------------------------------------------
