@@ -270,6 +270,7 @@ class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
         self.s.integ = 0.0
         self.s.lock_timer_s = 0.0
         self.s.creeping = False
+        self.s.coast_engage = False          # set again by _begin_coast_engage after its _enter
         if phase is not Phase.DRIVE:
             self.s.limp_hold_s = 0.0       # limp's open-loop inertia phase (_limp_inertia_hold) is DRIVE's
 

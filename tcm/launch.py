@@ -41,6 +41,9 @@ class LaunchPhases:
             self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)
             return
+        if not pedal and self._coast_engage_wanted(inp, g):
+            self._begin_coast_engage(inp, g)
+            return
         # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
         # the speed limit has a hysteresis (a car rolling at max_kmh made the creep force chatter on
         # and off, 0-180 N every 0.18 s), and a creep that ends by speed alone ramps out as gently
@@ -132,6 +135,9 @@ class LaunchPhases:
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
         g = s.gear
+        if s.coast_engage:
+            self._coast_engage_step(inp, dt)        # the pedal too: _coast_engage_step says why
+            return
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
@@ -290,6 +296,74 @@ class LaunchPhases:
             force = max(force, self._force(g))           # at lock: never let go again
         self._set_force(g, force)
         if self._locked(slip, dt) and closing:
+            self._enter(Phase.FINISH)
+            s.target = g
+            s.kind = ShiftType.NONE
+
+    def _coast_engage_wanted(self, inp: TcmInputs, g: int) -> bool:
+        """Pedal off in STANDSTILL, the car rolling in ``g`` with its clutch open and the engine at
+        or below g's shaft, fast enough (calibration [coast_engage]): g's clutch is to pull the
+        engine up, as a coast runs in gear. Not braking (the stall guard's zone), not in reverse or
+        limp-home (no slip control), and only with g's slip known and its clutch following."""
+        s, c = self.s, self.cal.coast_engage
+        if not c.enabled or inp.brake_pressed or s.reverse or s.limp or s.creeping \
+                or not (inp.engine_valid and inp.engine_running) or not 1 <= g <= 6:
+            return False
+        w_shaft = inp.omega_in(shaft_of(g))
+        return (inp.v_vehicle_m_s * 3.6 >= c.min_kmh and w_shaft >= c.min_shaft_rpm * RAD_S_PER_RPM
+                and inp.omega_engine_rad_s <= w_shaft and self._slip_known(inp, g)
+                and not self._not_following(g))
+
+    def _begin_coast_engage(self, inp: TcmInputs, g: int) -> None:
+        """The coast engagement's slip path: the launch's minimum-jerk final approach (eq. 4.2,
+        laws.final_approach_reference) from the slip there is, at rest relative to the shaft, over
+        the time that keeps the engine's own acceleration within coast_engage.inertia_torque_nm
+        (the quintic's peak rate is 1.875 x slip / time)."""
+        s, c = self.s, self.cal.coast_engage
+        self._enter(Phase.LAUNCH)
+        s.coast_engage = True
+        s.close_t_s = 0.0
+        s.close_slip0 = inp.omega_in(shaft_of(g)) - inp.omega_engine_rad_s     # >= 0: engine below
+        t = 1.875 * self.cal.model.engine_inertia_kgm2 * s.close_slip0 / c.inertia_torque_nm
+        s.close_duration_s = min(max(t, c.time_min_s), c.time_max_s)
+        s.slip_ref = -s.close_slip0
+
+    def _coast_engage_step(self, inp: TcmInputs, dt: float) -> None:
+        """One cycle of the coast engagement: g's clutch takes the engine up along the slip path
+        (eq. 3.1 solved for the clutch torque, as an inertia phase's controlling clutch, with its
+        slip PI), and once locked FINISH clamps it and DRIVE coasts on. The shaft slowing below
+        coast_engage.abort_shaft_rpm, the slip no longer known, limp-home or the clutch not
+        following: open again (STANDSTILL ramps the force out)."""
+        s, cal = self.s, self.cal
+        g = s.gear
+        h = shaft_of(g)
+        if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or s.limp \
+                or not (inp.engine_valid and inp.engine_running) or not self._slip_known(inp, g) \
+                or self._not_following(g):
+            self._enter(Phase.STANDSTILL)
+            return
+        self._select(self._preselect_beside(g))
+        slip = self._slip(inp, g)                       # < 0: the engine below its shaft
+        s.close_t_s += dt
+        way, rate = laws.final_approach_reference(s.close_t_s, s.close_slip0, 0.0, s.close_duration_s, cal)
+        s.slip_ref = -way
+        accel_ref = s.shaft_accel[h - 1] - rate         # the engine's: the shaft's plus the slip's rise
+        demand = max(inp.torque_demand_nm, 0.0)
+        if demand > 0.0 and cal.intervention.enabled:
+            # the pedal came mid-way: a clutch cannot hold back an engine below its shaft, so the
+            # engine gets what its own acceleration along the path needs and no more (a cut, ramped
+            # out after the lock by _torque_cut). Handed to the launch's engine-speed control
+            # instead, the clutch let go at once (11.7 m/s^3) and the engine, flaring free at 30 %
+            # pedal, was caught at the shaft from 600 to 2900 N in 0.15 s (13.7 m/s^3)
+            s.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
+        err = slip - s.slip_ref
+        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+        torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, s.integ, cal)
+        force = min(self._force_for_torque(g, torque, slip), cal.shift.oncoming_force_limit_n)
+        if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+            force = max(force, self._force(g))          # at lock, or past it: never let go again
+        self._set_force(g, force)
+        if self._locked(slip, dt) or s.t_phase_s > cal.coast_engage.time_max_s + cal.shift.max_shift_time_s:
             self._enter(Phase.FINISH)
             s.target = g
             s.kind = ShiftType.NONE

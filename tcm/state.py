@@ -110,6 +110,7 @@ class TcmState:
     launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
     launch_descent: float = 0.0        # ... with the engine above its shaft: the reference's descent rate then [rad/s^2]
     launch_descent_s: float = 0.0      # ... which it has been ramping in to for this long [s]
+    coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
     lock_timer_s: float = 0.0
     force_entry_n: float = 0.0
     limp_hold_s: float = 0.0           # limp-home took a shift's target mid-way: its open-loop inertia phase, at most
