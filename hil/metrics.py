@@ -152,6 +152,19 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         on = _shaft(g_to)
         off = _shaft(g_from)
         locked_on = tr[f"locked_c{on}"]
+        # a downshift's target taken deeper on the same free shaft before the on-coming locked (a
+        # kickdown's 6-5 begun as the pedal still came in, made a 6-3 in its flare) is the same
+        # shift: one off-going clutch slipping from its start, one lock. (Any other new target
+        # gives the shift up: below)
+        deep = i
+        while (j := _first(tgt != g_to, deep)) is not None:
+            nxt = int(tgt[j])
+            opened = _first(locked_on == 0, i)
+            locked = opened is not None and opened <= j and bool(np.any(locked_on[opened:j + 1] == 1))
+            deeper = nxt < g_to < g_from                        # a downshift's, further down
+            if gear[j] != g_from or nxt not in GEARS or not deeper or _shaft(nxt) != on or locked:
+                break
+            g_to, deep = nxt, j
         # the on-coming clutch must first be open (it is, on the free shaft), then lock
         open_idx = _first(locked_on == 0, i)
         end = _first(locked_on == 1, open_idx) if open_idx is not None else None
@@ -162,9 +175,9 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         rest = _first(np.abs(tr["v_kmh"][:stop]) <= REST_KMH, i) if abs(tr["v_kmh"][i]) > REST_KMH else None
         # the TCM gave the shift up before either: the lever to N or P, or a new target gear
         limit = stop if rest is None else rest
-        given_up = _first((tgt[i:limit] != g_to) | ((gear[i:limit] != g_from) & (gear[i:limit] != g_to)))
+        given_up = _first((tgt[deep:limit] != g_to) | ((gear[deep:limit] != g_from) & (gear[deep:limit] != g_to)))
         if given_up is not None:
-            k = i + given_up
+            k = deep + given_up
             shifts.append({"from_gear": g_from, "to_gear": g_to, "kind": "interrupted", "t_start_s": round(float(t[i]), 3),
                            "duration_s": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
                            "friction_energy_j": None, "min_accel_m_s2": None, "negative_offgoing_torque": None,

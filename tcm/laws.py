@@ -262,6 +262,14 @@ def power_on_inertia_time_s(app: float, cal: Calibration) -> float:
     return t_ip * cal.intervention.inertia_time_factor if cal.intervention.enabled else t_ip
 
 
+def downshift_flare_time_s(app: float, cal: Calibration) -> float:
+    """The time for the pedal of a power-on downshift's flare (its inertia phase first, the
+    off-going holding the engine back): shorter with torque intervention, whose blip lets the
+    engine flare faster."""
+    t_ip = inertia_time_s(app, cal)
+    return t_ip * cal.intervention.downshift_inertia_time_factor if cal.intervention.enabled else t_ip
+
+
 def controlling_clutch_torque_nm(engine_torque_nm: float, engine_accel_ref: float, err_rad_s: float,
                                  integ: float, cal: Calibration) -> float:
     """Torque a clutch must take from the engine so the engine follows its acceleration reference

@@ -80,12 +80,32 @@ class ShiftPhases:
             return                     # over-rev guard: whatever asked for it, no such downshift
         if want != g:
             s.manual_target = 0
-            self._start_shift(inp, g + (1 if want > g else -1))
+            self._start_shift(inp, g + 1 if want > g else self._downshift_target(inp, g))
+
+    def _downshift_target(self, inp: TcmInputs, g: int) -> int:
+        """The gear a downshift from ``g`` goes to: the next lower, or, power-on in D or S with
+        shift.skip_downshifts, the lowest gear the schedule's down lines step to now if that gear
+        is on the other shaft (a DCT shifts between its shafts, so 6-3 is one shift; 6-4 is not),
+        else the one above it, on the other shaft; never one that over-revs. The synchronizer
+        moves the skipped-to gear in on the free shaft in the shift's PRESELECT."""
+        s, cal = self.s, self.cal
+        if not cal.shift.skip_downshifts or self._manual(inp) or s.reverse \
+                or inp.app * 100.0 <= cal.launch.app_min_pct:
+            return g - 1
+        table = self._schedule_table()
+        low = g - 1
+        while low > 1 and desired_gear(cal, low, inp.app, inp.v_vehicle_m_s, table) < low:
+            low -= 1
+        for target in range(low, g - 2):
+            if shaft_of(target) != shaft_of(g) and not self._overrevs(target):
+                return target
+        return g - 1
 
     def _start_shift(self, inp: TcmInputs, target: int) -> None:
         s, cal = self.s, self.cal
         s.target = target
         s.t_shift_s = 0.0
+        s.kickdown_deepened = False
         s.shift_wanted = False        # back in DRIVE after it, the next preselection is gentle again
         clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
         # power-on needs the driver on the pedal: braking also makes the clutch carry engine inertia
@@ -201,10 +221,7 @@ class ShiftPhases:
             # flare: slip of the on-coming goes from negative up to +overshoot
             s.slip_ref = slip_on
             goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
-            t_ip = laws.inertia_time_s(inp.app, cal)
-            if cal.intervention.enabled:      # the blip lets the engine flare faster
-                t_ip *= cal.intervention.downshift_inertia_time_factor
-            s.slip_rate = max(goal - slip_on, 0.0) / t_ip
+            s.slip_rate = max(goal - slip_on, 0.0) / laws.downshift_flare_time_s(inp.app, cal)
         else:
             s.slip_ref = slip_on
             if s.kind in (ShiftType.POWER_OFF_UPSHIFT, ShiftType.POWER_OFF_DOWNSHIFT):
@@ -225,6 +242,16 @@ class ShiftPhases:
         t_e = inp.torque_engine_nm
         if s.controlling == s.gear:
             # power-on downshift, inertia phase first: off-going holds the flaring engine back
+            self._deepen_kickdown(inp)
+            synced = inp.sync(shaft_of(s.target)) == s.target
+            if not synced:
+                # the free shaft's synchronizer moves a deeper target in (_deepen_kickdown): its
+                # speed and acceleration are the gear's from the output's, the shaft measured
+                # meanwhile turns with neither gear. One that never arrives: given up, as in PRESELECT
+                if s.t_phase_s > cal.shift.preselect_timeout_s:
+                    self._abort()
+                    return
+                slip_on = inp.omega_engine_rad_s - self._guard_shaft_speed(s.target)
             goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
             prev = s.slip_ref
             # the flare no faster than takes at most shift.downshift_drive_drop_max_nm of the
@@ -234,9 +261,17 @@ class ShiftPhases:
             # 0.1 s (76 m/s^3 low-passed), then back up as the on-coming came in
             kept = max(min(inp.torque_demand_nm, t_e) - cal.shift.downshift_drive_drop_max_nm, 0.0)
             spare = max(t_e - kept, 0.0) / cal.model.engine_inertia_kgm2
-            rate = min(s.slip_rate, max(spare - s.shaft_accel[h_on], 0.0))
+            h_off = shaft_of(s.gear) - 1
+            # the on-coming shaft's acceleration: measured, or for a deepened target the off-going
+            # shaft's through the two ratios (both turn with the wheels), after its synchronizer
+            # too: the estimate of a shaft brought 1500 rpm up in 80 ms ran at 2000 rad/s^2 for a
+            # while, the reference with it, and the off-going let the engine go, then held it
+            # flat for 0.15 s
+            shaft_accel = s.shaft_accel[h_on] if synced and not s.kickdown_deepened else \
+                s.shaft_accel[h_off] * cal.gearbox.overall_ratio[s.target - 1] / cal.gearbox.overall_ratio[s.gear - 1]
+            rate = min(s.slip_rate, max(spare - shaft_accel, 0.0))
             s.slip_ref = min(goal, s.slip_ref + rate * dt)
-            accel_ref = (s.slip_ref - prev) / dt + s.shaft_accel[h_on]
+            accel_ref = (s.slip_ref - prev) / dt + shaft_accel
             err = slip_on - s.slip_ref
             _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
             if cal.intervention.enabled:      # blip: the engine flares faster, the off-going slips less
@@ -245,7 +280,7 @@ class ShiftPhases:
             slip_off = self._slip(inp, s.gear)
             self._set_force(s.gear, self._force_for_torque(s.gear, t_off, slip_off))
             self._set_force(s.target, 0.0)
-            if slip_on >= 0.5 * goal:
+            if slip_on >= 0.5 * goal and synced:
                 s.force_entry_n = self._force(s.gear)
                 s.ramp = 0.0
                 self._enter(Phase.TORQUE)
@@ -281,6 +316,29 @@ class ShiftPhases:
             self._enter(Phase.FINISH)
         elif s.t_shift_s > cal.shift.max_shift_time_s:
             self._abort()
+
+    def _deepen_kickdown(self, inp: TcmInputs) -> None:
+        """A power-on downshift whose pedal was still coming in as it began (a kickdown: the schedule
+        wanted the next gear at 57 % on the pedal's way to 100 %) takes the deeper target the
+        schedule wants now (_downshift_target) while the engine flares in its first
+        shift.skip_retarget_s, the on-coming still open: the free shaft's synchronizer moves it in
+        meanwhile, the flare's reference moves by the slip the new target adds, and its rate is
+        set for that slip over the phase's time again."""
+        s, cal = self.s, self.cal
+        if s.t_phase_s > cal.shift.skip_retarget_s or s.kind is not ShiftType.POWER_ON_DOWNSHIFT:
+            return
+        if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid) or s.plaus.pending():
+            return                                        # no shift decisions on missing data (_drive)
+        new = self._downshift_target(inp, s.gear)
+        if new >= s.target or shaft_of(new) != shaft_of(s.target):
+            return
+        added = self._guard_shaft_speed(new) - self._guard_shaft_speed(s.target)
+        s.target = new
+        s.kickdown_deepened = True
+        self._select(new)
+        s.slip_ref -= added
+        goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
+        s.slip_rate = max(goal - s.slip_ref, 0.0) / laws.downshift_flare_time_s(inp.app, cal)
 
     def _finish(self, inp: TcmInputs, dt: float) -> None:
         """On-coming locked: raise it to the clamp force at the actuator's pace, then drive on.

@@ -125,6 +125,7 @@ class TcmState:
     engine_new_at_s: float = 0.0                # the cycle that first used the sample in use
     shaft_new_at_s: float = 0.0
     controlling: int = 0               # gear whose clutch controls the inertia phase
+    kickdown_deepened: bool = False    # the shift's target was taken deeper in its flare (_deepen_kickdown)
     aborted_shifts: int = 0
     driver: DriverState = field(default_factory=DriverState)
     reverse: bool = False
