@@ -796,6 +796,28 @@ def test_idle_settles_at_set_point(start_rpm):
     assert not pt.stalled
 
 
+def _free_engine_peak_rpm(**inputs) -> float:
+    pt = Powertrain()
+    pt.set_inputs(Inputs(app=1.0, **inputs))
+    w_max = 0.0
+    for _ in range(300):
+        pt.advance(0.01)
+        w_max = max(w_max, pt.omega_engine_rad_s)
+    return w_max * RPM_PER_RAD_S
+
+
+def test_rev_limiter_holds_a_free_engine_whatever_the_tcm_asks():
+    """Clutches open, full pedal: the fuel cut holds the engine just past its limiter (the torque
+    fades over the band, the engine's torque lag overshoots it by ~100 rpm), and a TCM's torque
+    raise of 150 N m on top changes nothing there: an ECM protects its engine first (with the
+    raise applied after the cut, a downshift's blip on a free-flaring engine reached 9373 rpm)."""
+    plain = _free_engine_peak_rpm()
+    raised = _free_engine_peak_rpm(torque_request_mode=2, torque_request_nm=150.0)
+    lim, band = PS["engine.rev_limit_rpm"], PS["engine.rev_limit_band_rpm"]
+    assert lim < plain < lim + 2.0 * band, plain
+    assert raised < plain + 20.0, (raised, plain)
+
+
 def _apply_clutch_at_standstill(force_n, rate_n_s=1000.0, hold_s=3.0):
     pt = Powertrain(gear_p1=1, gear_p2=2)
     n = int(math.ceil(force_n / rate_n_s / 0.01))
