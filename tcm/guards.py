@@ -205,7 +205,8 @@ class Guards:
             return False
         # an off-going clutch let go early only flares the engine, which the shift's slip control
         # takes care of
-        if s.phase is Phase.INERTIA and s.controlling == s.gear:
+        synced = inp.sync(shaft_of(s.target)) == s.target
+        if s.phase is Phase.INERTIA and s.controlling == s.gear and synced:
             # a power-on downshift's flare: the off-going letting go only flares the engine
             # sooner towards the on-coming's speed, which the shift waits for anyway. Handed
             # over here, the launch's final approach met an engine flaring through the shaft
@@ -219,7 +220,15 @@ class Guards:
             return True
         s.aborted_shifts += 1
         s.t_since_shift_s = 0.0
-        self._reengage(inp, s.target)
+        g = s.target
+        if not synced:
+            # a deepened kickdown whose synchronizer never got its gear in (its commands lost with
+            # the clutches'): the gear that is in on that shaft, if one fits the speed, else the
+            # off-going's
+            engaged = inp.sync(shaft_of(g))
+            g = engaged if 1 <= engaged <= 6 and shaft_of(engaged) == shaft_of(g) and not self._overrevs(engaged) \
+                else s.gear
+        self._reengage(inp, g)
         return True
 
     def _carrying_gear(self) -> int:

@@ -377,6 +377,9 @@ class LaunchPhases:
         s.force_n[2 - shaft_of(g)] = 0.0
         s.gear = s.target = g
         s.kind = ShiftType.NONE
+        # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
+        # gear, which it moved in under the re-engaging clutch once the commands were back
+        self._select(g)
         if inp.app * 100.0 > self.cal.launch.app_min_pct and self._slip_known(inp, g):
             self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)

@@ -274,7 +274,13 @@ class ShiftPhases:
             accel_ref = (s.slip_ref - prev) / dt + shaft_accel
             err = slip_on - s.slip_ref
             _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
-            if cal.intervention.enabled:      # blip: the engine flares faster, the off-going slips less
+            if not synced and slip_on >= 0.5 * goal:
+                # the engine at the deeper gear's speed, its synchronizer not there yet: held there by
+                # a torque limit, not blipped past it (its clutch commands lost, the off-going could
+                # not hold it: the engine ran into its fuel cut while the shift waited)
+                w_max_rpm = (self._guard_shaft_speed(s.target) + goal) / RAD_S_PER_RPM
+                s.request = (TorqueRequestMode.LIMIT, laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, w_max_rpm))
+            elif cal.intervention.enabled:    # blip: the engine flares faster, the off-going slips less
                 s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
             t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
             slip_off = self._slip(inp, s.gear)

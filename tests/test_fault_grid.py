@@ -1,5 +1,5 @@
 """The clutch commands (TCM_ClutchCmd) or the actuator feedback (HIL_ActuatorFeedback) lost for
-0.1, 0.5 or 2 s, starting from 0.05 s before to 0.3 s into every shift of four drives: whatever the
+0.1, 0.5 or 2 s, starting from 0.05 s before to 0.3 s into every shift of six drives: whatever the
 TCM then does, the engine stays out of its fuel cut's overshoot, no off-going clutch is dragged
 into negative torque, the engine does not stall and the car drives on. The grid found the blind
 shift of session 14 (6936 rpm, a 6.5 m/s^2 slam), the 1-2 from the fuel cut after a feedback
@@ -26,6 +26,9 @@ DRIVES = {
     "full_load_80": lambda: ScenarioBuilder("f", duration_s=14).lever(0, "D").pedal(0.5, 80),
     "part_load_30": lambda: ScenarioBuilder("f", duration_s=20).lever(0, "D").pedal(0.5, 30),
     "kickdown": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 30).pedal(11, 100, 0.2),
+    # cruising in 6th at 64 km/h, full pedal: the skip downshift 6-3 (decided as a 6-5, deepened)
+    "kickdown_6th": lambda: ScenarioBuilder("f", duration_s=33).lever(0, "D").pedal(0.5, 60).pedal(12, 14, 0.5)
+    .pedal(28, 100, 0.1),
     "lift_off": lambda: ScenarioBuilder("f", duration_s=16).lever(0, "D").pedal(0.5, 60).pedal(8, 0, 0.3),
     # braked to rest through 5-4..2-1 with the pedal off, then driven off again at 40 %
     "coast_brake": lambda: ScenarioBuilder("f", duration_s=34).lever(0, "D").pedal(0.5, 70).pedal(14, 0, 0.3)
@@ -66,7 +69,7 @@ def test_a_lost_actuator_frame_around_any_shift_is_survived(rig, drive, message)
     assert not bad, f"{drive}, {message}:\n  " + "\n  ".join(bad)
 
 
-@pytest.mark.parametrize("drive", ["full_load_80", "kickdown", "coast_brake"])
+@pytest.mark.parametrize("drive", ["full_load_80", "kickdown", "kickdown_6th", "coast_brake"])
 def test_an_engine_speed_frozen_in_any_shift_is_survived(rig, drive):
     """No off-going clutch dragged into negative torque, no stall, no shift jerking beyond
     60 m/s^3 low-passed (before engine_moves: 133 and negative torque in the coast-down's 1-2 and

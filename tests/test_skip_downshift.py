@@ -147,3 +147,29 @@ def test_metrics_count_a_deepened_downshift_once():
     assert s["kind"] == "power_on_downshift"
     first = shift_events(_downshift_trace({10: 5, 15: 4}))[0]
     assert (first["to_gear"], first["kind"], first["interrupted_at_s"]) == (5, "interrupted", 0.15)
+
+
+def test_commands_lost_as_the_6_3_begins_re_engage_the_gear_that_is_in():
+    """TCM_ClutchCmd lost 2 s from 0.05 s before the kickdown: the plant opens both clutches and
+    its synchronizers hold (5th stays in on P1). The deepened shift cannot get 3rd in: held at the
+    gear's speed, not blipped (it ran into the fuel cut, and the plant's ECM, raising torque past
+    its rev limiter then, took it to 9373 rpm), it is given up for the 5th that is in, and that
+    synchronizer is kept there when the commands come back (it moved 3rd in under the re-engaging
+    clutch). Then a 5-4 (a 5-3 goes 5-4-3: 3rd shares 5th's shaft)."""
+    text = KICKDOWN_IN_6TH + """[[faults]]
+message = "TCM_ClutchCmd"
+kind = "drop"
+start_s = 28.0
+end_s = 30.0
+"""
+    r = run_lockstep(parse_scenario(text, "kickdown-6th-commands-lost"))
+    s = run_summary(r, None)
+    tr = r.trace
+    t = tr["t_s"]
+    assert float(np.max(tr["engine_rpm"][t > 27.0])) < 5500.0
+    assert not s["stalled"]
+    back = (t >= 30.05) & (t < 30.5)                       # commands back, 5th re-engaging on C1
+    assert np.all(tr["gear"][back] == 5) and np.all(tr["sync_p1"][back] == 5)
+    after = [(x["from_gear"], x["to_gear"]) for x in s["shifts"] if x["t_start_s"] > 30.0]
+    assert after[0] == (5, 4), s["shifts"]
+    assert tr["v_kmh"][-1] > float(tr["v_kmh"][np.searchsorted(t, 30.0)]) + 2.0     # it pulls again
