@@ -359,7 +359,11 @@ class LaunchPhases:
         err = slip - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, s.integ, cal)
-        force = min(self._force_for_torque(g, torque, slip), cal.shift.oncoming_force_limit_n)
+        # at most coast_engage.torque_margin x what the path needs at its peak, the engine's drag
+        # with it: a frozen engine speed (the engine seemed not to rise) wound the PI up to 1195 N
+        # in the 0.2 s before the freeze was confirmed, the engine yanked up: -0.8 m/s^2, 33 m/s^3
+        most = cal.coast_engage.torque_margin * (cal.coast_engage.inertia_torque_nm + max(-inp.torque_engine_nm, 0.0))
+        force = min(self._force_for_torque(g, max(torque, -most), slip), cal.shift.oncoming_force_limit_n)
         if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))          # at lock, or past it: never let go again
         self._set_force(g, force)

@@ -133,3 +133,24 @@ def test_clutch_commands_lost_while_coasting_re_engage(run):
     assert ev["duration_s"] < 1.0 and ev["max_abs_jerk_lp_m_s3"] < 8.0
     r_old, _ = run(COMMANDS_LOST_COASTING, **{"coast_engage.enabled": False})
     assert _at(r_old.trace, "engine_rpm", 18.0) < 850.0
+
+
+def test_a_frozen_engine_speed_mid_engagement_cannot_wind_the_clutch_up(run):
+    """EngineSpeed frozen 0.3 s into the engagement: the engine seems not to rise, and the slip PI
+    asks for more and more until the freeze is confirmed (limp-home: the engagement is given up).
+    The clutch never takes more than coast_engage.torque_margin x (the path's peak torque + the
+    engine's drag): it wound up to 1195 N and yanked the engine up (-0.8 m/s^2)."""
+    text = _lever() + """[[faults]]
+message = "ECM_EngineData"
+kind = "freeze_value"
+signal = "EngineSpeed"
+start_s = 16.3
+end_s = 16.6
+"""
+    r, s = run(text)
+    tr = r.trace
+    t = tr["t_s"]
+    w = (t >= 16.0) & (t < 17.0)
+    assert float(np.max(tr["force_c1_n"][w])) < 850.0
+    assert float(np.min(tr["accel_m_s2"][w])) > -0.65
+    assert not s["stalled"]
