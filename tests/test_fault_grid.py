@@ -8,7 +8,7 @@ waiting in 4th down to rest (the next launch slipped 4th for 7 s and reached 11 
 
 A second grid freezes EngineSpeed (a stuck value in a healthy frame) 0.3 or 2 s from just after
 every shift's start: caught by the torque balance (tcm.plausibility's engine_moves) where no
-clutch is locked. About 600 drives, ~8 min: ``pytest -m slow tests/test_fault_grid.py``.
+clutch is locked. About 900 drives, ~13 min: ``pytest -m slow tests/test_fault_grid.py``.
 """
 from __future__ import annotations
 
