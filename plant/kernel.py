@@ -314,6 +314,12 @@ def _engine_torque_target(w, stalled, idle_i, p, u, dt, t_full):
         return 0.0, 0, idle_i, 0.0, 0.0
     loss = p[P_CE] * w
     target = u[U_APP] * t_full
+    cut = 1.0
+    if w > p[P_W_LIMIT]:                     # rev limiter: fuel cut fades the torque out
+        cut = 1.0 - (w - p[P_W_LIMIT]) / p[P_W_LIMIT_BAND]
+        if cut < 0.0:
+            cut = 0.0
+        target *= cut
     fast = 0                                 # 0: the engine's own lag P_TAU_E, 1: spark (P_TAU_INT)
     interv = 0.0
     mode = u[U_TRQ_MODE]
@@ -327,16 +333,13 @@ def _engine_torque_target(w, stalled, idle_i, p, u, dt, t_full):
         rai = u[U_TRQ_NET] + loss
         if rai > t_full:
             rai = t_full
+        # the fuel cut fades a TCM's raise too: an ECM protects its engine first (a raise taken at
+        # face value above the limiter had a free engine blipped by a downshift at 9373 rpm)
+        rai *= cut
         if rai > target:
             target = rai
             fast = 1
             interv = 1.0
-    if w > p[P_W_LIMIT]:
-        # rev limiter: the fuel cut fades the torque out whatever was asked, a TCM's raise too (an
-        # ECM protects its engine first: applied before the requests, a downshift's blip held on a
-        # free-flaring engine took it to 9373 rpm)
-        cut = 1.0 - (w - p[P_W_LIMIT]) / p[P_W_LIMIT_BAND]
-        target *= cut if cut > 0.0 else 0.0
     # idle governor (PI on engine speed, integrator kept in [0, max], priority over a limit)
     err = p[P_W_IDLE] - w
     idle_i += p[P_KI_IDLE] * err * dt
