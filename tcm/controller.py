@@ -17,8 +17,8 @@ Strategies (thesis chapter 4):
 - Preselection per table 4.1; synchronizers are commanded only on the shaft whose clutch is open.
 
 Layout: this module runs the cycle and holds the helpers; the phases' handlers are in
-`tcm.launch` (STANDSTILL, LAUNCH, the stall guard) and `tcm.shifting` (DRIVE and a shift's
-phases), the friction adaptation in `tcm.adaptation`, the torque cut, limp-home, thermal
+`tcm.launch` (STANDSTILL, LAUNCH, the stall guard), `tcm.coast` (the coast engagement, run as
+LAUNCH) and `tcm.shifting` (DRIVE and a shift's phases, skip downshifts), the friction adaptation in `tcm.adaptation`, the torque cut, limp-home, thermal
 protection and actuator watch in `tcm.guards`; `tcm.state` has the phases, the state and the
 outputs.
 """
@@ -28,6 +28,7 @@ from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftType, TorqueReq
 
 from . import laws, plausibility, substitutes
 from .calibration import Calibration, load_calibration
+from .coast import CoastEngagement
 from .driver import FORWARD, lever_mode, tip_edges, tip_target
 from .guards import Guards
 from .inputs import TcmInputs
@@ -53,7 +54,7 @@ def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
     return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
 
 
-class TcmController(LaunchPhases, ShiftPhases, FrictionAdaptation, Guards):
+class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptation, Guards):
     """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
     standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
     the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,

@@ -1,0 +1,95 @@
+"""The TCM's coast engagement: D with the pedal and the brake off, the car rolling with its
+clutches open (the lever back from N at speed, a clutch let go by lost commands, a TCM restart),
+the rolling gear's clutch pulls the engine up to its shaft and the car coasts on in gear (engine
+braking, fuel cut). It runs as the LAUNCH phase (``s.coast_engage``), entered from STANDSTILL.
+
+A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
+the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_slip``,
+``_set_force``, ``_enter``...), which live in controller.py.
+"""
+from __future__ import annotations
+
+from dbc.enums import ShiftType
+
+from . import laws
+from .inputs import TcmInputs
+from .schedule import shaft_of
+from .state import Phase
+
+RAD_S_PER_RPM = laws.RAD_S_PER_RPM
+
+
+class CoastEngagement:
+    """The coast engagement (a mixin of TcmController): calibration [coast_engage]."""
+
+    def _coast_engage_wanted(self, inp: TcmInputs, g: int) -> bool:
+        """Pedal off in STANDSTILL, the car rolling in ``g`` with its clutch open and the engine at
+        or below g's shaft, fast enough (calibration [coast_engage]): g's clutch is to pull the
+        engine up, as a coast runs in gear. Not braking (the stall guard's zone), not in reverse or
+        limp-home (no slip control), and only with g's slip known and its clutch following."""
+        s, c = self.s, self.cal.coast_engage
+        if not c.enabled or inp.brake_pressed or s.reverse or s.limp or s.creeping \
+                or not (inp.engine_valid and inp.engine_running) or not 1 <= g <= 6:
+            return False
+        w_shaft = inp.omega_in(shaft_of(g))
+        return (inp.v_vehicle_m_s * 3.6 >= c.min_kmh and w_shaft >= c.min_shaft_rpm * RAD_S_PER_RPM
+                and inp.omega_engine_rad_s <= w_shaft and self._slip_known(inp, g)
+                and not self._not_following(g))
+
+    def _begin_coast_engage(self, inp: TcmInputs, g: int) -> None:
+        """The coast engagement's slip path: the launch's minimum-jerk final approach (eq. 4.2,
+        laws.final_approach_reference) from the slip there is, at rest relative to the shaft, over
+        the time that keeps the engine's own acceleration within coast_engage.inertia_torque_nm
+        (the quintic's peak rate is 1.875 x slip / time)."""
+        s, c = self.s, self.cal.coast_engage
+        self._enter(Phase.LAUNCH)
+        s.coast_engage = True
+        s.close_t_s = 0.0
+        s.close_slip0 = inp.omega_in(shaft_of(g)) - inp.omega_engine_rad_s     # >= 0: engine below
+        t = 1.875 * self.cal.model.engine_inertia_kgm2 * s.close_slip0 / c.inertia_torque_nm
+        s.close_duration_s = min(max(t, c.time_min_s), c.time_max_s)
+        s.slip_ref = -s.close_slip0
+
+    def _coast_engage_step(self, inp: TcmInputs, dt: float) -> None:
+        """One cycle of the coast engagement: g's clutch takes the engine up along the slip path
+        (eq. 3.1 solved for the clutch torque, as an inertia phase's controlling clutch, with its
+        slip PI), and once locked FINISH clamps it and DRIVE coasts on. The shaft slowing below
+        coast_engage.abort_shaft_rpm, the slip no longer known, limp-home or the clutch not
+        following: open again (STANDSTILL ramps the force out)."""
+        s, cal = self.s, self.cal
+        g = s.gear
+        h = shaft_of(g)
+        if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or s.limp \
+                or not (inp.engine_valid and inp.engine_running) or not self._slip_known(inp, g) \
+                or self._not_following(g):
+            self._enter(Phase.STANDSTILL)
+            return
+        self._select(self._preselect_beside(g))
+        slip = self._slip(inp, g)                       # < 0: the engine below its shaft
+        s.close_t_s += dt
+        way, rate = laws.final_approach_reference(s.close_t_s, s.close_slip0, 0.0, s.close_duration_s, cal)
+        s.slip_ref = -way
+        accel_ref = s.shaft_accel[h - 1] - rate         # the engine's: the shaft's plus the slip's rise
+        demand = max(inp.torque_demand_nm, 0.0)
+        if demand > 0.0 and cal.intervention.enabled:
+            # the pedal came mid-way: a clutch cannot hold back an engine below its shaft, so the
+            # engine gets what its own acceleration along the path needs and no more (a cut, ramped
+            # out after the lock by _torque_cut). Handed to the launch's engine-speed control
+            # instead, the clutch let go at once (11.7 m/s^3) and the engine, flaring free at 30 %
+            # pedal, was caught at the shaft from 600 to 2900 N in 0.15 s (13.7 m/s^3)
+            s.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
+        err = slip - s.slip_ref
+        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+        torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, s.integ, cal)
+        # at most coast_engage.torque_margin x what the path needs at its peak, the engine's drag
+        # with it: a frozen engine speed (the engine seemed not to rise) wound the PI up to 1195 N
+        # in the 0.2 s before the freeze was confirmed, the engine yanked up: -0.8 m/s^2, 33 m/s^3
+        most = cal.coast_engage.torque_margin * (cal.coast_engage.inertia_torque_nm + max(-inp.torque_engine_nm, 0.0))
+        force = min(self._force_for_torque(g, max(torque, -most), slip), cal.shift.oncoming_force_limit_n)
+        if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
+            force = max(force, self._force(g))          # at lock, or past it: never let go again
+        self._set_force(g, force)
+        if self._locked(slip, dt) or s.t_phase_s > cal.coast_engage.time_max_s + cal.shift.max_shift_time_s:
+            self._enter(Phase.FINISH)
+            s.target = g
+            s.kind = ShiftType.NONE
