@@ -70,13 +70,15 @@ class CoastEngagement:
         way, rate = laws.final_approach_reference(s.close_t_s, s.close_slip0, 0.0, s.close_duration_s, cal)
         s.slip_ref = -way
         accel_ref = s.shaft_accel[h - 1] - rate         # the engine's: the shaft's plus the slip's rise
-        demand = max(inp.torque_demand_nm, 0.0)
-        if demand > 0.0 and cal.intervention.enabled:
+        if cal.intervention.enabled:
             # the pedal came mid-way: a clutch cannot hold back an engine below its shaft, so the
             # engine gets what its own acceleration along the path needs and no more (a cut, ramped
             # out after the lock by _torque_cut). Handed to the launch's engine-speed control
             # instead, the clutch let go at once (11.7 m/s^3) and the engine, flaring free at 30 %
-            # pedal, was caught at the shaft from 600 to 2900 N in 0.15 s (13.7 m/s^3)
+            # pedal, was caught at the shaft from 600 to 2900 N in 0.15 s (13.7 m/s^3). Pedal off:
+            # no cut (one left from a lift mid-way would ramp out only with the next pedal, at its
+            # pace, holding that pedal's torque back)
+            demand = max(inp.torque_demand_nm, 0.0)
             s.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
         err = slip - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
