@@ -154,3 +154,16 @@ end_s = 16.6
     assert float(np.max(tr["force_c1_n"][w])) < 850.0
     assert float(np.min(tr["accel_m_s2"][w])) > -0.65
     assert not s["stalled"]
+
+
+def test_the_bundled_coast_engage_shows_the_engagement():
+    """The built-in scenario says what it shows: a rolling engagement of 5th from 16 s, the engine
+    locked with its shaft before the pedal comes at 20 s, the energy balance held."""
+    from hil.scenario import load_scenario
+    r = run_lockstep(load_scenario("coast_engage"))
+    s = run_summary(r, None)
+    tr = r.trace
+    ev = _engagement(s, 15.0)
+    assert ev["gear"] == 5 and ev["duration_s"] < 1.5
+    assert abs(_at(tr, "engine_rpm", 19.5) - _shaft_rpm(tr, 5, 19.5)) < 30.0
+    assert abs(s["energy_balance_error"]) < 1e-6 and not s["stalled"]

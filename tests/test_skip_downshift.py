@@ -173,3 +173,12 @@ end_s = 30.0
     after = [(x["from_gear"], x["to_gear"]) for x in s["shifts"] if x["t_start_s"] > 30.0]
     assert after[0] == (5, 4), s["shifts"]
     assert tr["v_kmh"][-1] > float(tr["v_kmh"][np.searchsorted(t, 30.0)]) + 2.0     # it pulls again
+
+
+def test_the_bundled_kickdown_6th_shows_one_6_3():
+    """The built-in scenario says what it shows: one 6-3 after the pedal, the energy balance held."""
+    from hil.scenario import load_scenario
+    r = run_lockstep(load_scenario("kickdown_6th"))
+    s = run_summary(r, None)
+    assert [(x["from_gear"], x["to_gear"]) for x in _after(s, 27.9)] == [(6, 3)]
+    assert abs(s["energy_balance_error"]) < 1e-6 and not s["stalled"]
