@@ -371,7 +371,12 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
             tgt = Gear(s.target) if shifting else cur
         hot = max(s.temp_c)
         bad = s.plaus.failed_set()
-        fork_n = laws.sync_fork_force_n(s.phase is Phase.DRIVE and not s.shift_wanted, cal)
+        # nothing waits for a gear in DRIVE with no shift wanted, nor in STANDSTILL rolling with the
+        # pedal off (a coast engagement waits, unhurried): there a gear changed at the full force as
+        # the rolling gear stepped down gave -0.83 m/s^2 for a few cycles at 53 km/h
+        rolling = s.phase is Phase.STANDSTILL and inp.v_vehicle_m_s * 3.6 > cal.creep.max_kmh \
+            and inp.app * 100.0 <= cal.launch.app_min_pct
+        fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not s.shift_wanted) or rolling, cal)
         return TcmOutputs(
             force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
             sync_force_p1_n=fork_n, sync_force_p2_n=fork_n,

@@ -239,3 +239,22 @@ def test_gentle_preselection_softens_the_downshifts_and_slows_no_shift(manual_ti
     j = params["gearbox.p2_inertia_kgm2"] + params["clutch.output_inertia_kgm2"]
     assert e["duration_s"] == pytest.approx(j * dw / torque, abs=0.02), (e, j * dw / torque)
 
+
+
+@pytest.mark.parametrize("v_kmh, app, gentle", [(50.0, 0.0, True), (50.0, 0.3, False), (0.0, 0.0, False)])
+def test_standstill_rolling_with_the_pedal_off_changes_gears_gently(v_kmh, app, gentle):
+    """STANDSTILL (D, clutches open) rolling above the creep speed with the pedal off: nobody waits
+    for the rolling gear (a coast engagement takes its time), so the fork force is the gentle one
+    (a gear stepped down at the full force after a limp-home gave -0.83 m/s^2 at 53 km/h, now
+    -0.39); with the pedal (a launch waits) or at rest (the driver waits), the full force."""
+    from dbc.enums import DriveMode
+    from tcm.calibration import load_calibration
+    from tcm.controller import TcmController
+    from tcm.inputs import TcmInputs
+    from tcm.state import Phase
+    cal = load_calibration()
+    c = TcmController(cal)
+    c.s.phase, c.s.gear, c.s.target = Phase.STANDSTILL, 4, 4
+    out = c._outputs(TcmInputs(t_s=0.0, v_vehicle_m_s=v_kmh / 3.6, app=app), DriveMode.D)
+    want = cal.gearbox.preselect_sync_force_n if gentle else cal.gearbox.shift_sync_force_n
+    assert out.sync_force_p1_n == want and out.sync_force_p2_n == want
