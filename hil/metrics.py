@@ -152,6 +152,9 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         on = _shaft(g_to)
         off = _shaft(g_from)
         locked_on = tr[f"locked_c{on}"]
+        # the on-coming clutch must first be open (it is, on the free shaft), then lock
+        open_idx = _first(locked_on == 0, i)
+        end = _first(locked_on == 1, open_idx) if open_idx is not None else None
         # a downshift's target taken deeper on the same free shaft before the on-coming locked (a
         # kickdown's 6-5 begun as the pedal still came in, made a 6-3 in its flare) is the same
         # shift: one off-going clutch slipping from its start, one lock. (Any other new target
@@ -159,15 +162,11 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         deep = i
         while (j := _first(tgt != g_to, deep)) is not None:
             nxt = int(tgt[j])
-            opened = _first(locked_on == 0, i)
-            locked = opened is not None and opened <= j and bool(np.any(locked_on[opened:j + 1] == 1))
             deeper = nxt < g_to < g_from                        # a downshift's, further down
-            if gear[j] != g_from or nxt not in GEARS or not deeper or _shaft(nxt) != on or locked:
+            if gear[j] != g_from or nxt not in GEARS or not deeper or _shaft(nxt) != on \
+                    or (end is not None and end <= j):
                 break
             g_to, deep = nxt, j
-        # the on-coming clutch must first be open (it is, on the free shaft), then lock
-        open_idx = _first(locked_on == 0, i)
-        end = _first(locked_on == 1, open_idx) if open_idx is not None else None
         done = _first(gear == g_to, i)
         stop = n if end is None else end
         # the car stopped before the on-coming clutch locked (or it never locks: the TCM waits at

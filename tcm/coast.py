@@ -28,12 +28,17 @@ class CoastEngagement:
         engine up, as a coast runs in gear. Not braking (the stall guard's zone), not in reverse or
         limp-home (no slip control), and only with g's slip known and its clutch following."""
         s, c = self.s, self.cal.coast_engage
-        if not c.enabled or inp.brake_pressed or s.reverse or s.limp or s.creeping \
-                or not (inp.engine_valid and inp.engine_running) or not 1 <= g <= 6:
+        if not c.enabled or inp.brake_pressed or s.reverse or s.creeping or not 1 <= g <= 6 \
+                or not self._coast_engage_can_run(inp, g):
             return False
         w_shaft = inp.omega_in(shaft_of(g))
         return (inp.v_vehicle_m_s * 3.6 >= c.min_kmh and w_shaft >= c.min_shaft_rpm * RAD_S_PER_RPM
-                and inp.omega_engine_rad_s <= w_shaft and self._slip_known(inp, g)
+                and inp.omega_engine_rad_s <= w_shaft)
+
+    def _coast_engage_can_run(self, inp: TcmInputs, g: int) -> bool:
+        """What a coast engagement needs to begin and to go on: slip control (no limp-home, the
+        engine running and measured, g's slip known) and g's clutch following its command."""
+        return (not self.s.limp and inp.engine_valid and inp.engine_running and self._slip_known(inp, g)
                 and not self._not_following(g))
 
     def _begin_coast_engage(self, inp: TcmInputs, g: int) -> None:
@@ -59,9 +64,7 @@ class CoastEngagement:
         s, cal = self.s, self.cal
         g = s.gear
         h = shaft_of(g)
-        if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or s.limp \
-                or not (inp.engine_valid and inp.engine_running) or not self._slip_known(inp, g) \
-                or self._not_following(g):
+        if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or not self._coast_engage_can_run(inp, g):
             self._enter(Phase.STANDSTILL)
             return
         self._select(self._preselect_beside(g))

@@ -143,16 +143,23 @@ def input_per_output(gear: int, cal: Calibration) -> float | None:
 
 # ---- the checks -------------------------------------------------------------------------------
 
+def _residual(a: float, b: float, tol_abs: float, tol_frac: float) -> tuple[float, float, float]:
+    """(|a - b|, the tolerance: the absolute one or the relative one of the larger speed, that
+    larger speed) of two measurements of one speed."""
+    m = max(abs(a), abs(b))
+    return abs(a - b), max(tol_abs, tol_frac * m), m
+
+
 def agree(a: float, b: float, tol_abs: float, tol_frac: float) -> bool:
     """Two measurements of one speed agree within an absolute or relative tolerance."""
-    return abs(a - b) <= max(tol_abs, tol_frac * max(abs(a), abs(b)))
+    resid, tol, _ = _residual(a, b, tol_abs, tol_frac)
+    return resid <= tol
 
 
 def _compare(spec: tuple[str, frozenset[str]], a: float, b: float, tol_abs: float, tol_frac: float) -> Check:
     """The check ``spec`` on two measurements of one speed (:func:`agree`), with its residual and
     tolerance relative to the larger one (which a check only runs above a minimum speed)."""
-    m = max(abs(a), abs(b))
-    resid, tol = abs(a - b), max(tol_abs, tol_frac * m)
+    resid, tol, m = _residual(a, b, tol_abs, tol_frac)
     return Check(spec[0], spec[1], resid <= tol, resid / m, tol / m)
 
 

@@ -65,15 +65,13 @@ class ShiftPhases:
         if inp.sync(shaft_of(other)) == other or self._force(other) == 0.0:
             self._set_force(other, 0.0)
             self._select(other)
-        if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid):
-            return                                        # no shift decisions on missing data
-        if self._not_following(g) or s.actuator_limit_nm is not None:
-            # nor while the gear's clutch does not follow, or the engine torque it took away is
-            # coming back: a kickdown asked for with the clutch commands lost began a 2-1 every few
-            # cycles, each given up at once (_shift_actuator_lost)
+        if not self._decisions_allowed(inp):
             return
-        if s.plaus.pending():
-            return                                        # nor while the speed signals disagree
+        if self._not_following(g) or s.actuator_limit_nm is not None:
+            # no shift decisions either while the gear's clutch does not follow, or the engine
+            # torque it took away is coming back: a kickdown asked for with the clutch commands
+            # lost began a 2-1 every few cycles, each given up at once (_shift_actuator_lost)
+            return
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
             return
         if want < g and self._overrevs(g - 1):
@@ -81,6 +79,13 @@ class ShiftPhases:
         if want != g:
             s.manual_target = 0
             self._start_shift(inp, g + 1 if want > g else self._downshift_target(inp, g))
+
+    def _decisions_allowed(self, inp: TcmInputs) -> bool:
+        """A shift may be decided (or a kickdown taken deeper): not in limp-home, not on missing
+        data, not while the speed signals disagree (plausibility pending)."""
+        s = self.s
+        return not s.limp and inp.engine_valid and inp.shafts_valid and inp.feedback_valid \
+            and not s.plaus.pending()
 
     def _downshift_target(self, inp: TcmInputs, g: int) -> int:
         """The gear a downshift from ``g`` goes to: the next lower, or, power-on in D or S with
@@ -333,8 +338,8 @@ class ShiftPhases:
         s, cal = self.s, self.cal
         if s.t_phase_s > cal.shift.skip_retarget_s or s.kind is not ShiftType.POWER_ON_DOWNSHIFT:
             return
-        if s.limp or not (inp.engine_valid and inp.shafts_valid and inp.feedback_valid) or s.plaus.pending():
-            return                                        # no shift decisions on missing data (_drive)
+        if not self._decisions_allowed(inp):
+            return
         new = self._downshift_target(inp, s.gear)
         if new >= s.target or shaft_of(new) != shaft_of(s.target):
             return
