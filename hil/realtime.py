@@ -37,16 +37,13 @@ Only ``virtual`` needs no care: for ``udp_multicast`` see :mod:`hil.buses`.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
-import resource
 import shlex
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -55,21 +52,17 @@ from typing import IO, Any, Sequence
 
 import numpy as np
 
-from dbc import Receiver, load_database
-from dbc.enums import Lever
-from plant.node import DriverInputs, PlantNode
+from plant.node import PlantNode
 from plant.params import ParamSet, load_params
 from tcm.calibration import Calibration, load_calibration
 from tcm.node import TcmNode
 
 from .buses import BusError, NodeBus, bus_settings, describe
-from .faults import FaultInjector
 from .rt_clock import (ARRIVAL_SANE_S, LEAD_S, SPIN_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair,
                        lead_s_from_ms, realtime_setup)
-from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, SILENCE_CYCLES, TickLog, TxLog, analyse_arrivals, error_stats,
-                       histogram, shift_agreement, silence_episodes, stalls_explaining)
-from .runner import (FOREIGN_KINDS, TICK_S, TRACE_COLUMNS, RunResult, adaptation_of, frame_error_counts,
-                     initial_status, trace_row)
+from .rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, TickLog, TxLog, analyse_arrivals, error_stats,
+                       shift_agreement, silence_episodes, stalls_explaining)
+from .runner import TICK_S, RunResult, adaptation_of
 from .scenario import Scenario
 
 # (pacing lives in hil.rt_clock, the statistics in hil.rt_stats; their public names are here too)
@@ -407,358 +400,19 @@ def run_realtime(scenario: Scenario | None, params: ParamSet | None = None, cal:
     stop = stop or threading.Event()
     if cfg is None:
         cfg = bus_settings("virtual", f"dct-hil-rt-{os.getpid()}-{id(stop)}")
-    iface = cfg["interface"]
     if tcm == "auto":
-        tcm = "inprocess" if iface == "virtual" else "process"
+        tcm = "inprocess" if cfg["interface"] == "virtual" else "process"
     if isinstance(tcm, str) and tcm not in ("inprocess", "process"):
         tcm = shlex.split(tcm)
-    if iface == "virtual" and tcm not in ("inprocess", None):
+    if cfg["interface"] == "virtual" and tcm not in ("inprocess", None):
         raise BusError("the virtual interface does not cross processes: the TCM runs in this process "
                        "(use udp_multicast or socketcan for a TCM process or an external TCM)")
     if wait_for_tcm is None:
         wait_for_tcm = scenario is not None and tcm != "inprocess"
-    live = _Live("plant", opts)
-    db = load_database()
-    cycle_by_id = {m.frame_id: ((m.cycle_time or 0) / 1000.0, m.name, m.senders[0] if m.senders else "")
-                   for m in db.messages}
-    physics_step = _physics_step_s(params)
-
-    if scenario is not None:
-        held = dataclasses.replace(scenario(0.0), app=0.0, tip_up=False, tip_down=False)
-    else:
-        held = DriverInputs(lever=Lever.D)
-    t_start: list[float | None] = [None if wait_for_tcm or scenario is None else 0.0]
-
-    def driver(t: float) -> DriverInputs:
-        t0 = t_start[0]
-        if scenario is None or t0 is None or t < t0 - 1e-9:
-            return held
-        return scenario(t - t0)
-
-    plant = PlantNode(params, driver, ambient_c=scenario.ambient_c if scenario else 20.0)
-    injector = FaultInjector(scenario.faults if scenario else [])
-
-    notes = realtime_setup(opts.rt_priority, opts.cpu, opts.idle_poll)
-    child: _TcmChild | None = None
-    stats_file = None
-    inproc: TcmNode | None = None
-    tcm_bus: NodeBus | None = None
-    bus = NodeBus(cfg, "plant")
-    tap = NodeBus(cfg, "tap")
-    buses = [bus, tap]
-    try:
-        if tcm == "inprocess":
-            tcm_bus = NodeBus(cfg, "tcm")
-            buses.append(tcm_bus)
-            inproc = TcmNode(cal)
-        elif tcm == "process":
-            fd, stats_file = tempfile.mkstemp(prefix="dct-hil-tcm-", suffix=".json")
-            os.close(fd)
-            child = _TcmChild(tcm_command(cfg, stats_file, tcm_sets, opts.lead_s), cfg, stats_file, opts.tcm_cpu,
-                              "ours (process)")
-        elif tcm is not None:
-            child = _TcmChild(list(tcm), cfg, None, opts.tcm_cpu, "external: " + shlex.join(list(tcm)))
-    except BaseException:
-        for b in buses:
-            b.shutdown()
-        raise
-
-    tx = TxLog(db)
-    tcm_tx = TxLog(db)
-    ticks = TickLog()
-    ticker = Ticker(TICK_S, opts.lead_s, opts.spin_s)
-    rows: dict[str, list] = {c: [] for c in TRACE_COLUMNS}
-    log: list = []
-    arrivals: dict[int, list[float]] = {}
-    status = no_status = initial_status(scenario) if scenario else {}
-    monitor = Receiver(db, messages=("TCM_Status",))
-    events: list[dict[str, Any]] = []
-    n_events = 0
-    stopped_after = scenario.end_when_stopped_after_s if scenario else None
-    live.event(f"on {describe(cfg)}; {', '.join(notes) or 'default scheduling'}"
-               + (f"; TCM {child.label}: pid {child.proc.pid}" if child else "")
-               + ("; waiting for a TCM on the bus" if t_start[0] is None and scenario else ""))
-    load_start = _load()
-    gcp = GcPacer().__enter__()
-    cpu = _Cpu()
-    mono0, real0 = clock_pair()
-    ticker.start()
-    real_of = real0 - mono0                 # realtime = monotonic + real_of
-    first_heard: float | None = None
-    wait_note_at = 5.0
-    tcm_present = False
-    reason = "duration"
-    k_start = None
-    scn_real0 = None
-    wall_start = None
-    prev: float | None = None
-    tap_prev: float | None = None
-    try:
-        while True:
-            if stop.is_set():
-                reason = "stopped"
-                break
-            k, skipped = ticker.wait_tick()
-            wake = _clock()
-            release = ticker.release_time(k)
-            now = k * TICK_S
-            t0 = t_start[0]
-            running = scenario is not None and t0 is not None and now >= t0 - 1e-9
-            scn_t = now - t0 if running else None
-            if running and k_start is None:
-                k_start = k
-                scn_real0 = release + real_of
-                wall_start = release
-            frames_in = bus.drain()
-            drained = _clock() - ticker.t0
-            if running and injector.faults and inproc is None:
-                # a TCM in another process: its messages' faults hit them on arrival at the plant
-                frames_in = injector.apply(frames_in, scn_t)
-            prev = now if prev is None else prev
-            out = plant.step(now, frames_in, arrival_times(frames_in, real_of + ticker.t0, prev, now, drained))
-            if running and injector.faults:
-                out = injector.apply(out, scn_t)
-            ready = _clock()
-            over = ready - release
-            if ready < release:
-                ticker.wait_until(release)
-            for m in out:
-                if bus.send(m):
-                    tx.add(m.arbitration_id, release, _clock())
-            if inproc is not None:
-                tin = tcm_bus.drain()
-                tout = inproc.step(now, tin, arrival_times(tin, real_of + ticker.t0, prev, now, _clock() - ticker.t0))
-                if running and injector.faults:
-                    tout = injector.apply(tout, scn_t)
-                for m in tout:
-                    if tcm_bus.send(m):
-                        tcm_tx.add(m.arbitration_id, release, _clock())
-            prev = now
-            ticks.add(release, wake - (release - ticker.lead_s), ready - wake, over, skipped,
-                      wake - ticker.release_time(k - skipped) if skipped else 0.0)
-            live.descheduled(now, ticks)
-            # ---- the bus monitor: log, status, arrivals
-            tapped = tap.drain()
-            tap_rx = arrival_times(tapped, real_of + ticker.t0, now if tap_prev is None else tap_prev, now,
-                                   _clock() - ticker.t0)
-            tap_prev = now
-            for m, t_rx in zip(tapped, tap_rx):
-                monitor.feed(m, t_rx)       # the rig reads TCM_Status as any receiver would
-                if running and m.timestamp >= scn_real0:
-                    m.timestamp = m.timestamp - scn_real0
-                    if iface != "socketcan":
-                        m.channel = None        # the log's channel is the writer's, not our tag
-                    log.append(m)
-                    if cycle_by_id.get(m.arbitration_id, (0,))[0]:
-                        arrivals.setdefault(m.arbitration_id, []).append(m.timestamp)
-            # ---- TCM presence
-            heard, healthy = _tcm_status(plant, now)
-            if heard and first_heard is None:
-                first_heard = now
-                live.event(f"TCM heard on the bus after {now:.2f} s")
-                events.append({"t_plant_s": round(now, 3), "node": "plant", "kind": "tcm_heard", "detail": ""})
-            tcm_present = heard
-            if scenario is not None and t_start[0] is None:
-                settle = first_heard is not None and now - first_heard >= TCM_SETTLE_S
-                if healthy or settle:
-                    t_start[0] = now + TICK_S
-                    detail = "" if healthy else f"TCM still in limp-home {TCM_SETTLE_S} s after it was heard"
-                    events.append({"t_plant_s": round(now, 3), "node": "plant", "kind": "scenario_start",
-                                   "detail": detail})
-                    live.event(f"scenario {scenario.name} starts ({scenario.duration_s} s)"
-                               + (f": {detail}" if detail else ""))
-                elif opts.wait_tcm_s is not None and now > opts.wait_tcm_s:
-                    raise RealtimeError(f"no TCM heard on {describe(cfg)} within {opts.wait_tcm_s:.0f} s"
-                                        if first_heard is None else
-                                        f"the TCM on {describe(cfg)} never left limp-home")
-                elif first_heard is None and now >= wait_note_at:
-                    live.event(f"still waiting for a TCM on {describe(cfg)} ({now:.0f} s)")
-                    wait_note_at += 10.0
-            if child is not None and child.poll() is not None and child.rc is not None and "exited" not in child.label:
-                child.label += f" (exited with {child.rc})"
-                ev = {"t_plant_s": round(now, 3), "node": "rig", "kind": "tcm_process_exited", "detail": f"rc {child.rc}"}
-                events.append(ev)
-                live.event(f"the TCM process exited with code {child.rc}")
-                if t_start[0] is None and first_heard is None:
-                    raise RealtimeError(f"the TCM process exited with code {child.rc} before it was heard on the bus")
-            while n_events < len(plant.events):
-                e = plant.events[n_events]
-                n_events += 1
-                when = f"t={e.t_s - t_start[0]:.2f} s" if t_start[0] is not None else f"startup +{e.t_s:.2f} s"
-                live.event(f"{when} {e.kind}" + (f": {e.detail}" if e.detail else ""))
-            # ---- trace
-            if running:
-                # what the bus says now (timed out or E2E-invalid: unknown, as in the lockstep trace)
-                st = monitor.value("TCM_Status", now)
-                status = st if st is not None else no_status
-                row = trace_row(scn_t, plant, status, first=k == k_start)
-                for c, v in zip(TRACE_COLUMNS, row):
-                    rows[c].append(v)
-                if scn_t >= scenario.duration_s - 1e-9:
-                    break
-                if stopped_after is not None and scn_t > stopped_after and abs(plant.powertrain.v_vehicle_m_s) < 0.05:
-                    break
-            elif scenario is None and duration_s is not None and now >= duration_s:
-                break
-            gcp.tick(k)
-            if live.due():
-                where = f"{scn_t:.2f} s of {scenario.name}" if running else f"{now:.2f} s"
-                live.status(scn_t if running else now, tx, ticks, cpu, f", TCM {'ok' if tcm_present else 'not heard'} ({where})")
-    except KeyboardInterrupt:
-        reason = "interrupted"
-    finally:
-        gcp.__exit__()
-        end_mono = _clock()
-        for b in buses:
-            b.shutdown()
-        rc = child.stop() if child is not None else None
-    load_end = _load()
-    cpu_plant = cpu.pct()
-    child_stats = child.stats() if child is not None else None
-    if stats_file:
-        try:
-            os.unlink(stats_file)
-        except OSError:
-            pass
-
-    # ---- results ----------------------------------------------------------------------------
-    if wall_start is None:
-        wall_start = ticker.t0
-        scn_real0 = ticker.t0 + real_of
-        k_start = 0
-        t_start[0] = 0.0 if t_start[0] is None else t_start[0]
-    t0_plant = t_start[0] or 0.0
-    wall = end_mono - wall_start
-    # plant events before the scenario start belong to the startup; the rest in scenario time
-    startup_events = [e for e in plant.events if e.t_s < t0_plant - 1e-9]
-    plant.events[:] = [dataclasses.replace(e, t_s=round(e.t_s - t0_plant, 6)) for e in plant.events
-                       if e.t_s >= t0_plant - 1e-9]
-    for e in events:
-        e["t_s"] = round(e.pop("t_plant_s") - t0_plant, 3)
-    for e in startup_events:
-        events.append({"t_s": round(e.t_s - t0_plant, 3), "node": "plant", "kind": e.kind, "detail": e.detail})
-    # the scenario time of the last row: with ticks skipped there are fewer rows than ticks, and
-    # a window of (rows - 1) ticks would cut the last ones off every figure below
-    scn_hi = rows["t_s"][-1] if rows["t_s"] else math.inf
-    tx_scn = tx.window(wall_start, wall_start + scn_hi) if scenario else tx
-    # the TCM's own measurements, in the plant's scenario window (both on CLOCK_REALTIME)
-    tcm_tick_summary = None
-    tcm_ticklog: TickLog | None = None
-    tcm_cpu = None
-    tcm_frames = (0, 0, 0)
-    tcm_rx_errors = None
-    if inproc is not None:
-        tcm_tx_scn = tcm_tx.window(wall_start, wall_start + scn_hi) if scenario else tcm_tx
-        tcm_frames = (tcm_bus.sent, inproc.frames_received, inproc.receiver.errors_total)
-        tcm_rx_errors = dict(inproc.receiver.errors)
-    elif child_stats is not None:
-        tcm_tx_scn = TxLog.from_json(child_stats["tx"], t_offset=-scn_real0).window(0.0, scn_hi)
-        tcm_ticklog = TickLog.from_json(child_stats["tick_log"], t_offset=-scn_real0)
-        tcm_tick_summary = tcm_ticklog.summary(1e-4, 0.0, scn_hi)
-        tcm_cpu = child_stats["cpu_pct"]
-        tcm_frames = (child_stats["frames_sent"], child_stats["frames_received"], child_stats["errors_total"])
-        tcm_rx_errors = child_stats["receiver_errors"]
-        for e in child_stats["events"]:
-            t = child_stats["t0_real"] + e["t_local_s"] - scn_real0
-            events.append({"t_s": round(t, 3), "node": "tcm", "kind": e["kind"], "detail": e["detail"]})
-    else:
-        tcm_tx_scn = None
-        if child is not None:
-            ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-            tcm_cpu = round(100.0 * (ru.ru_utime + ru.ru_stime) / max(end_mono - ticker.t0, 1e-9), 1)
-    events.sort(key=lambda e: e["t_s"])
-
-    bus_view = {}
-    for fid, ts in sorted(arrivals.items()):
-        cyc, name, sender = cycle_by_id[fid]
-        d = analyse_arrivals(ts, cyc)
-        d["sender"] = sender
-        bus_view[name] = d
-    per_message: dict[str, dict[str, Any]] = {}
-    all_err: list[float] = []
-    for src, txl in (("plant", tx_scn), ("tcm", tcm_tx_scn)):
-        if txl is None:
-            continue
-        for name, d in txl.per_message().items():
-            d["measured_by"] = f"sender ({src})"
-            per_message[name] = d
-            all_err.extend(txl.err[name])
-    for name, d in bus_view.items():       # an external TCM: only the bus monitor measured it
-        if name not in per_message and d["sender"] == "TCM":
-            j = d["jitter_ms"]
-            per_message[name] = {**j, "late": None, "skipped_slots": None, "measured_by": "bus monitor (fitted schedule)"}
-    lost_bus = sum(d["lost"] for d in bus_view.values())
-    send_errors = bus.send_errors + (tcm_bus.send_errors if tcm_bus else 0) + \
-        (child_stats["bus"]["send_errors"] if child_stats else 0)
-    plant_ticks = ticks.summary(physics_step, wall_start, wall_start + scn_hi) if scenario else \
-        ticks.summary(physics_step)
-    late = sum(d["late"] or 0 for d in per_message.values())
-    lo_w, hi_w = (0.0, scn_hi) if scenario else (-math.inf, math.inf)
-    desched = [{"node": "plant", **e} for e in ticks.episodes(DESCHED_BREAKS_S, -wall_start)
-               if lo_w - 1e-9 <= e["t_s"] <= hi_w + 1e-9]
-    if tcm_ticklog is not None:
-        desched += [{"node": "tcm", **e} for e in tcm_ticklog.episodes(DESCHED_BREAKS_S)
-                    if lo_w - 1e-9 <= e["t_s"] <= hi_w + 1e-9]
-    desched.sort(key=lambda e: e["t_s"])
-    quiet = tcm_silences(arrivals, cycle_by_id, desched, scenario.faults if scenario else ())
-    rt = {
-        "interface": cfg["interface"], "channel": str(cfg["channel"]),
-        "processes": 1 if inproc is not None or tcm is None else 2,
-        "tcm": "ours (in-process)" if inproc is not None else (child.label if child else "any on the bus"),
-        "tick_ms": TICK_S * 1e3, "lead_ms": opts.lead_s * 1e3, "physics_step_ms": physics_step * 1e3,
-        "end": reason,
-        "period_error_ms": error_stats(all_err),
-        "period_error_histogram": histogram(all_err),
-        "per_message": per_message,
-        "overruns": plant_ticks["overruns"] + (tcm_tick_summary["overruns"] if tcm_tick_summary else 0),
-        "overruns_over_physics_step": plant_ticks["overruns_over_physics_step"]
-        + (tcm_tick_summary["overruns_over_physics_step"] if tcm_tick_summary else 0),
-        "skipped_ticks": plant_ticks["skipped_ticks"] + (tcm_tick_summary["skipped_ticks"] if tcm_tick_summary else 0),
-        "late_frames": late,
-        "lost_frames": lost_bus + send_errors,
-        # ticks a node was late by more than DESCHED_BREAKS_S off the CPU (the machine, not our
-        # code): receivers may have timed out, so the run is not comparable with lockstep after it
-        "descheduled": {"limit_ms": DESCHED_BREAKS_S * 1e3,
-                        "max_ms": max([plant_ticks["descheduled_max_ms"]]
-                                      + ([tcm_tick_summary["descheduled_max_ms"]] if tcm_tick_summary else [])),
-                        "episodes": desched},
-        # the TCM's frames stopped for more than SILENCE_CYCLES cycles, and why as far as the rig
-        # can tell: an injected fault, a node the machine held off the CPU, or the TCM itself
-        "tcm_silences": {"min_gap_cycles": SILENCE_CYCLES, "episodes": quiet},
-        "send_errors": send_errors,
-        "cpu_pct": {"plant": cpu_plant, **({"tcm": tcm_cpu} if tcm_cpu is not None else {})},
-        "ticks": {"plant": plant_ticks, **({"tcm": tcm_tick_summary} if tcm_tick_summary else {})},
-        "bus": bus_view,
-        "receiver_errors": {"plant": dict(plant.receiver.errors), **({"tcm": tcm_rx_errors} if tcm_rx_errors else {})},
-        "bus_io": {"plant": bus.counters(), "tap": tap.counters(),
-                   **({"tcm": child_stats["bus"]} if child_stats else {})},
-        "sched": {"plant": notes, **({"tcm": child_stats["sched"]} if child_stats else {})},
-        # our TCM as a child process: what its friction adaptation learned (an external one: absent)
-        **({"tcm_adaptation": child_stats["tcm_adaptation"]} if child_stats and "tcm_adaptation" in child_stats else {}),
-        "events": events,
-        "startup_s": round(t0_plant, 3),
-        "tcm_commanding_at_end": not plant.commands_lost,
-        "tcm_exit_code": rc,
-        "load_avg": {"start": load_start, "end": load_end},
-        "cpus": os.cpu_count(),
-    }
-    if scenario is None:
-        return RealtimeResult(None, {}, plant, inproc, bus.sent, plant.frames_received, plant.receiver.errors_total,
-                              wall, log, injector.events, realtime=rt)
-    if not rows["t_s"]:
-        raise RealtimeError(f"the scenario never started ({reason})")
-    trace = {c: np.asarray(v) for c, v in rows.items()}
-    sent = bus.sent + tcm_frames[0]
-    received = plant.frames_received + tcm_frames[1]
-    # by kind as the lockstep counts them: frames with unknown ids (a flood) are no contract error;
-    # an external TCM reports no kinds, only its total
-    by_kind = frame_error_counts(plant.receiver)
-    for kind, n in (tcm_rx_errors or {}).items():
-        by_kind[kind] = by_kind.get(kind, 0) + int(n)
-    foreign = sum(by_kind.get(k, 0) for k in FOREIGN_KINDS)
-    errors = plant.receiver.errors_total + tcm_frames[2] - foreign
-    return RealtimeResult(scenario, trace, plant, inproc, sent, received, errors, wall, log, injector.events,
-                          by_kind, realtime=rt)
+    from .rt_run import RealtimeRun   # it imports this module's pieces
+    run = RealtimeRun(scenario, params, cal, cfg, tcm, tcm_sets, opts, stop, duration_s, wait_for_tcm)
+    run.run()
+    return run.result()
 
 
 def tcm_silences(arrivals: dict[int, list[float]], cycle_by_id: dict[int, tuple[float, str, str]],
