@@ -38,6 +38,8 @@ from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
 
+DRIVING = (*FORWARD, DriveMode.R)
+
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
@@ -87,14 +89,9 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self._limp(inp, dt)
         s.request = (TorqueRequestMode.NONE, 0.0)
 
-        # a lost lever frame keeps the last valid position for a while (a short gap must not throw
-        # the car into neutral), then the TCM assumes N
-        if inp.lever_valid:
-            s.lever_valid_t_s = inp.t_s
-        held = inp.t_s - s.lever_valid_t_s <= cal.driver.lever_hold_s
-        lever = inp.lever if (inp.lever_valid or held) else Lever.N
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
+        lever = inp.lever if self._lever_held(inp, v_fwd) else Lever.N
         mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)
         self._refuse(refused, inp.t_s)
         if self._fresh and inp.engine_valid and inp.shafts_valid and inp.feedback_valid and inp.lever_valid:
@@ -102,7 +99,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
             if mode in FORWARD:
                 self._resume(inp)
         step = tip_edges(s.driver, inp.tip_up, inp.tip_down)
-        if mode not in (*FORWARD, DriveMode.R):
+        if mode not in DRIVING:
             if s.phase is not Phase.NEUTRAL:
                 self._enter(Phase.NEUTRAL)
                 s.gear = 0
@@ -128,6 +125,22 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------
+
+    def _lever_held(self, inp: TcmInputs, v_fwd_m_s: float) -> bool:
+        """Whether the lever position the TCM acts on is the last valid one (``inp.lever``), else N.
+        A lost GSM_Lever keeps it for driver.lever_hold_s (a short gap must not throw the car into
+        neutral); past that a drive mode is kept while the car moves faster than
+        driver.lever_lost_rest_kmh (losing the drive at speed, with no way for the driver to select
+        it again, is the greater hazard: it went to N at 100 km/h, +15 kJ to re-engage), N once it
+        is at rest (no creep nobody can cancel). TCM_Status.FaultLever reports the loss throughout."""
+        s, cal = self.s, self.cal
+        if inp.lever_valid:
+            s.lever_valid_t_s = inp.t_s
+            return True
+        if inp.t_s - s.lever_valid_t_s <= cal.driver.lever_hold_s:
+            return True
+        return s.driver.mode in DRIVING and abs(v_fwd_m_s) * 3.6 > cal.driver.lever_lost_rest_kmh
+
     def _clutch_holds(self, inp: TcmInputs) -> bool:
         """The gear's clutch, kept clamped in this phase, holds the engine torque with margin by
         its actual force (plausibility.clutch_holds): it cannot slip."""

@@ -68,8 +68,9 @@ class Guards:
     def _neutral_speed_limit(self, inp: TcmInputs) -> None:
         """P or N (both clutches open): keep a free-revving engine below
         driver.neutral_engine_speed_max_rpm by a torque limit request. Without it the pedal took
-        the engine to its fuel cut, 6936 rpm (the lever frame lost at 80 % pedal: N after
-        driver.lever_hold_s). No ramp: nothing is coupled to the wheels."""
+        the engine to its fuel cut, 6936 rpm (the lever frame lost at 80 % pedal in 1st, when that
+        still meant N after driver.lever_hold_s; now at rest). No ramp: nothing is coupled to the
+        wheels."""
         s, cal = self.s, self.cal
         if s.phase is not Phase.NEUTRAL or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
             return

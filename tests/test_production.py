@@ -278,7 +278,11 @@ def test_critical_clutch_temperature_refuses_launch(run):
     assert s["clutch_temp_max_c"]["c1"] < 110.0 + 25.0
 
 
-def test_short_lever_gap_keeps_the_gear_long_loss_means_neutral(run):
+def test_short_lever_gap_keeps_the_gear_long_loss_keeps_driving_while_moving(run):
+    """GSM_Lever lost 0.3 s, then 2 s, at 40 % pedal: the gear is kept through both (past
+    driver.lever_hold_s the drive mode is kept while the car moves: it went to N at speed and
+    re-engaged when the lever came back), the upshifts go on, and TCM_Status.FaultLever is set
+    exactly while the lever message is lost."""
     text = """duration_s = 14.0
 app_pct = [[0.0, 0.0], [0.5, 40.0]]
 lever = [[0.0, "D"]]
@@ -295,14 +299,40 @@ end_s = 11.0
 """
     r, s = run("lever_gap", text)
     tr = r.trace
-    assert np.all(window(tr, "gear", 5.9, 8.9) > 0)          # 0.3 s gap: still driving
-    assert np.all(window(tr, "gear", 9.6, 11.0) == 0)         # 2 s loss: neutral after the hold time
-    assert np.any(window(tr, "gear", 12.0, 14.0) > 0)         # lever back: drives again
+    assert np.all(window(tr, "gear", 5.9, 14.0) > 0)          # both gaps: still driving
+    assert np.all(window(tr, "locked_c1", 9.6, 11.0) + window(tr, "locked_c2", 9.6, 11.0) > 0) or \
+        np.any(np.diff(window(tr, "gear", 9.0, 11.0)) != 0)   # in gear, or shifting
+    assert window(tr, "v_kmh", 9.0, 11.0).min() > 20.0
+    assert np.all(np.diff(window(tr, "v_kmh", 9.0, 11.0)) > -0.05)   # the pull goes on
     # TCM_Status.FaultLever, in the trace: set while the lever message is lost, clear otherwise
     assert np.all(window(tr, "fault_lever", 1.0, 5.99) == 0)
     assert np.any(window(tr, "fault_lever", 6.0, 6.4) == 1) and np.all(window(tr, "fault_lever", 6.6, 8.9) == 0)
     assert np.all(window(tr, "fault_lever", 9.3, 11.0) == 1)
     assert np.all(window(tr, "fault_lever", 11.5, 14.0) == 0)
+
+
+def test_a_lever_lost_while_driving_keeps_the_mode_until_the_car_is_at_rest():
+    """GSM_Lever lost from 9 s to 22 s: the car drives on and shifts (2-3-4) on the lost lever's D,
+    brakes to rest (3rd and down as usual), and at rest the TCM goes to N: the pedal at 17 s
+    neither creeps nor launches the car (the free engine is held at the neutral limit), and
+    once the lever is back it launches."""
+    from hil.testing import Rig, ScenarioBuilder
+    sb = (ScenarioBuilder("lever_lost_drive", duration_s=24.0).lever(0.0, "D").pedal(0.5, 40.0)
+          .fault("GSM_Lever", "drop", 9.0, 22.0).pedal(12.0, 0.0).brake(13.0, 60.0)
+          .pedal(17.0, 50.0).brake(17.0, 0.0))
+    d = Rig().run(sb)
+    tr, t = d.trace, d.t
+    lost = (t > 9.0 + CAL.driver.lever_hold_s + 0.05) & (t < 22.0)
+    moving = lost & (tr["v_kmh"] > CAL.driver.lever_lost_rest_kmh + 1.0)
+    assert moving.sum() > 200 and np.all(tr["gear"][moving] > 0)
+    assert tr["gear"][moving].max() > tr["gear"][(t > 8.0) & (t < 9.0)].max()     # upshifted while lost
+    at_rest = lost & (t > 15.0)
+    assert np.all(tr["v_kmh"][at_rest] < 0.5)                   # the pedal from 17 s moves nothing
+    assert np.all(tr["gear"][(t > 15.5) & (t < 22.0)] == 0)
+    assert np.all(tr["force_c1_n"][at_rest] <= 0.0) and np.all(tr["force_c2_n"][at_rest] <= 0.0)
+    assert tr["engine_rpm"][(t > 18.0) & (t < 22.0)].max() < CAL.driver.neutral_engine_speed_max_rpm + 100.0
+    assert np.all(tr["fault_lever"][lost] == 1)
+    assert tr["v_kmh"][-1] > 10.0                               # the lever back: it launches
 
 
 def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
@@ -973,13 +1003,29 @@ def test_a_free_engine_in_p_or_n_is_held_below_the_neutral_limit(lever, pedal_pc
     assert np.all(mode[t > 4.2] == 0) and rpm[-1] < 0.6 * w_max     # none once the pedal is up
 
 
-def test_a_lost_lever_frame_at_full_pedal_ends_in_n_without_a_free_rev():
-    """GSM_Lever lost for 2 s in 1st at 80 % pedal: the last lever for driver.lever_hold_s, then N
-    (both clutches open), and the engine, free, held below the neutral limit, not at its fuel cut."""
+def test_a_lever_lost_at_rest_then_full_pedal_is_n_without_a_free_rev():
+    """GSM_Lever lost at rest in D, the pedal at 80 % after it: the last lever for
+    driver.lever_hold_s, then N (both clutches open, the car stays put), and the engine, free,
+    held below the neutral limit, not at its fuel cut."""
     from hil.testing import Rig, ScenarioBuilder
-    d = Rig().run(ScenarioBuilder("lever_lost", duration_s=8.0).lever(0.0, "D").pedal(0.5, 80.0)
-                  .fault("GSM_Lever", "drop", 4.3, 6.3))
+    d = Rig().run(ScenarioBuilder("lever_lost", duration_s=6.0).lever(0.0, "D").brake(0.0, 30.0)
+                  .fault("GSM_Lever", "drop", 1.0, 7.0).brake(2.0, 0.0).pedal(2.0, 80.0))
     t, rpm = d.t, d.trace["engine_rpm"]
-    n_from = 4.3 + CAL.driver.lever_hold_s + 0.1
-    assert rpm[(t > n_from + 0.5) & (t < 6.3)].max() < CAL.driver.neutral_engine_speed_max_rpm + 100.0
+    assert np.all(d.trace["gear"][t > 1.0 + CAL.driver.lever_hold_s + 0.1] == 0)
+    assert np.all(np.abs(d.trace["v_kmh"]) < 0.5)
+    assert rpm[t > 3.0].max() < CAL.driver.neutral_engine_speed_max_rpm + 100.0
     assert rpm.max() < 6700.0
+    assert rpm[t > 3.0].min() > CAL.driver.neutral_engine_speed_max_rpm - 300.0   # the pedal is on
+
+
+def test_a_lever_lost_in_1st_at_full_pedal_pulls_on():
+    """GSM_Lever lost for 2 s in 1st at 80 % pedal: the car pulls on and shifts up on the lost
+    lever's D (it used to go to N after driver.lever_hold_s, the engine free at the neutral limit)."""
+    from hil.testing import Rig, ScenarioBuilder
+    d = Rig().run(ScenarioBuilder("lever_lost_1st", duration_s=8.0).lever(0.0, "D").pedal(0.5, 80.0)
+                  .fault("GSM_Lever", "drop", 4.3, 6.3))
+    t, tr = d.t, d.trace
+    lost = (t > 4.3) & (t < 6.3)
+    assert np.all(tr["gear"][lost] > 0) and tr["gear"][lost].max() >= 2
+    assert tr["v_kmh"][t < 6.3][-1] > tr["v_kmh"][t > 4.3][0] + 10.0
+    assert tr["engine_rpm"].max() < 6700.0
