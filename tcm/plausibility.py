@@ -22,7 +22,10 @@ every clutch that carries force slipping, J_e x the engine's acceleration is its
 clutches' (each its actual force x the slipping k-factor x its learned friction, against its slip).
 A value that stays bit-identical from one new sample to the next while that acceleration should
 have moved the engine by more than ``plausibility.frozen_engine_move_rpm`` is frozen (a stuck
-sensor, a sender repeating its last value): in a shift no other check can see it, since no clutch
+sensor, a sender repeating its last value; samples whose acceleration is within the model's error,
+``frozen_engine_min_accel_rad_s2``, move nothing: a launch held on a climb at a light pedal, the
+engine at the idle governor's 800 rpm for 20 s, summed a 1.6 rad/s^2 residual to the 300 rpm and
+went into limp-home): in a shift no other check can see it, since no clutch
 is locked, and the shift's slip control then acts on a speed that does not move (a 1-2 at 80 %
 pedal: the on-coming clamped to its limit, a 6.5 m/s^2 lock and 1.5 s of shuffle, shaft 1 at 8300
 rpm). It never passes: a changing value proves nothing, and a passing check would clear the engine
@@ -223,7 +226,10 @@ def engine_moves_check(st: PlausibilityState, inp: TcmInputs, friction_ratio: tu
             st.engine_frozen_move_rad_s = 0.0
         else:
             a = _engine_accel_slipping(inp, friction_ratio, cal)
-            st.engine_frozen_move_rad_s = 0.0 if a is None else st.engine_frozen_move_rad_s + abs(a) * (rx - last[0])
+            if a is None:
+                st.engine_frozen_move_rad_s = 0.0
+            elif abs(a) > p.frozen_engine_min_accel_rad_s2:
+                st.engine_frozen_move_rad_s += abs(a) * (rx - last[0])
         st.engine_last = (rx, w_e)
     if st.engine_frozen_move_rad_s >= p.frozen_engine_move_rpm * RAD_S_PER_RPM:
         return Check(*_ENGINE_MOVES, False)

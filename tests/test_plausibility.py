@@ -258,6 +258,30 @@ def test_engine_moves_fails_a_value_frozen_against_the_clutch_torque():
     stopped = {**base, "engine_running": False, "omega_engine_rad_s": 0.0, "force_c2_n": 0.0, "torque_engine_nm": -20.0}
     for k in range(50):
         assert P.engine_moves_check(st4, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **stopped), (1.0, 1.0), CAL) is None
+    # a residual within the model's error (frozen_engine_min_accel_rad_s2) moves nothing however
+    # long it lasts: a launch held at the idle governor's speed on a climb
+    st6 = P.PlausibilityState()
+    a_min = CAL.plausibility.frozen_engine_min_accel_rad_s2
+    f_small = (60.0 - 0.5 * a_min * CAL.model.engine_inertia_kgm2) / CAL.clutch.torque_per_force_slip_nm_n
+    held = {**base, "force_c2_n": f_small}
+    for k in range(3000):
+        assert P.engine_moves_check(st6, TcmInputs(t_s=k * 0.01, engine_rx_s=k * 0.01, **held), (1.0, 1.0), CAL) is None
+    assert st6.engine_frozen_move_rad_s == 0.0
+
+
+def test_a_launch_held_on_a_climb_at_a_light_pedal_is_no_frozen_engine():
+    """20 % pedal on an 8 % climb is too little to climb it: the launch holds the car, the
+    engine at the idle governor's 800 rpm (its speed bit-identical frame after frame) for 40 s. The
+    clutch model's residual there (~1.6 rad/s^2) summed to frozen_engine_move_rpm in 22 s, the
+    engine was blamed, limp-home opened the clutch, and the car rolled back down the hill (N, its
+    D refused rolling back): -79 km/h after 60 s. Now nothing is flagged and the car stays put."""
+    sc = parse_scenario('name = "held_climb"\nduration_s = 40.0\napp_pct = [[0.0, 0.0], [0.5, 20.0]]\n'
+                        'grade_rad = [[0.0, 0.0798]]\nlever = [[0.0, "D"]]\n')
+    r = run_lockstep(sc)
+    for col in FLAGS:
+        assert not np.any(r.trace[col] == 1), col
+    assert r.trace["v_kmh"].min() > -1.0
+    assert np.all(r.trace["gear"][r.trace["t_s"] > 1.0] == 1)
 
 
 def test_engine_idle_passes_only_idling_with_both_clutches_open():
