@@ -34,6 +34,7 @@ from .guards import Guards
 from .inputs import TcmInputs
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
+from .roadload import RoadLoad
 from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
@@ -56,7 +57,7 @@ def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
     return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
 
 
-class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptation, Guards):
+class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptation, Guards, RoadLoad):
     """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
     standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
     the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,
@@ -84,6 +85,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
         self._adapt_friction(inp, dt)
+        self._estimate_road_load(inp, self._locked_gear(inp), dt)
         self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
@@ -148,7 +150,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
             return False
         force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, inp.torque_engine_nm, self.cal, self._static_ratio(s.gear))
+        return plausibility.clutch_holds(force, self._locked_torque_nm(inp, s.gear), self.cal,
+                                         self._static_ratio(s.gear))
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
         """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
@@ -352,8 +355,24 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self.s.sync[shaft_of(gear) - 1] = gear
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        return laws.clamp_force_n(max(inp.torque_engine_nm, inp.torque_demand_nm), self.cal,
+        return laws.clamp_force_n(max(self._locked_torque_nm(inp, gear), inp.torque_demand_nm), self.cal,
                                   self._static_ratio(gear))
+
+    def _locked_torque_nm(self, inp: TcmInputs, gear: int) -> float:
+        """The torque ``gear``'s clutch carries locked: the engine's, less what accelerates the
+        engine with the car (J_e x the car's acceleration through the gear), the larger in
+        magnitude of that and the engine's own. Braking hard in a low gear the engine's inertia is
+        most of it: 80 % brake on a 15 % climb in 1st at 2800 rpm, ~330 rad/s^2 on the 0.22 kg m^2
+        (roadload.input_inertia_kgm2: engine, driven plate, primary shaft), 73 N m against the
+        engine's -20, and the clutch at its 600 N minimum (47 N m) slipped 340 rpm. The
+        car's acceleration (ABS), not the shaft's: the driveline's shuffle after a shift is no
+        load to clamp against."""
+        t_e = inp.torque_engine_nm
+        if not (1 <= gear <= 6 and inp.vehicle_valid):
+            return abs(t_e)
+        cal = self.cal
+        alpha = inp.accel_vehicle_m_s2 * cal.gearbox.overall_ratio[gear - 1] / cal.roadload.tyre_radius_m
+        return max(abs(t_e), abs(t_e - cal.roadload.input_inertia_kgm2 * alpha))
 
     def _ramp_force(self, gear: int, target: float, dt: float, rate_down: float | None = None) -> None:
         rate = self.cal.clutch.clamp_ramp_n_s

@@ -141,6 +141,10 @@ class LaunchPhases:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
+        other_h = 2 - shaft_of(g)                  # a re-engagement's other clutch, still closed: out
+        if s.force_n[other_h] > 0.0:
+            s.force_n[other_h] = laws.rate_limit(s.force_n[other_h], 0.0, cal.shift.release_rate_n_s,
+                                                 cal.shift.release_rate_n_s, dt)
         # the free shaft holds the gear beside the launch's, never one that over-spins it: a
         # re-engagement on a moving car (a shift given up, its clutch commands lost) left 1st in
         # beside 2nd, and shaft 1 ran to 7516 rpm as the car drew away
@@ -302,11 +306,12 @@ class LaunchPhases:
 
     def _reengage(self, inp: TcmInputs, g: int) -> None:
         """``g`` re-engaged on a rolling car under engine-speed control, as in a launch: the other
-        clutch opens (g's keeps its force) and g is the gear, no shift pending. Without the pedal,
+        clutch opens (g's keeps its force; the other's ramps out in LAUNCH at the release rate: a
+        shift's off-going, still carrying torque, dropped from 505 N to 0 in a cycle, 36.7 m/s^3
+        low-passed at the end of brake_to_rest's 2-1) and g is the gear, no shift pending. Without the pedal,
         or with g's slip unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over
         and a shift given up for a clutch that does not follow.)"""
         s = self.s
-        s.force_n[2 - shaft_of(g)] = 0.0
         s.gear = s.target = g
         s.kind = ShiftType.NONE
         # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper

@@ -77,6 +77,17 @@ class AdaptWindow:
 
 
 @dataclass
+class RoadLoadState:
+    """The road-load estimate (tcm/roadload.py): the balance's low-passed speed and force in the
+    current window, how long the window has lasted, and the estimate."""
+    v_lp_m_s: float = 0.0
+    f_lp_n: float = 0.0
+    window_s: float = 0.0
+    extra_n: float = 0.0               # road load beyond the flat road's (a climb: m g sin theta) [N]
+    known: bool = False                # a window has settled since the start
+
+
+@dataclass
 class TcmState:
     phase: Phase = Phase.NEUTRAL
     gear: int = 0                      # gear whose clutch carries the torque (0: none)
@@ -152,4 +163,5 @@ class TcmState:
                                                                               # at each phase's entry)
     adapted_s: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per clutch: time the adaptation has run
     adapt_window: list[AdaptWindow | None] = field(default_factory=lambda: [None, None])  # per clutch: open window
+    road: RoadLoadState = field(default_factory=RoadLoadState)   # the road-load estimate
 

@@ -630,10 +630,12 @@ def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
 
 
 def test_a_downshift_while_braking_to_a_stop_ends_at_rest(run):
-    """hill_launches brakes to a stop in 2nd after each launch: the TCM decides a 2-1 and waits in
-    1st with both clutches open. That shift ends when the car comes to rest, not at the next
-    launch's lock-up, and the stop's own shock (the brakes' ~500 m/s^3) is not its jerk."""
-    r, s = run("hill_launches")
+    """hill_launches without the climb's upshift hold (roadload.enabled = false: the pedal's lift
+    upshifts 1-2 just before the brake; with it the car stays in 1st) brakes to a stop in 2nd after
+    each launch: the TCM decides a 2-1 and waits in 1st with both clutches open. That shift ends
+    when the car comes to rest, not at the next launch's lock-up, and the stop's own shock (the
+    brakes' ~500 m/s^3) is not its jerk."""
+    r, s = run("hill_launches", None, **{"roadload.enabled": False})
     tr = r.trace
     t, v = tr["t_s"], tr["v_kmh"]
     jerk = np.gradient(tr["accel_m_s2"], t[1] - t[0])
