@@ -34,7 +34,7 @@ from .guards import Guards
 from .inputs import TcmInputs
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
-from .roadload import RoadLoad
+from .roadload import RoadLoad, equivalent_mass_kg
 from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
@@ -68,6 +68,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self.s = TcmState()
         self.s.friction_ratio = [self.cal.adaptation.initial_ratio_c1, self.cal.adaptation.initial_ratio_c2]
         self.s.ratio_in_use = list(self.s.friction_ratio)
+        self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
+        self._road_mass_kg = [equivalent_mass_kg(r, self.cal) for r in self.cal.gearbox.overall_ratio]
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -85,7 +87,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
         self._adapt_friction(inp, dt)
-        self._estimate_road_load(inp, self._locked_gear(inp), dt)
+        self._estimate_road_load(inp, self._gear_locked, dt)
         self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)
@@ -170,7 +172,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         an input shaft from output x ratio, the engine from the locked input shaft. The engine's
         torque signal against the driver demand of the same frame; failed, the demand stands in."""
         s = self.s
-        locked = self._locked_gear(inp, dt)
+        locked = self._gear_locked = self._locked_gear(inp, dt)
         plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self._ratio(1), self._ratio(2)))
         # the request of the cycle before (this cycle's is decided later)
         s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt

@@ -83,14 +83,15 @@ def predicted_accel_m_s2(st: RoadLoadState, torque_net_nm: float, omega_engine_r
 
 
 class RoadLoad:
-    """The road-load estimate and the climb's upshift hold (a mixin of TcmController)."""
+    """The road-load estimate and the climb's upshift hold (a mixin of TcmController, which
+    keeps the gears' equivalent masses in ``_road_mass_kg``)."""
 
     def _estimate_road_load(self, inp: TcmInputs, gear_locked: int | None, dt: float) -> None:
         s, cal = self.s, self.cal
         rl, st = cal.roadload, s.road
         g = s.gear
-        if not (rl.enabled and gear_locked is not None and gear_locked == g and 1 <= g <= 6
-                and s.phase is Phase.DRIVE and not s.reverse and not s.limp and inp.engine_valid
+        if not (gear_locked == g and s.phase is Phase.DRIVE and rl.enabled and 1 <= g <= 6
+                and not s.reverse and not s.limp and inp.engine_valid
                 and inp.shafts_valid and inp.vehicle_valid and not inp.brake_pressed
                 and inp.v_vehicle_m_s * 3.6 >= rl.min_kmh):
             st.window_s = 0.0
@@ -98,7 +99,7 @@ class RoadLoad:
         ratio = cal.gearbox.overall_ratio[g - 1]
         v = inp.v_vehicle_m_s
         force = drive_force_n(inp.torque_engine_nm, inp.omega_engine_rad_s, ratio, cal) - flat_road_force_n(v, cal)
-        road_load_step(st, v, force, equivalent_mass_kg(ratio, cal), dt, cal)
+        road_load_step(st, v, force, self._road_mass_kg[g - 1], dt, cal)
 
     def climb_pct(self) -> float:
         """The estimated extra road load as a climb [%] (100 x sin of the grade that would make it;
