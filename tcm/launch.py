@@ -141,7 +141,7 @@ class LaunchPhases:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
-        other_h = 2 - shaft_of(g)                  # a re-engagement's other clutch, still closed: out
+        other_h = 2 - shaft_of(g)                  # the stall guard's hand-over: the other clutch out
         if s.force_n[other_h] > 0.0:
             s.force_n[other_h] = laws.rate_limit(s.force_n[other_h], 0.0, cal.shift.release_rate_n_s,
                                                  cal.shift.release_rate_n_s, dt)
@@ -304,14 +304,17 @@ class LaunchPhases:
             s.target = g
             s.kind = ShiftType.NONE
 
-    def _reengage(self, inp: TcmInputs, g: int) -> None:
+    def _reengage(self, inp: TcmInputs, g: int, ramp_other: bool = False) -> None:
         """``g`` re-engaged on a rolling car under engine-speed control, as in a launch: the other
-        clutch opens (g's keeps its force; the other's ramps out in LAUNCH at the release rate: a
-        shift's off-going, still carrying torque, dropped from 505 N to 0 in a cycle, 36.7 m/s^3
-        low-passed at the end of brake_to_rest's 2-1) and g is the gear, no shift pending. Without the pedal,
-        or with g's slip unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over
-        and a shift given up for a clutch that does not follow.)"""
+        clutch opens (at once, or with ``ramp_other`` at the release rate in LAUNCH: the stall
+        guard's hand-over from a shift's torque phase, whose off-going still carries torque, dropped
+        it from 505 N to 0 in a cycle, 36.7 m/s^3 low-passed at the end of brake_to_rest's 2-1), g's
+        keeps its force, and g is the gear, no shift pending. Without the pedal, or with g's slip
+        unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over and a shift given
+        up for a clutch that does not follow: that one's command goes at once.)"""
         s = self.s
+        if not ramp_other:
+            s.force_n[2 - shaft_of(g)] = 0.0
         s.gear = s.target = g
         s.kind = ShiftType.NONE
         # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
@@ -360,7 +363,7 @@ class LaunchPhases:
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self._slip_known(inp, g):
                 return False
-            self._reengage(inp, g)
+            self._reengage(inp, g, ramp_other=True)
             return True
         s.force_n = [0.0, 0.0]
         s.gear = self._start_gear(0.0, inp)
