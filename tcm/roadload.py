@@ -57,8 +57,9 @@ def road_load_step(st: RoadLoadState, v_m_s: float, force_n: float, mass_kg: flo
     rl = cal.roadload
     if st.window_s <= 0.0:
         # a new window starts its filters where they agree with the estimate so far (0 before the
-        # first): started with the speed's at rest, the low-passed m a lags the force by m a
-        # e^(-t / filter_s), 7 % of a climb after settle_s at 4 m/s^2 in 1st on the flat
+        # first); with the speed's filter started at the speed itself (no acceleration) the
+        # low-passed m a lags the force by m a e^(-t / filter_s): a 7 % climb read after settle_s
+        # at 4 m/s^2 in 1st on the flat
         st.f_lp_n = force_n
         st.v_lp_m_s = v_m_s - (force_n - st.extra_n) * rl.filter_s / mass_kg
     k = min(dt / rl.filter_s, 1.0)
