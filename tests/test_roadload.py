@@ -127,3 +127,17 @@ def test_braked_hard_in_1st_the_clutch_holds_the_engine():
     assert np.abs(tr["engine_rpm"][braking] - tr["input1_rpm"][braking]).max() < 200.0
     for col in ("fault_engine", "limp_home"):
         assert not np.any(tr[col] == 1), col
+
+
+def test_the_bundled_climb_10pct_shows_no_hunting():
+    """The built-in scenario says what it shows: 1st held up the climb, no shift, the car at
+    ~30 km/h; with the hold off the 1-2, 2-1 hunting; the energy balance held."""
+    from hil.cli import run_summary
+    from hil.scenario import load_scenario
+    sc = load_scenario("climb_10pct")
+    r = run_lockstep(sc)
+    s = run_summary(r, None)
+    assert s["shifts"] == [] and abs(s["energy_balance_error"]) < 1e-6 and not s["stalled"]
+    assert r.trace["v_kmh"][-1] > 25.0
+    off = run_lockstep(sc, cal=load_calibration({"roadload.enabled": False}))
+    assert _reversals(off.trace, 20.0) >= 4
