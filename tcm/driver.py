@@ -10,8 +10,7 @@ from dataclasses import dataclass
 from dbc.enums import DriveMode, Lever, RefuseReason
 
 from .calibration import Calibration
-
-RAD_S_PER_RPM = 2.0 * 3.141592653589793 / 60.0
+from .laws import RAD_S_PER_RPM
 
 LEVER_MODE = {Lever.P: DriveMode.P, Lever.R: DriveMode.R, Lever.N: DriveMode.N, Lever.D: DriveMode.D,
               Lever.S: DriveMode.S, Lever.M: DriveMode.M}

@@ -141,14 +141,13 @@ class LaunchPhases:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
-        other_h = 2 - shaft_of(g)                  # the stall guard's hand-over: the other clutch out
-        if s.force_n[other_h] > 0.0:
-            s.force_n[other_h] = laws.rate_limit(s.force_n[other_h], 0.0, cal.shift.release_rate_n_s,
-                                                 cal.shift.release_rate_n_s, dt)
+        other = self._preselect_beside(g)
+        if self._force(other) > 0.0:              # the stall guard's hand-over: the other clutch out
+            self._ramp_force(other, 0.0, dt, cal.shift.release_rate_n_s)
         # the free shaft holds the gear beside the launch's, never one that over-spins it: a
         # re-engagement on a moving car (a shift given up, its clutch commands lost) left 1st in
         # beside 2nd, and shaft 1 ran to 7516 rpm as the car drew away
-        self._select(self._preselect_beside(g))
+        self._select(other)
         if self._not_following(g):
             # the clutch does not follow (commands lost, actuator without power): the engine flares
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine

@@ -24,9 +24,9 @@ the controller's state (``self.s.road``) and calibration (``self.cal``).
 from __future__ import annotations
 
 from .inputs import TcmInputs
+from .laws import RAD_S_PER_RPM, low_pass
 from .state import Phase, RoadLoadState
 
-RAD_S_PER_RPM = 2.0 * 3.141592653589793 / 60.0
 GRAVITY_M_S2 = 9.81
 
 
@@ -62,9 +62,8 @@ def road_load_step(st: RoadLoadState, v_m_s: float, force_n: float, mass_kg: flo
         # at 4 m/s^2 in 1st on the flat
         st.f_lp_n = force_n
         st.v_lp_m_s = v_m_s - (force_n - st.extra_n) * rl.filter_s / mass_kg
-    k = min(dt / rl.filter_s, 1.0)
-    st.v_lp_m_s += (v_m_s - st.v_lp_m_s) * k
-    st.f_lp_n += (force_n - st.f_lp_n) * k
+    st.v_lp_m_s = low_pass(st.v_lp_m_s, v_m_s, dt, rl.filter_s)
+    st.f_lp_n = low_pass(st.f_lp_n, force_n, dt, rl.filter_s)
     st.window_s += dt
     if st.window_s < rl.settle_s - 1e-9:
         return
@@ -72,15 +71,16 @@ def road_load_step(st: RoadLoadState, v_m_s: float, force_n: float, mass_kg: flo
     if not st.known:
         st.extra_n, st.known = residual_n, True
     else:
-        st.extra_n += (residual_n - st.extra_n) * min(dt / rl.estimate_s, 1.0)
+        st.extra_n = low_pass(st.extra_n, residual_n, dt, rl.estimate_s)
 
 
 def predicted_accel_m_s2(st: RoadLoadState, torque_net_nm: float, omega_engine_rad_s: float, ratio: float,
-                         v_m_s: float, cal) -> float:
-    """The car's acceleration in a gear of overall ``ratio`` at ``omega_engine_rad_s`` there, the
-    engine giving ``torque_net_nm``, against the flat road and the estimated extra load."""
+                         mass_kg: float, v_m_s: float, cal) -> float:
+    """The car's acceleration in a gear of overall ``ratio`` (equivalent mass ``mass_kg``) at
+    ``omega_engine_rad_s`` there, the engine giving ``torque_net_nm``, against the flat road and
+    the estimated extra load."""
     f = drive_force_n(torque_net_nm, omega_engine_rad_s, ratio, cal) - flat_road_force_n(v_m_s, cal) - st.extra_n
-    return f / equivalent_mass_kg(ratio, cal)
+    return f / mass_kg
 
 
 class RoadLoad:
@@ -126,10 +126,11 @@ class RoadLoad:
         ratio = r[want - 1]
         omega_new = inp.omega_engine_rad_s * ratio / r[g - 1]
         torque, v = max(inp.torque_demand_nm, 0.0), inp.v_vehicle_m_s
-        a_new = predicted_accel_m_s2(s.road, torque, omega_new, ratio, v, cal)
+        mass = self._road_mass_kg
+        a_new = predicted_accel_m_s2(s.road, torque, omega_new, ratio, mass[want - 1], v, cal)
         if a_new >= rl.upshift_min_accel_m_s2:
             return False
-        a_now = predicted_accel_m_s2(s.road, torque, inp.omega_engine_rad_s, r[g - 1], v, cal)
+        a_now = predicted_accel_m_s2(s.road, torque, inp.omega_engine_rad_s, r[g - 1], mass[g - 1], v, cal)
         return a_now - a_new >= rl.hold_min_pull_loss_m_s2
 
 
