@@ -35,14 +35,17 @@ WORKTREE = "WORKTREE"
 WALL_KEYS = ("wall_s", "realtime_factor")
 BENCH_SNIPPET = """
 import time, sys
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario
+try:                                   # the layout after hil/ became subpackages, and before
+    from hil.rig import runner
+    from hil.rig.scenario import load_scenario
+except ImportError:
+    from hil import runner
+    from hil.scenario import load_scenario
 from plant.params import load_params
 from tcm.calibration import load_calibration
-import hil.runner
-assert hil.runner.__file__.startswith(sys.argv[1]), hil.runner.__file__
+assert runner.__file__.startswith(sys.argv[1]), runner.__file__
 s, p, c = load_scenario('case1'), load_params(), load_calibration()
-t0 = time.perf_counter(); run_lockstep(s, p, c); print(time.perf_counter() - t0)
+t0 = time.perf_counter(); runner.run_lockstep(s, p, c); print(time.perf_counter() - t0)
 """
 
 
