@@ -1,4 +1,4 @@
-"""Closed loop speed: the Case 1 lockstep (hil.runner.run_lockstep) and where its time goes.
+"""Closed loop speed: the Case 1 lockstep (hil.rig.runner.run_lockstep) and where its time goes.
 
     python bench/closed_loop.py [--runs N] [--scenario case1] [--top 15]
 
@@ -193,8 +193,8 @@ def main(argv=None) -> int:
     print("command:", shlex.join([os.path.basename(sys.executable), *sys.argv]))
     print(f"load average before: {load()}  (cores: {os.cpu_count()})")
 
-    from hil.runner import run_lockstep
-    from hil.scenario import load_scenario
+    from hil.rig.runner import run_lockstep
+    from hil.rig.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     t0 = time.perf_counter()

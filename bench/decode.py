@@ -1,4 +1,4 @@
-"""Log decode speed: a whole CAN log to signal columns (hil.decode.decode_frames, vectorized per
+"""Log decode speed: a whole CAN log to signal columns (hil.logs.decode.decode_frames, vectorized per
 message id with numpy) against cantools decoding the same frames one by one.
 
     python bench/decode.py [--frames 1000000] [--reps 3] [--baseline 100000]
@@ -6,7 +6,7 @@ message id with numpy) against cantools decoding the same frames one by one.
 The log is the committed reference drive ``tests/data/reference/ref_downshifts.log.gz`` (our own
 closed loop, candump -L), repeated to ``--frames`` frames.  Printed, measured in this run:
 
-* reading the file into arrays (``hil.logs.read_frames``: our candump parser), frames/s;
+* reading the file into arrays (``hil.logs.io.read_frames``: our candump parser), frames/s;
 * ``decode_frames``: every frame checked (data frame, id, DLC, CRC, alive counter, raw range) and
   every signal of every message extracted, best and median of ``--reps``;
 * cantools: ``Message.decode(data)`` (its defaults: scaling, choices) of each frame, looked up by
@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dbc import load_database  # noqa: E402
-from hil.decode import decode_frames  # noqa: E402
-from hil.logs import read_frames  # noqa: E402
+from hil.logs.decode import decode_frames  # noqa: E402
+from hil.logs.io import read_frames  # noqa: E402
 
 LOG = ROOT / "tests" / "data" / "reference" / "ref_downshifts.log.gz"
 GOAL_FRAMES_S = 1e6
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     rate = len(big) / min(ours)
     rate_ct = n_base / min(theirs)
     print(f"\n{LOG.name}: {len(src)} frames read in {t_read:.3f} s ({len(src) / t_read:,.0f} frames/s, "
-          "hil.logs.read_frames)")
+          "hil.logs.io.read_frames)")
     print(f"checked against cantools first: {checked} values of the first {n_base} frames, all equal")
     print(f"\n   {'':40s} {'frames':>9s} {'best s':>8s} {'median s':>9s} {'frames/s':>12s}")
     print(f"   {'decode_frames (every check, all signals)':40s} {len(big):9d} {min(ours):8.3f} "

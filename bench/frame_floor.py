@@ -14,7 +14,7 @@ import time
 def capture_frames(sc) -> list[list[tuple]]:
     """Every frame one run encodes, by tick: (message, signals, timestamp_s, arbitration_id, data)."""
     from dbc.codec import Encoder
-    from hil.runner import TICK_S, run_lockstep
+    from hil.rig.runner import TICK_S, run_lockstep
 
     frames: list[tuple] = []
     orig = Encoder.encode
@@ -39,7 +39,7 @@ def replay_bytes(ticks) -> float:
     """(a): the captured bytes as frames through three lockstep buses, as the runner wires them."""
     import can
 
-    from hil.lockstep_bus import LockstepBus
+    from hil.rig.lockstep_bus import LockstepBus
 
     buses = [LockstepBus(channel="bench-floor-a") for _ in range(3)]
     plant_bus, tcm_bus, tap = buses
@@ -62,8 +62,8 @@ def replay_bytes(ticks) -> float:
 def replay_codec(ticks) -> float:
     """(b): the captured signal values encoded by fresh codecs, sent, received and fed."""
     from dbc.codec import Encoder, Receiver, load_database
-    from hil.lockstep_bus import LockstepBus
-    from hil.runner import TICK_S
+    from hil.rig.lockstep_bus import LockstepBus
+    from hil.rig.runner import TICK_S
     from plant.node import RX_MESSAGES as PLANT_RX
     from tcm.inputs import RX_MESSAGES as TCM_RX
 

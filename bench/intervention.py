@@ -11,9 +11,9 @@ from __future__ import annotations
 import os
 import sys
 
-from hil.metrics import summarize
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario
+from hil.testing.metrics import summarize
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import load_scenario
 from tcm.calibration import load_calibration
 
 

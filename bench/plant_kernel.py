@@ -2,7 +2,7 @@
 
     python bench/plant_kernel.py [--reps R] [--quick] [--against REV_OR_FILE]
 
-1. Case 1 replay: the inputs the plant really got in ``hil.runner.run_lockstep(case1)`` (recorded
+1. Case 1 replay: the inputs the plant really got in ``hil.rig.runner.run_lockstep(case1)`` (recorded
    by wrapping ``Powertrain.advance`` in this process; plant/ is not edited), replayed into
    ``kernel.advance`` one 10 ms tick (100 steps) per call as the rig calls it; the replay must end
    in the lockstep's final state bit for bit.  The same replay with the loop over the ticks
@@ -89,8 +89,8 @@ def interleaved(fns: dict, reps: int) -> dict[str, list[float]]:
 
 def record_case1():
     """Run the Case 1 lockstep once and record what every Powertrain.advance got."""
-    from hil.runner import run_lockstep
-    from hil.scenario import load_scenario
+    from hil.rig.runner import run_lockstep
+    from hil.rig.scenario import load_scenario
 
     log: list[tuple[np.ndarray, int]] = []
     first: dict[str, np.ndarray] = {}

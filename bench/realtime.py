@@ -30,12 +30,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.buses import DEFAULT_UDP_GROUP, netns_argv, netns_available  # noqa: E402
-from hil.cli import run_summary  # noqa: E402
-from hil.realtime import shift_agreement  # noqa: E402
-from hil.rt_clock import LEAD_S  # noqa: E402
-from hil.runner import run_lockstep  # noqa: E402
-from hil.scenario import load_scenario  # noqa: E402
+from hil.rig.buses import DEFAULT_UDP_GROUP, netns_argv, netns_available  # noqa: E402
+from hil.testing.summary import run_summary  # noqa: E402
+from hil.rig.realtime import shift_agreement  # noqa: E402
+from hil.rig.rt_clock import LEAD_S  # noqa: E402
+from hil.rig.runner import run_lockstep  # noqa: E402
+from hil.rig.scenario import load_scenario  # noqa: E402
 from plant.params import load_params  # noqa: E402
 
 VCAN_RUN = ROOT.parent / "shared" / "tools" / "vcan-run"

@@ -7,7 +7,7 @@
     python bench/record.py --rcvbuf 0           # the default receive buffer (net.core.rmem_default)
 
 On udp_multicast inside a private network namespace (the script re-executes itself under
-``unshare -n`` with loopback multicast, hil.buses.netns_argv; nothing leaves the machine):
+``unshare -n`` with loopback multicast, hil.rig.buses.netns_argv; nothing leaves the machine):
 
 * a log of N = rate x duration 8-byte frames (id 0x123, bytes 0-3 a 32-bit little-endian sequence
   number, bytes 4-7 the same XOR 0xA5A5A5A5, t = k / rate) is generated;
@@ -16,7 +16,7 @@ On udp_multicast inside a private network namespace (the script re-executes itse
 * ``dct-hil replay`` plays the log (or, with ``--sender python``, an in-process sender on
   absolute deadlines); its timing error report is printed;
 * one second after the last frame, the ``.blf`` recorder gets SIGINT (Ctrl-C), the ``.log`` one
-  SIGTERM; each file is read back with hil.logs.read_frames.
+  SIGTERM; each file is read back with hil.logs.io.read_frames.
 
 Printed per recorder: frames sent, recorded, lost, duplicated, out of order (a sequence number
 lower than its predecessor), corrupt payloads, the bus load it reported (live status lines during
@@ -61,8 +61,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.buses import DEFAULT_UDP_GROUP, BusError, check_multicast_local, netns_argv, netns_available  # noqa: E402
-from hil.logs import read_frames  # noqa: E402
+from hil.rig.buses import DEFAULT_UDP_GROUP, BusError, check_multicast_local, netns_argv, netns_available  # noqa: E402
+from hil.logs.io import read_frames  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tests"))
 from bg_process import Bg  # noqa: E402  (the tests' background process, stderr to a file)

@@ -36,7 +36,7 @@ sys.argv = ["hil", "run", "case1", "--out", sys.argv[1]]
 from hil._entry import skip_unused_mdf_import
 skip_unused_mdf_import(sys.argv[1:])
 import can.interfaces.virtual as virtual
-import hil.lockstep_bus as lockstep
+import hil.rig.lockstep_bus as lockstep
 import plant.physics
 state = {"advanced": False, "first": None}
 _advance = plant.physics.Powertrain.advance
@@ -75,7 +75,7 @@ import dbc; db = dbc.load_database(); mark("import dbc, load the DBC")
 enc, rx = dbc.Encoder(), dbc.Receiver(); mark("first Encoder + Receiver (codec generated)")
 import plant.kernel, plant.physics, plant.node; mark("import plant")
 import tcm.node; mark("import tcm")
-import hil.cli, hil.runner, hil.scenario; sc = hil.scenario.load_scenario("case1"); mark("import hil (CLI), load case1")
+import hil.cli, hil.rig.runner, hil.rig.scenario; sc = hil.rig.scenario.load_scenario("case1"); mark("import hil (CLI), load case1")
 pt = plant.physics.Powertrain(); mark("Powertrain() (energy fns + kernel from numba's cache)")
 pt.advance(0.01); mark("first Powertrain.advance (10 ms)")
 prev = t0

@@ -39,8 +39,8 @@ def main(argv=None) -> int:
 
     from distributed import wait
 
-    from hil import sweep as S
-    from hil.scenario import parse_scenario
+    from hil.tools import sweep as S
+    from hil.rig.scenario import parse_scenario
 
     scenario = parse_scenario(f'name = "bench"\nduration_s = {args.duration}\napp_pct = [[0.0, 0.0], [0.5, 60.0]]\n',
                               "bench.toml")

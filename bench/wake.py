@@ -20,7 +20,7 @@ is run tick by tick; before each tick the loop waits, in turn:
 The waits take turns in blocks of ``--block`` ticks, so the same drive, the same code paths and
 the same machine load meet all of them, and each tick follows a tick of its own kind. Printed per
 wait: the tick's work (median, p90, p99, max), its median's ratio to ``none``, and how many ticks
-took longer than 1 ms and than the rig's lead (``hil.rt_clock.LEAD_S``, 3 ms): each would be an
+took longer than 1 ms and than the rig's lead (``hil.rig.rt_clock.LEAD_S``, 3 ms): each would be an
 overrun in real time with that lead, even with the wake on time.
 
 On the shared 2-vCPU VM this was written on, the ``sleep`` row is 4-6x ``none`` in every run; the
@@ -39,9 +39,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.realtime import TICK_S, RtOptions  # noqa: E402
-from hil.runner import LockstepSession  # noqa: E402
-from hil.scenario import load_scenario  # noqa: E402
+from hil.rig.realtime import TICK_S, RtOptions  # noqa: E402
+from hil.rig.runner import LockstepSession  # noqa: E402
+from hil.rig.scenario import load_scenario  # noqa: E402
 
 WAITS = ("none", "sleep", "spin", "poll")
 WHAT = {"none": "nothing (lockstep, back to back)", "sleep": "slept the rest of a 10 ms tick",
@@ -50,7 +50,7 @@ QOS_DEVICE = "/dev/cpu_dma_latency"
 
 
 class IdlePolling:
-    """Hold a PM QoS request of 0 us while open (as hil.rt_clock.realtime_setup does for a run)."""
+    """Hold a PM QoS request of 0 us while open (as hil.rig.rt_clock.realtime_setup does for a run)."""
 
     def __init__(self) -> None:
         self.fd: int | None = None

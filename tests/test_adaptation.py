@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from dbc.enums import ShiftPhase
-from hil.metrics import shift_events
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario, scenario_from_dict
+from hil.testing.metrics import shift_events
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import load_scenario, scenario_from_dict
 from plant.params import load_params
 from tcm import laws
 from tcm.calibration import load_calibration
@@ -129,8 +129,8 @@ def test_no_learning_without_its_signals_or_when_disabled():
 def test_the_learned_ratios_are_reported_and_carry_over_as_printed():
     """summary.json's tcm_adaptation, the line `dct-hil run` prints and the sweep's metrics say what
     the TCM learned; the printed --set options start a TCM from exactly that."""
-    from hil.cli import format_adaptation, run_summary
-    from hil.sweep import run_metrics
+    from hil.testing.summary import format_adaptation, run_summary
+    from hil.tools.sweep import run_metrics
     r = _run(GRABBY)
     s = r.tcm.controller.s
     adapt = run_summary(r, load_params())["tcm_adaptation"]

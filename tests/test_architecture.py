@@ -34,7 +34,7 @@ def test_import_linter_contracts():
         pytest.skip("import-linter is not installed (pip install -e .[test])")
     p = subprocess.run([exe], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "3 kept, 0 broken" in p.stdout
+    assert "5 kept, 0 broken" in p.stdout
 
 
 def test_cli_quiet_on_a_closed_pipe_and_on_ctrl_c_at_start_up():

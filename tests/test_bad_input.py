@@ -1,10 +1,10 @@
-"""Bad input for the log tools: hil.logs.read_frames, hil.decode and ``dct-hil decode``.
+"""Bad input for the log tools: hil.logs.io.read_frames, hil.logs.decode and ``dct-hil decode``.
 
 Every broken file is made here, in tmp_path, with python-can's own writers (BLFWriter,
 ASCWriter, CanutilsLogWriter) and then damaged.  What must hold:
 
 * a file that yields nothing usable (missing, a directory, an unknown suffix, empty, a binary
-  file named .log, garbage from the start) is :class:`hil.logs.LogError` in the API and, in
+  file named .log, garbage from the start) is :class:`hil.logs.io.LogError` in the API and, in
   ``dct-hil decode``, exactly one line ``dct-hil: error: FILE: ...`` on stderr and exit code 2;
 * a damaged file keeps every good frame before and after the damage, and names the line (text)
   or frame (binary) where it is; decode exits 0 with the report on stderr;
@@ -35,8 +35,8 @@ from hypothesis import strategies as st
 
 from dbc import Encoder
 from hil.cli import main
-from hil.decode import decode_frames, decode_log, report_lines
-from hil.logs import Frames, LogError, read_frames
+from hil.logs.decode import decode_frames, decode_log, report_lines
+from hil.logs.io import Frames, LogError, read_frames
 
 N = 120     # frames of the clean logs
 
@@ -468,8 +468,8 @@ def test_run_lockstep_takes_a_name_or_a_path_and_says_what_else_it_wants(tmp_pat
     """``run_lockstep("creep")`` died inside the session with AttributeError ('str' object has no
     attribute 'ambient_c'). A built-in's name and a scenario file's path now load as the CLI loads
     them; anything else is a TypeError naming what it takes; an unknown name the scenario error."""
-    from hil.runner import run_lockstep
-    from hil.scenario import ScenarioError, load_scenario
+    from hil.rig.runner import run_lockstep
+    from hil.rig.scenario import ScenarioError, load_scenario
     by_name = run_lockstep("creep")
     assert by_name.scenario.name == "creep"
     path = tmp_path / "short.toml"

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from hil.cli import run_summary
-from hil.metrics import shift_events, summarize
-from hil.runner import run_lockstep, write_can_log, write_trace_csv
-from hil.scenario import load_scenario, parse_scenario
+from hil.testing.summary import run_summary
+from hil.testing.metrics import shift_events, summarize
+from hil.rig.runner import run_lockstep, write_can_log, write_trace_csv
+from hil.rig.scenario import load_scenario, parse_scenario
 from plant.params import load_params
 
 
@@ -270,7 +270,7 @@ def test_every_launch_is_reported_the_first_as_the_spine_gives_it():
     """``launches`` lists each launch from the entry into the launch phase to the lock; ``launch``
     keeps the first with the spine's keys. (Only the first was reported before: hill_launches' ten
     launches, the hot ones included, were one.)"""
-    from hil.metrics import LAUNCH_KEYS, launch_event, launch_events
+    from hil.testing.metrics import LAUNCH_KEYS, launch_event, launch_events
     tr = _two_launch_trace()
     first, second = launch_events(tr)
     assert 0.0 < first.pop("max_abs_jerk_lp_m_s3") < first["max_abs_jerk_m_s3"]     # a step in 10 ms, smoothed
@@ -414,7 +414,7 @@ def test_lever_p_n_d(runs):
 def test_trace_shows_no_gear_while_the_tcm_status_is_not_heard():
     """TCM_Status dropped for 1 s: after its 3-cycle timeout the trace's TCM columns show 'unknown'
     (gear 8) instead of the last status, and the real status again with the first good frame."""
-    from hil.scenario import parse_scenario
+    from hil.rig.scenario import parse_scenario
     sc = parse_scenario("""
         name = "status_lost"
         duration_s = 8.0

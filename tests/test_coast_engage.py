@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.cli import run_summary
-from hil.runner import run_lockstep
-from hil.scenario import parse_scenario
+from hil.testing.summary import run_summary
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import parse_scenario
 from tcm.calibration import load_calibration
 
 # 50 % pedal to 12 s (3rd, ~56 km/h), lifted: the lift-off upshifts to 5th; N from 14 to 16 s
@@ -159,7 +159,7 @@ end_s = 16.6
 def test_the_bundled_coast_engage_shows_the_engagement():
     """The built-in scenario says what it shows: a rolling engagement of 5th from 16 s, the engine
     locked with its shaft before the pedal comes at 20 s, the energy balance held."""
-    from hil.scenario import load_scenario
+    from hil.rig.scenario import load_scenario
     r = run_lockstep(load_scenario("coast_engage"))
     s = run_summary(r, None)
     tr = r.trace

@@ -1,4 +1,4 @@
-"""Fault injection at the bus boundary (hil.faults): every kind at the frame level, checked with
+"""Fault injection at the bus boundary (hil.rig.faults): every kind at the frame level, checked with
 the receivers' own E2E checks (dbc.Receiver) and cantools, the scenario parser's errors, and closed
 loops through the lockstep runner."""
 from __future__ import annotations
@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from dbc import Encoder, Receiver, frame_crc, load_database
-from hil.faults import (FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, FaultInjector, parse_faults)
-from hil.cli import format_frames_line, main, run_summary
-from hil.metrics import shift_events
-from hil.production_metrics import fault_class, fault_reactions
-from hil.runner import TICK_S, run_lockstep
-from hil.scenario import ScenarioError, parse_scenario
+from hil.rig.faults import (FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, FaultInjector, parse_faults)
+from hil.cli import main
+from hil.testing.summary import format_frames_line, run_summary
+from hil.testing.metrics import shift_events
+from hil.testing.production_metrics import fault_class, fault_reactions
+from hil.rig.runner import TICK_S, run_lockstep
+from hil.rig.scenario import ScenarioError, parse_scenario
 
 DB = load_database()
 ECM = DB.get_message_by_name("ECM_EngineData")

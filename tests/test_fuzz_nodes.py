@@ -41,8 +41,8 @@ from hypothesis import strategies as st
 
 from dbc import ERROR_KINDS, Encoder, frame_crc, load_database
 from dbc.enums import Lever
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario, parse_scenario
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import load_scenario, parse_scenario
 from plant.node import RX_MESSAGES as PLANT_RX
 from plant.node import TX_MESSAGES as PLANT_TX
 from plant.node import DriverInputs, PlantNode

@@ -1,4 +1,4 @@
-"""The low-passed jerk of hil.metrics: its filter against scipy's, and what it is for (a figure
+"""The low-passed jerk of hil.testing.metrics: its filter against scipy's, and what it is for (a figure
 that small changes of the drive do not throw about, where the 10 ms jerk's ringing does)."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.signal import butter, sosfiltfilt
 
-from hil.limits import LaunchLimits, ShiftLimits
-from hil.metrics import JERK_LOWPASS_HZ, butter2_lowpass, filtfilt_lowpass, shift_events
+from hil.testing.limits import LaunchLimits, ShiftLimits
+from hil.testing.metrics import JERK_LOWPASS_HZ, butter2_lowpass, filtfilt_lowpass, shift_events
 
 
 @pytest.mark.parametrize("fc_hz", [2.0, JERK_LOWPASS_HZ, 30.0])
@@ -76,7 +76,7 @@ def test_case1_low_passed_jerks_hold_still_when_the_clutch_friction_moves_a_litt
 
 @pytest.fixture(scope="module")
 def runs_mu():
-    from hil.scenario import load_scenario
+    from hil.rig.scenario import load_scenario
     from hil.testing import Rig
     cache = {}
 

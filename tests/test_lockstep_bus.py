@@ -6,9 +6,9 @@ import can
 import numpy as np
 import pytest
 
-from hil.lockstep_bus import LockstepBus
-from hil.runner import run_lockstep
-from hil.scenario import parse_scenario
+from hil.rig.lockstep_bus import LockstepBus
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import parse_scenario
 
 
 def _msg(i, t=0.0):

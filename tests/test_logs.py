@@ -26,11 +26,11 @@ import pytest
 
 from dbc import frame_crc, load_database
 from hil.cli import main
-from hil.decode import decode_frames, decode_log, resolve_signals
-from hil.logs import FLAG_EXT, FLAG_RTR, LogError, frame_bits, message_bits, read_frames, write_frames
-from hil.record import Recorder
-from hil.runner import write_can_log, write_trace_csv, run_lockstep
-from hil.scenario import parse_scenario
+from hil.logs.decode import decode_frames, decode_log, resolve_signals
+from hil.logs.io import FLAG_EXT, FLAG_RTR, LogError, frame_bits, message_bits, read_frames, write_frames
+from hil.logs.record import Recorder
+from hil.rig.runner import write_can_log, write_trace_csv, run_lockstep
+from hil.rig.scenario import parse_scenario
 
 DATA = Path(__file__).parent / "data"
 ROOT = Path(__file__).resolve().parents[1]
@@ -556,8 +556,8 @@ class _NoWaitEvent(threading.Event):
 def test_record_loop_never_blocks_in_event_wait():
     """StopSignals' handler runs in the main thread and takes the event's lock; a main thread
     inside Event.wait can hold that lock when the signal lands, and then the handler deadlocks.
-    The record loop polls instead (hil.record.wait_polling)."""
-    from hil.record import StopSignals, record
+    The record loop polls instead (hil.logs.record.wait_polling)."""
+    from hil.logs.record import StopSignals, record
 
     class Rec:
         _listener_error = None

@@ -12,10 +12,10 @@ from asammdf import MDF  # noqa: E402
 
 from dbc import load_database  # noqa: E402
 from hil.cli import main  # noqa: E402
-from hil.decode import decode_log  # noqa: E402
-from hil.mdf import decoded_log_to_mdf, read_trace_csv, unit_for, write_mdf  # noqa: E402
-from hil.runner import TRACE_COLUMNS, run_lockstep, write_can_log, write_trace_csv  # noqa: E402
-from hil.scenario import parse_scenario  # noqa: E402
+from hil.logs.decode import decode_log  # noqa: E402
+from hil.logs.mdf import decoded_log_to_mdf, read_trace_csv, unit_for, write_mdf  # noqa: E402
+from hil.rig.runner import TRACE_COLUMNS, run_lockstep, write_can_log, write_trace_csv  # noqa: E402
+from hil.rig.scenario import parse_scenario  # noqa: E402
 
 SHORT = 'name = "short"\nduration_s = 6.0\napp_pct = [[0.0, 0.0], [0.5, 60.0]]\n'
 DATA = Path(__file__).parent / "data"

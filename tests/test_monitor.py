@@ -18,7 +18,7 @@ import can
 import pytest
 
 from dbc import Encoder, frame_crc
-from hil.monitor import BusMonitor, frame_bits, load_dbcs, render, sparkline
+from hil.tools.monitor import BusMonitor, frame_bits, load_dbcs, render, sparkline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -309,5 +309,5 @@ def test_monitor_in_a_pty_counts_unknown_ids_on_a_ford_bus():
 
 def test_doctests():
     import doctest
-    import hil.monitor
-    assert doctest.testmod(hil.monitor).failed == 0
+    import hil.tools.monitor
+    assert doctest.testmod(hil.tools.monitor).failed == 0

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from dbc.enums import TorqueRequestMode
-from hil.cli import run_summary
-from hil.runner import run_lockstep
-from hil.metrics import SYNCHRONIZING
-from hil.scenario import load_scenario, parse_scenario
+from hil.testing.summary import run_summary
+from hil.rig.runner import run_lockstep
+from hil.testing.metrics import SYNCHRONIZING
+from hil.rig.scenario import load_scenario, parse_scenario
 from tcm import plausibility as P
 from tcm import substitutes as S
 from tcm.calibration import load_calibration

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from hil.metrics import (JERK_TAIL_S, SYNCHRONIZING, format_preselections, preselection_events,
+from hil.testing.metrics import (JERK_TAIL_S, SYNCHRONIZING, format_preselections, preselection_events,
                          shift_events)
 from hil.testing import HilAssertion, PreselectionLimits, Rig, describe_preselection
 from plant.params import load_params
@@ -149,7 +149,7 @@ def test_a_change_the_drives_end_cut_short_fails_only_once_it_ran_too_long():
 
 
 def test_a_sweep_reports_the_largest_preselection_jerk(manual_tips):
-    from hil.sweep import METRICS, run_metrics
+    from hil.tools.sweep import METRICS, run_metrics
     m = run_metrics(manual_tips.result)
     assert "max_preselection_jerk_m_s3" in METRICS
     assert m["max_preselection_jerk_m_s3"] == max(e["max_abs_jerk_m_s3"] for e in manual_tips.preselections)

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.cli import run_summary
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario, parse_scenario
+from hil.testing.summary import run_summary
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import load_scenario, parse_scenario
 from tcm.calibration import load_calibration
 
 CAL = load_calibration()
@@ -342,7 +342,7 @@ def test_tcm_restart_at_speed_never_overspins_the_free_shaft():
     the gear it preselects on the free shaft is one that keeps the shaft below
     gearbox.preselect_max_shaft_rpm -- the next lower one, 3rd, would spin P1 to ~7200 rpm; the
     next higher one is taken."""
-    from hil.runner import LockstepSession
+    from hil.rig.runner import LockstepSession
     from tcm.node import TcmNode
 
     session = LockstepSession(load_scenario("case1"))
@@ -517,7 +517,7 @@ def test_a_flared_engine_is_re_engaged_with_the_torque_cut_and_no_surge(run):
     so the clutch gives the wheels what the actuator watch's ramp allows and no more: relocked
     within 0.6 s, 7 kJ, and the car's acceleration no higher than before (2.6 against 3.1 m/s^2
     low-passed)."""
-    from hil.metrics import filtfilt_lowpass
+    from hil.testing.metrics import filtfilt_lowpass
     back_s = 6.42
     r, s = run("full-load-2-3-commands-lost",
                'duration_s = 9.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 100.0]]\nlever = [[0.0, "D"]]\n'
@@ -678,7 +678,7 @@ def test_a_downshift_that_locks_just_before_a_stop_leaves_the_stop_out_of_its_je
     """The on-coming clutch locks 0.1 s before the car stops, inside the 0.3 s tail after the lock:
     the tail ends at the stop, as a shift that ends at rest does (a both-feet stop's 2-1 read
     249 m/s^3, the brakes taking the car to rest within a frame)."""
-    from hil.metrics import _jerk, shift_events
+    from hil.testing.metrics import _jerk, shift_events
     tr = _downshift_locking_before_a_stop()
     jerk = _jerk(tr["accel_m_s2"], 0.01)
     (x,) = shift_events(tr)

@@ -12,8 +12,8 @@ from importlib.metadata import entry_points
 import numpy as np
 import pytest
 
-from hil.pytest_plugin import RT_LOST
-from hil.scenario import load_scenario
+from hil.testing.plugin import RT_LOST
+from hil.rig.scenario import load_scenario
 from hil.testing import HilAssertion, LaunchLimits, Rig, ScenarioBuilder, ShiftLimits
 
 from test_realtime import GROUP, NETNS_SKIP, _in_netns
@@ -23,7 +23,7 @@ pytest_plugins = ["pytester"]
 
 def test_registered_through_the_pytest11_entry_point():
     eps = [ep for ep in entry_points(group="pytest11") if ep.name == "dct_hil"]
-    assert eps and eps[0].value == "hil.pytest_plugin"
+    assert eps and eps[0].value == "hil.testing.plugin"
 
 
 # ---- scenario builder ---------------------------------------------------------------------------
@@ -51,7 +51,7 @@ def test_builder_to_toml_is_a_scenario_file_dct_hil_runs(tmp_path):
 
 
 def test_builder_errors_are_the_scenario_file_errors():
-    from hil.scenario import ScenarioError
+    from hil.rig.scenario import ScenarioError
     with pytest.raises(ScenarioError, match="app_pct value 120.0"):
         ScenarioBuilder().pedal(1, 120).build()
     with pytest.raises(ScenarioError, match="faults\\[0\\]"):
@@ -120,7 +120,7 @@ def test_launch_quality_passes_ours_and_fails_a_slammed_clutch(drive):
     """Our launch keeps the plugin's default launch limits; the same drive with a final approach
     that still closes at 6000 rpm/s from 150 rpm of slip on (a slammed clutch) fails them, and the
     message names the launch and its lock jerk."""
-    from hil.pytest_plugin import DEFAULT_LAUNCH_LIMITS
+    from hil.testing.plugin import DEFAULT_LAUNCH_LIMITS
     limits = LaunchLimits(**DEFAULT_LAUNCH_LIMITS)
     lc = drive.expect_launch(within_s=1.0)
     assert lc is drive.launches[0] and lc["gear"] == 1 and lc["lock_jerk_m_s3"] < 15.0
@@ -220,7 +220,7 @@ def test_plugin_launch_limits_file_errors_are_usage_errors(pytester):
 def test_a_failing_tests_report_names_the_tcms_worst_silence():
     """The plugin's "TCM silent" text: only silences of the TCM's own (cause tcm), the worst named."""
     from types import SimpleNamespace
-    from hil.pytest_plugin import tcm_went_quiet
+    from hil.testing.plugin import tcm_went_quiet
     eps = [{"t_s": 2.18, "gap_ms": 156.9, "messages": ["TCM_ClutchCmd", "TCM_Status"], "cause": "tcm"},
            {"t_s": 4.0, "gap_ms": 900.0, "messages": ["TCM_ClutchCmd"], "cause": "injected fault"},
            {"t_s": 5.33, "gap_ms": 160.6, "messages": ["TCM_ClutchCmd"], "cause": "tcm"}]
@@ -393,6 +393,6 @@ def test_a_drives_plant_overrides_and_their_artifact_drive_it_again(tmp_path):
 def test_the_scenario_builders_docstring_examples_hold():
     import doctest
 
-    import hil.builder
-    result = doctest.testmod(hil.builder)
+    import hil.rig.builder
+    result = doctest.testmod(hil.rig.builder)
     assert result.attempted > 0 and result.failed == 0

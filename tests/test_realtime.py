@@ -18,13 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.buses import BusError, check_multicast_local, netns_argv, netns_available
-from hil.cli import main, run_summary
-from hil.logs import read_frames
-from hil.realtime import Ticker, TxLog, analyse_arrivals, error_stats, shift_agreement
-from hil.rt_clock import LEAD_S
-from hil.runner import run_lockstep
-from hil.scenario import parse_scenario
+from hil.rig.buses import BusError, check_multicast_local, netns_argv, netns_available
+from hil.cli import main
+from hil.testing.summary import run_summary
+from hil.logs.io import read_frames
+from hil.rig.realtime import Ticker, TxLog, analyse_arrivals, error_stats, shift_agreement
+from hil.rig.rt_clock import LEAD_S
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import parse_scenario
 from plant.params import load_params
 
 GROUP = "239.74.163.2"          # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
@@ -150,9 +151,9 @@ def test_tcm_silences_merge_its_messages_and_name_a_cause():
     """The TCM's frames stopping for more than 2.5 cycles is an episode; its three messages going
     quiet together are one; the cause is an injected fault, a node the machine held off the CPU,
     or else the TCM itself. One slot missed (a late or lost frame) is no silence."""
-    from hil.faults import Fault
-    from hil.realtime import tcm_silences
-    from hil.rt_stats import merge_silences, silences
+    from hil.rig.faults import Fault
+    from hil.rig.rt_tcm import tcm_silences
+    from hil.rig.rt_stats import merge_silences, silences
     t = np.arange(600) * 0.01
     one_lost = np.delete(t, [50])
     assert silences(one_lost, 0.01) == []                   # a gap of 2 cycles
@@ -196,7 +197,7 @@ def test_txlog_counts_late_frames_and_skipped_slots():
 
 
 def test_udp_multicast_refused_unless_routed_via_loopback(monkeypatch):
-    import hil.buses as buses
+    import hil.rig.buses as buses
     monkeypatch.setattr(buses, "route_to", lambda g: f"multicast {g} dev eth0 src 192.0.2.2\n")
     with pytest.raises(BusError, match="refusing group"):
         check_multicast_local(GROUP)
@@ -211,7 +212,7 @@ def test_udp_multicast_refused_unless_routed_via_loopback(monkeypatch):
 def test_the_virtual_bus_has_a_channel_of_its_own_when_none_is_named(monkeypatch):
     """`dct-hil run case1 --realtime` (the README's line) with no channel given or configured:
     the in-process bus gets DEFAULT_VIRTUAL_CHANNEL; a socketcan bus without one is still refused."""
-    import hil.buses as buses
+    import hil.rig.buses as buses
     for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setattr(buses.can.util, "load_config", lambda config: dict(config))   # no ~/.canrc either
@@ -473,7 +474,7 @@ def test_plant_restarts_under_a_running_tcm(tmp_path):
 
 def test_realtime_flood_is_no_frame_error():
     """As in lockstep: an unknown-id flood is counted by kind, not as errors of the contract."""
-    from hil.realtime import run_realtime
+    from hil.rig.realtime import run_realtime
     sc = parse_scenario(textwrap.dedent("""
         name = "rt_flood"
         duration_s = 2.0
@@ -491,7 +492,7 @@ def test_realtime_flood_is_no_frame_error():
 
 def _stalled_run(monkeypatch, stall):
     """A 2 s real-time run whose plant step stalls once, 80 ms, the way ``stall`` does it."""
-    from hil.realtime import run_realtime
+    from hil.rig.realtime import run_realtime
     from plant.node import PlantNode
     orig = PlantNode.step
     stalled = []
@@ -516,7 +517,7 @@ def test_skipped_ticks_are_counted_to_the_end_of_the_scenario(monkeypatch):
     CPU, so it is reported as descheduled: the machine's, not the step's."""
     import time as _time
 
-    from hil.realtime import TICK_S
+    from hil.rig.realtime import TICK_S
     sc, r = _stalled_run(monkeypatch, _time.sleep)
     t = r.realtime["ticks"]["plant"]
     rows = len(r.trace["t_s"])
@@ -566,11 +567,11 @@ def _engine_frames(t_bus_s, real0):
 
 
 def test_a_receiver_that_was_late_times_nothing_out_a_silent_sender_still_does():
-    """Fed with the frames' arrival times (hil.realtime.arrival_times), a TCM that drains 100 ms
+    """Fed with the frames' arrival times (hil.rig.realtime.arrival_times), a TCM that drains 100 ms
     late (descheduled) finds the ten frames that arrived meanwhile: no timeout. Fed at its own
     tick time, the same frames would show a 100 ms gap, a timeout. A sender that really was
     silent for 100 ms times out either way."""
-    from hil.realtime import arrival_times
+    from hil.rig.realtime import arrival_times
     from tcm.node import TcmNode
     real0 = 1.7e9
 
@@ -592,7 +593,7 @@ def test_a_receiver_that_was_late_times_nothing_out_a_silent_sender_still_does()
 
 
 def test_arrival_times_clamp_to_the_tick_and_ignore_foreign_stamps():
-    from hil.realtime import ARRIVAL_SANE_S, arrival_times
+    from hil.rig.realtime import ARRIVAL_SANE_S, arrival_times
     real0 = 1.7e9
     fr = _engine_frames([0.995, 1.004, 1.02, 0.5, 5.0], real0)
     fr.append(_engine_frames([0.0], 0.0)[0])                   # a stamp on another clock (scenario time)
@@ -614,7 +615,7 @@ def test_stopping_a_tcm_leaves_nothing_of_its_process_group_even_a_stopped_membe
     import os
     import time as tm
 
-    from hil.realtime import _TcmChild
+    from hil.rig.rt_tcm import _TcmChild
     ready = tmp_path / "ready"
     inner = f"{sys.executable} -c 'import time; time.sleep(120)'"
     script = f"{inner} & p=$!; kill -STOP $p; touch {ready}; wait $p"

@@ -6,7 +6,7 @@ the signal (CI-sized: 5 s at 4000 frames/s; ``python bench/record.py`` runs it f
   ``dct-hil record`` subprocesses record them side by side (``.blf`` then SIGTERM, ``.log`` then
   SIGINT) and are both stalled for 0.5 s in the middle (SIGSTOP/SIGCONT: what a loaded machine
   does to them; the socket's receive buffer must hold the 2000 frames meanwhile), the files are
-  read back with hil.logs.read_frames; and a recorder stopped while 1 s behind the bus writes the
+  read back with hil.logs.io.read_frames; and a recorder stopped while 1 s behind the bus writes the
   frames queued for it before it closes the file;
 - SocketCAN ``vcan0`` with can-utils as the independent peer (marked ``socketcan``, skipped
   without vcan0 like tests/test_socketcan.py; run it with ``/work/shared/tools/vcan-run python -m
@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.buses import DEFAULT_UDP_GROUP, netns_argv
-from hil.logs import read_frames
+from hil.rig.buses import DEFAULT_UDP_GROUP, netns_argv
+from hil.logs.io import read_frames
 from test_realtime import needs_netns           # the same skip logic as the other udp_multicast tests
 from bg_process import Bg
 from test_socketcan import REASON as SOCKETCAN_SKIP, rt_env
@@ -324,7 +324,7 @@ def test_record_vcan0_cangen_4000_frames_per_s_agrees_with_candump(tmp_path):
     detail = f"ours: {loss_report(seq, N)}; candump: {len(theirs)} frames; cangen took {send_s:.1f} s; {err}"
     if len(seq) < N and "still behind the bus" in err:
         # a guest that writes slower than cangen sends: after the stop the recorder catches up for
-        # hil.record.CATCH_UP_S and then says it cut the rest. What it wrote must be every frame
+        # hil.logs.record.CATCH_UP_S and then says it cut the rest. What it wrote must be every frame
         # up to there, in order, and its count must say so; the 4000 frames/s claim is untested
         assert np.array_equal(seq, np.arange(len(seq))), detail
         assert f"record: {len(seq)} frames in" in err, err

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.logs import read_frames, write_frames
-from hil.replay_tcm import (ShiftEvent, Tolerances, _window_diff, match_shifts, replay_tcm, split_log,
+from hil.logs.io import read_frames, write_frames
+from hil.testing.replay_tcm import (ShiftEvent, _window_diff, match_shifts, replay_tcm, split_log,
                             status_shifts)
-from hil.runner import run_lockstep
-from hil.scenario import load_scenario
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import load_scenario
 from tcm.calibration import load_calibration
 
 from test_realtime import GROUP, NETNS_SKIP, _in_netns

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from hil.runner import LockstepSession, run_lockstep
-from hil.scenario import parse_scenario
+from hil.rig.runner import LockstepSession, run_lockstep
+from hil.rig.scenario import parse_scenario
 from plant.params import load_params
 from tcm.calibration import load_calibration
 from tcm.roadload import equivalent_mass_kg, flat_road_force_n
@@ -132,8 +132,8 @@ def test_braked_hard_in_1st_the_clutch_holds_the_engine():
 def test_the_bundled_climb_10pct_shows_no_hunting():
     """The built-in scenario says what it shows: 1st held up the climb, no shift, the car at
     ~30 km/h; with the hold off the 1-2, 2-1 hunting; the energy balance held."""
-    from hil.cli import run_summary
-    from hil.scenario import load_scenario
+    from hil.testing.summary import run_summary
+    from hil.rig.scenario import load_scenario
     sc = load_scenario("climb_10pct")
     r = run_lockstep(sc)
     s = run_summary(r, None)

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import gc
 
-from hil.runner import LockstepSession, run_lockstep
-from hil.scenario import load_scenario, parse_scenario
+from hil.rig.runner import LockstepSession, run_lockstep
+from hil.rig.scenario import load_scenario, parse_scenario
 
 SHORT_WITH_FAULTS = """
 name = "heap"

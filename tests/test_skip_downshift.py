@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.cli import run_summary
-from hil.metrics import shift_events
-from hil.runner import run_lockstep
-from hil.scenario import parse_scenario
+from hil.testing.summary import run_summary
+from hil.testing.metrics import shift_events
+from hil.rig.runner import run_lockstep
+from hil.rig.scenario import parse_scenario
 from tcm.calibration import load_calibration
 from tcm.controller import TcmController
 from tcm.inputs import TcmInputs
@@ -177,7 +177,7 @@ end_s = 30.0
 
 def test_the_bundled_kickdown_6th_shows_one_6_3():
     """The built-in scenario says what it shows: one 6-3 after the pedal, the energy balance held."""
-    from hil.scenario import load_scenario
+    from hil.rig.scenario import load_scenario
     r = run_lockstep(load_scenario("kickdown_6th"))
     s = run_summary(r, None)
     assert [(x["from_gear"], x["to_gear"]) for x in _after(s, 27.9)] == [(6, 3)]

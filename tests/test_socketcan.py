@@ -30,11 +30,11 @@ import numpy as np
 import pytest
 
 from dbc import DBC_FILE, load_database
-from hil.cli import run_summary
-from hil.logs import read_frames
-from hil.realtime import shift_agreement
-from hil.runner import run_lockstep, write_can_log
-from hil.scenario import load_scenario, parse_scenario
+from hil.testing.summary import run_summary
+from hil.logs.io import read_frames
+from hil.rig.realtime import shift_agreement
+from hil.rig.runner import run_lockstep, write_can_log
+from hil.rig.scenario import load_scenario, parse_scenario
 from plant.params import load_params
 
 try:

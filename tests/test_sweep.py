@@ -18,11 +18,12 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from hil import sweep as S  # noqa: E402
+from hil.tools import sweep as S  # noqa: E402
+import hil.cli.sweep as sweep_cli  # noqa: E402  (the command starts the cluster)
 from hil.cli import main  # noqa: E402
-from hil.metrics import summarize  # noqa: E402
-from hil.runner import run_lockstep  # noqa: E402
-from hil.scenario import parse_scenario  # noqa: E402
+from hil.testing.metrics import summarize  # noqa: E402
+from hil.rig.runner import run_lockstep  # noqa: E402
+from hil.rig.scenario import parse_scenario  # noqa: E402
 from plant.params import load_params  # noqa: E402
 from tcm.calibration import load_calibration  # noqa: E402
 
@@ -241,7 +242,7 @@ def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys,
             listening.update(c.laddr.ip for c in p.net_connections("tcp") if c.status == "LISTEN")
         return client, cluster
 
-    monkeypatch.setattr(S, "local_client", local_client)
+    monkeypatch.setattr(sweep_cli, "local_client", local_client)
     out = tmp_path / "sweep.csv"
     plot = tmp_path / "heat.png"
     rc = main(["sweep", str(scenario_file), "--grid", "tcm.shift.torque_phase_s=0.1,0.2",
@@ -269,7 +270,7 @@ def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys,
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not (tmp_path / "sweep.csv.partial.csv").exists()
     # the same parameters directly: identical metrics
-    from hil.scenario import load_scenario
+    from hil.rig.scenario import load_scenario
     metrics, _ = _direct_row(load_scenario(str(scenario_file)), {"tcm.shift.torque_phase_s": "0.2",
                                                                    "plant.engine.inertia_kgm2": "0.2"})
     assert {k: rows[2][k] for k in S.METRICS} == metrics
@@ -283,8 +284,8 @@ def test_local_cluster_default_keeps_error_rows(scenario_file, tmp_path, capsys,
 def no_cluster(monkeypatch):
     def fail(*a, **k):
         raise AssertionError("a cluster was started before the sweep was validated")
-    monkeypatch.setattr(S, "local_client", fail)
-    monkeypatch.setattr(S, "connect", fail)
+    monkeypatch.setattr(sweep_cli, "local_client", fail)
+    monkeypatch.setattr(sweep_cli, "connect", fail)
 
 
 @pytest.mark.parametrize("args,message", [

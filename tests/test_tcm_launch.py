@@ -136,7 +136,7 @@ def test_a_launch_given_up_for_another_gear_is_its_own_event():
     """Reversing up a 10 % slope at 25 % pedal, braked to a stop, the lever to D, and a launch in
     1st: two launches. Merged, the R launch ran 10.5 s to the 1st-gear launch's lock, with the D
     drive's 21.9 km/h as its 'roll-back' and a brake stop's 364 m/s^3 as its jerk."""
-    from hil.limits import LaunchLimits, describe_launch
+    from hil.testing.limits import LaunchLimits, describe_launch
     from hil.testing import Rig, ScenarioBuilder
     sb = (ScenarioBuilder("r_then_d", duration_s=16.0).grade(0.0, -0.10).lever(0.0, "D").brake(0.0, 100.0)
           .lever(2.0, "R").brake(3.0, 0.0).pedal(3.2, 25.0, 0.3).pedal(7.0, 0.0).brake(7.2, 80.0)

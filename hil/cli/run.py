@@ -1,0 +1,82 @@
+"""``dct-hil run``: a scenario closed loop, in lockstep on the in-process bus (the default) or paced
+by the wall clock on a python-can bus (``--realtime``); writes summary.json, trace.csv and can.log."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from hil.rig.options import split_overrides
+from hil.rig.runner import run_lockstep, write_can_log, write_trace_csv
+from hil.rig.scenario import load_scenario
+from hil.testing.metrics import (
+    format_launch_table,
+    format_preselections,
+    format_shift_table,
+)
+from hil.testing.summary import format_adaptation, format_frames_line, run_summary
+from plant.params import load_params
+from tcm.calibration import load_calibration
+
+
+def add_subparser(sub) -> argparse.ArgumentParser:
+    r = sub.add_parser("run", help="run a scenario closed loop (lockstep, virtual bus)")
+    r.add_argument("scenario", help="built-in name (case1, case2, case3) or a path to a scenario .toml")
+    r.add_argument("--out", help="output directory (default runs/SCENARIO)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a plant parameter or TCM calibration by dotted name (repeatable)")
+    r.add_argument("--realtime", action="store_true", help="pace by the wall clock on a python-can bus (hil.rig.realtime)")
+    r.add_argument("--interface", "-i", help="with --realtime: python-can interface (virtual, udp_multicast, socketcan)")
+    r.add_argument("--channel", "-c", help="with --realtime: channel (vcan0, can0, a multicast group)")
+    r.add_argument("--bitrate", "-b", type=int, help="with --realtime: bit rate in bit/s")
+    r.add_argument("--tcm-command", metavar="CMD", help="with --realtime: start this TCM instead of ours")
+    r.add_argument("--lead-ms", type=float, metavar="MS",
+                   help="with --realtime: each node's step starts this long before its frames' release (default 3 ms, "
+                        "hil.rig.rt_clock.LEAD_S)")
+    r.add_argument("--allow-network", action="store_true",
+                   help="with --realtime: allow udp_multicast on a group not routed via loopback")
+    r.set_defaults(func=cmd_run)
+    return r
+
+
+def cmd_run(args) -> int:
+    plant_over, tcm_over = split_overrides(args.set or [])
+    params = load_params().with_overrides(plant_over)
+    cal = load_calibration(tcm_over)
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network \
+            or args.lead_ms is not None:
+        from hil.rig.realtime import (
+            run_from_args,  # wall-clock paced, on a python-can bus
+        )
+        result = run_from_args(args, scenario, params, cal)
+    else:
+        result = run_lockstep(scenario, params, cal)
+    summary = run_summary(result, params)
+    if getattr(result, "realtime", None):
+        summary["realtime"] = result.realtime
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_trace_csv(result.trace, out / "trace.csv")
+    write_can_log(result.log, out / "can.log")
+    print(f"{scenario.name}: {summary['duration_s']} s simulated in {summary['wall_s']} s "
+          f"({summary['realtime_factor']}x real time), {summary['frames']['sent']} frames, "
+          f"{format_frames_line(summary['frames'])}")
+    launch = summary["launch"] or {}
+    print(f"launch: {launch.get('duration_s')} s, engagement force {launch.get('engagement_force_n')} N, "
+          f"lock jerk {launch.get('lock_jerk_m_s3')} m/s^3; "
+          f"0-100 km/h: {summary['time_0_100_kmh_s']} s (gear {summary['gear_at_100_kmh']}); "
+          f"v_max {summary['v_max_kmh']} km/h; stalled: {summary['stalled']}; "
+          f"energy balance error {summary['energy_balance_error']:.2e}")
+    if len(summary["launches"]) > 1:
+        print(format_launch_table(summary["launches"]))
+    print(format_shift_table(summary["shifts"]))
+    print(format_preselections(summary["preselections"]))
+    if summary["tcm_adaptation"] is not None:
+        print(format_adaptation(summary["tcm_adaptation"]))
+    if "realtime" in summary:
+        from hil.rig.realtime import format_realtime
+        print(format_realtime(summary["realtime"]))
+    print(f"results in {out}/ (summary.json, trace.csv, can.log)")
+    return 0
