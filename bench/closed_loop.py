@@ -41,6 +41,7 @@ from collections import defaultdict
 from frame_floor import capture_frames, replay_bytes, replay_codec   # bench/, beside this script
 
 GOAL_RTF = 200.0
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def load() -> str:
@@ -271,7 +272,7 @@ def main(argv=None) -> int:
     top = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:args.top]
     for (fname, line, func), (cc, nc, tt, ct, _) in top:
         short = fname
-        for cut in ("site-packages/", "/work/main/", "lib/python3.11/"):
+        for cut in ("site-packages/", f"{ROOT}/", "lib/python3.11/"):
             if cut in short:
                 short = short.split(cut, 1)[1]
         print(f"   {nc:9d} {tt:8.3f} {100 * tt / total_tt:6.1f} {ct:8.3f}  {short}:{line}({func})")

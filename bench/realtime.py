@@ -38,7 +38,7 @@ from hil.rig.runner import run_lockstep  # noqa: E402
 from hil.rig.scenario import load_scenario  # noqa: E402
 from plant.params import load_params  # noqa: E402
 
-VCAN_RUN = ROOT.parent / "shared" / "tools" / "vcan-run"
+VCAN_RUN = Path(os.environ.get("DCT_HIL_SHARED") or ROOT.parent / "shared") / "tools" / "vcan-run"
 GOALS = "goals: p99 < 0.2 ms, p99.9 < 1 ms, no frame lost, no overrun above one physics step (idle machine)"
 
 

@@ -9,7 +9,7 @@ the signal (CI-sized: 5 s at 4000 frames/s; ``python bench/record.py`` runs it f
   read back with hil.logs.io.read_frames; and a recorder stopped while 1 s behind the bus writes the
   frames queued for it before it closes the file;
 - SocketCAN ``vcan0`` with can-utils as the independent peer (marked ``socketcan``, skipped
-  without vcan0 like tests/test_socketcan.py; run it with ``/work/shared/tools/vcan-run python -m
+  without vcan0 like tests/test_socketcan.py; run it with ``../shared/tools/vcan-run python -m
   pytest tests/test_record_load.py -m socketcan``): ``cangen`` sends 20000 frames with an
   incrementing payload every 0.25 ms, ``dct-hil record`` records them into ``.blf`` (stalled for
   0.5 s too) and gets SIGINT, and ``candump -L``'s own log of the same traffic must agree with ours.

@@ -2,7 +2,7 @@
 
 Every test here needs a SocketCAN ``vcan0`` (``/sys/class/net/vcan0``) and skips with the reason
 where there is none. Natively: ``ip link add dev vcan0 type vcan && ip link set up vcan0``; on a
-kernel without CAN, ``/work/shared/tools/vcan-run python -m pytest tests/test_socketcan.py -m
+kernel without CAN, ``../shared/tools/vcan-run python -m pytest tests/test_socketcan.py -m
 socketcan`` runs them inside a User-mode Linux kernel that has vcan0 (one CPU, slow system calls:
 the behaviour is tested there, the real-time figures are not).
 
@@ -45,12 +45,15 @@ except ImportError:  # tests/ imported as a package
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 IFACE = "vcan0"
+#: the workplace's shared folder beside the checkout (DCT_HIL_SHARED points elsewhere)
+SHARED = Path(os.environ.get("DCT_HIL_SHARED") or ROOT.parent / "shared")
+VCAN_RUN = SHARED / "tools" / "vcan-run"
 
 
 def _skip_reason() -> str | None:
     if not os.path.exists(f"/sys/class/net/{IFACE}"):
         return (f"no SocketCAN {IFACE} here (/sys/class/net/{IFACE}); run these with "
-                "`/work/shared/tools/vcan-run python -m pytest tests/test_socketcan.py -m socketcan`")
+                f"`{VCAN_RUN} python -m pytest tests/test_socketcan.py -m socketcan`")
     missing = [c for c in ("candump", "cansend", "canplayer") if shutil.which(c) is None]
     if missing:
         return f"can-utils not installed ({', '.join(missing)}): apt-get install can-utils"
