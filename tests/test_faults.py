@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from dbc import Encoder, Receiver, frame_crc, load_database
-from hil.rig.faults import (FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, FaultInjector, parse_faults)
+from hil.rig.faults import FLOOD_FRAMES_PER_S_AT_100, KINDS, Fault, FaultError, parse_faults
+from hil.rig.injector import FaultInjector
 from hil.cli import main
 from hil.testing.summary import format_frames_line, run_summary
 from hil.testing.metrics import shift_events

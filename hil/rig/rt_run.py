@@ -24,7 +24,7 @@ from tcm.calibration import Calibration
 from tcm.node import TcmNode
 
 from hil.rig.buses import NodeBus, describe
-from hil.rig.faults import FaultInjector
+from hil.rig.injector import FaultInjector
 from hil.rig.rt_options import TCM_SETTLE_S, RealtimeError, RealtimeResult, RtOptions, _Live, _load, _physics_step_s
 from hil.rig.rt_tcm import _tcm_status, _TcmChild, tcm_command, tcm_silences
 from hil.rig.rt_clock import GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair, realtime_setup

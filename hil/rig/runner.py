@@ -27,7 +27,8 @@ from plant.physics import RPM_PER_RAD_S
 from tcm.calibration import Calibration, load_calibration
 from tcm.node import TcmNode
 
-from hil.rig.faults import FaultEvent, FaultInjector
+from hil.rig.faults import FaultEvent
+from hil.rig.injector import FaultInjector
 from hil.rig.lockstep_bus import LockstepBus
 from hil.rig.scenario import Scenario, load_scenario
 

@@ -19,7 +19,7 @@ import can
 
 from plant.node import PlantNode
 
-from hil.rig.faults import FaultInjector
+from hil.rig.injector import FaultInjector
 from hil.rig.runner import drain
 from hil.rig.scenario import Scenario
 
