@@ -2,7 +2,7 @@
 
     python bench/wake.py [--scenario case1] [--seconds 40] [--block 50]
 
-The real-time nodes sleep most of each 10 ms tick, wake ``lead_s`` (1 ms) before the release,
+The real-time nodes sleep most of each 10 ms tick, wake ``lead_s`` (``hil.rig.rt_clock.LEAD_S``, 3 ms) before the release,
 step, and send at the release. Whether they make it depends on what a step costs *after a sleep*,
 which is not what the lockstep loop (steps back to back, caches warm) measures.
 

@@ -1,6 +1,6 @@
 """replay-tcm: recorded plant-side frames into a TCM, its frames compared with the recording.
 
-The reference logs in tests/data/reference were made by our own runs (see the README there);
+The reference logs in tests/data/reference were made by our own runs (tests/data/reference/make.sh);
 replaying them into our TCM must give the recorded TCM frames byte for byte. A calibration
 change, a lost message in the log or a jittered real-time recording must be reported as the
 module documents.

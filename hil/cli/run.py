@@ -20,8 +20,8 @@ from tcm.calibration import load_calibration
 
 
 def add_subparser(sub) -> argparse.ArgumentParser:
-    r = sub.add_parser("run", help="run a scenario closed loop (lockstep, virtual bus)")
-    r.add_argument("scenario", help="built-in name (case1, case2, case3) or a path to a scenario .toml")
+    r = sub.add_parser("run", help="run a scenario closed loop (lockstep on the in-process bus, or --realtime)")
+    r.add_argument("scenario", help="a built-in scenario (dct-hil scenarios lists them) or a path to a scenario .toml")
     r.add_argument("--out", help="output directory (default runs/SCENARIO)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a plant parameter or TCM calibration by dotted name (repeatable)")

@@ -13,7 +13,9 @@ def add_subparser(sub) -> argparse.ArgumentParser:
 
 
 def cmd_scenarios(args) -> int:
-    for name in builtin_names():
+    names = builtin_names()
+    width = max(map(len, names))
+    for name in names:
         s = load_scenario(name)
-        print(f"{name:10s} {s.duration_s:6.1f} s  {s.description.splitlines()[0] if s.description else ''}")
+        print(f"{name:{width}s} {s.duration_s:6.1f} s  {s.description.splitlines()[0] if s.description else ''}")
     return 0
