@@ -417,6 +417,7 @@ def _window(frames, start, end):
     return np.flatnonzero((rel >= start - 1e-9) & (rel <= end + 1e-9))
 
 
+@pytest.mark.realtime
 def test_record_replay_timing_on_virtual_buses(ref, tmp_path, capsys):
     """Replay (CLI) onto a virtual bus, record (Notifier + writer) on another instance."""
     src = ref.frames
@@ -460,6 +461,7 @@ def test_record_replay_timing_on_virtual_buses(ref, tmp_path, capsys):
         assert abs(log_rel[-1] - 1.0 / speed) < 0.02
 
 
+@pytest.mark.realtime
 def test_replay_filters_loops_and_channel_map(ref, tmp_path, capsys):
     src = ref.frames
     chan = f"logs-test-{os.getpid()}-filters"
@@ -494,6 +496,7 @@ def test_replay_filters_loops_and_channel_map(ref, tmp_path, capsys):
         assert needle in err and "Traceback" not in err, (bad, err)
 
 
+@pytest.mark.realtime
 def test_record_cli_duration_and_bus_load(tmp_path, capsys, monkeypatch):
     chan = f"logs-test-{os.getpid()}-record"
     out = tmp_path / "rec.asc"
@@ -525,6 +528,7 @@ def test_record_cli_duration_and_bus_load(tmp_path, capsys, monkeypatch):
     assert len(read_frames(tmp_path / "cfg.log")) == 0
 
 
+@pytest.mark.realtime
 def test_record_subprocess_stops_cleanly_on_sigterm(tmp_path):
     out = tmp_path / "sig.blf"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -553,6 +557,7 @@ class _NoWaitEvent(threading.Event):
         raise AssertionError("the main thread blocked in Event.wait on the event a signal handler sets")
 
 
+@pytest.mark.realtime
 def test_record_loop_never_blocks_in_event_wait():
     """StopSignals' handler runs in the main thread and takes the event's lock; a main thread
     inside Event.wait can hold that lock when the signal lands, and then the handler deadlocks.
@@ -581,6 +586,7 @@ def test_record_loop_never_blocks_in_event_wait():
     assert sigs.received == "SIGTERM" and rec.stopped
 
 
+@pytest.mark.realtime
 def test_record_stops_on_sigterm_right_after_sigcont(tmp_path):
     """SIGSTOP long enough for the loop's wait to time out, then SIGCONT and SIGTERM at once: the
     signal lands as the main thread wakes up. It used to hang for good about one time in five."""

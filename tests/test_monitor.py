@@ -151,6 +151,7 @@ def test_ford_dbc_decodes_the_ford_profile():
     assert "EngAout_N_Actl" in text and "HIL_ShaftSpeeds" in text
 
 
+@pytest.mark.realtime
 def test_without_a_terminal_it_prints_the_last_screen_and_exits_0():
     pytest.importorskip("rich", reason="the monitor's screen needs rich (extra 'monitor')")
     r = subprocess.run([sys.executable, "-m", "hil", "monitor", "--interface", "virtual", "--channel",
@@ -162,6 +163,7 @@ def test_without_a_terminal_it_prints_the_last_screen_and_exits_0():
     assert "\x1b[" not in r.stdout                      # plain text into a pipe
 
 
+@pytest.mark.realtime
 def test_a_cold_numba_cache_is_compiled_before_the_monitor_s_clock_starts(tmp_path):
     """With no numba cache the feed's plant compiles its kernel for seconds; that happens before
     the monitor's --duration starts counting (Feeder.start waits for it), so the 2.5 s still show

@@ -263,6 +263,7 @@ def test_rig_calibration_override_changes_the_drive():
     assert len(rig.drives) == 2
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
 def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
     """The suite run as a TCM engineer runs it against theirs: our TCM as an external command,

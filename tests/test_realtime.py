@@ -28,6 +28,8 @@ from hil.rig.runner import run_lockstep
 from hil.rig.scenario import parse_scenario
 from plant.params import load_params
 
+pytestmark = pytest.mark.realtime     # the wall clock: never beside another test under xdist
+
 GROUP = "239.74.163.2"          # python-can's UdpMulticastBus.DEFAULT_GROUP_IPv4
 PY = sys.executable
 

@@ -39,6 +39,8 @@ from test_realtime import needs_netns           # the same skip logic as the oth
 from bg_process import Bg
 from test_socketcan import REASON as SOCKETCAN_SKIP, rt_env
 
+pytestmark = pytest.mark.realtime     # the wall clock: never beside another test under xdist
+
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 RATE = 4000.0

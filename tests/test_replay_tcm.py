@@ -220,6 +220,7 @@ def test_corrupt_lines_are_noted_and_the_rest_replayed(tmp_path, capsys):
     assert "note: " in out and "line 101" in out
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
 def test_an_external_tcm_held_still_is_reported_quiet(tmp_path):
     """The same replay with our TCM held by SIGSTOP for 100 ms every 4 s (as a firmware that misses
@@ -236,6 +237,7 @@ def test_an_external_tcm_held_still_is_reported_quiet(tmp_path):
     assert any("the TCM went quiet" in n for n in doc["notes"]), doc["notes"]
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
 def test_external_tcm_process_in_real_time_on_udp_multicast(tmp_path):
     """Our TCM started as an external command (`python -m hil tcm`), the log played in real time on

@@ -61,7 +61,7 @@ def _skip_reason() -> str | None:
 
 
 REASON = _skip_reason()
-pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(REASON is not None, reason=REASON or "")]
+pytestmark = [pytest.mark.socketcan, pytest.mark.realtime, pytest.mark.skipif(REASON is not None, reason=REASON or "")]
 
 SHORT = textwrap.dedent("""
     name = "case1_9s"
