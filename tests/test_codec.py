@@ -1206,7 +1206,7 @@ def test_feed_is_fast_enough_for_1000_frames_per_tick():
     assert per_1000 < 0.1, f"{per_1000 * 1e3:.1f} ms per 1000 frames"
 
 
-@pytest.mark.parametrize("module", ["dbc", "dbc.codec", "dbc.crc", "dbc.database"])
+@pytest.mark.parametrize("module", ["dbc", "dbc.codec", "dbc.encoder", "dbc.crc", "dbc.database"])
 def test_docstring_examples(module):
     import importlib
 
