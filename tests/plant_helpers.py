@@ -109,13 +109,22 @@ def start_locked(pt, clutch: int, force_n: float, *, app: float = 0.0, gear_p1: 
 
 def pure_python_advance():
     """kernel.advance as plain CPython: its py_func, with every numba helper it calls (directly or
-    through other helpers) replaced by that helper's own py_func in a private globals dict."""
-    g = dict(K.advance.py_func.__globals__)
-    for name, obj in list(g.items()):
-        if isinstance(obj, CPUDispatcher):
-            f = obj.py_func
-            g[name] = types.FunctionType(f.__code__, g, f.__name__, f.__defaults__, f.__closure__)
-    adv = g["advance"]
+    through other helpers, in whichever kernel module they are defined) replaced by that helper's
+    own py_func; each module's globals are copied into a private dict, the real ones untouched."""
+    private: dict[int, dict] = {}
+
+    def globals_of(module_globals: dict) -> dict:
+        key = id(module_globals)
+        if key not in private:
+            g = private[key] = dict(module_globals)
+            for name, obj in list(g.items()):
+                if isinstance(obj, CPUDispatcher):
+                    f = obj.py_func
+                    g[name] = types.FunctionType(f.__code__, globals_of(f.__globals__), f.__name__,
+                                                 f.__defaults__, f.__closure__)
+        return private[key]
+
+    adv = globals_of(K.advance.py_func.__globals__)["advance"]
     assert not isinstance(adv, CPUDispatcher)
     return adv
 
