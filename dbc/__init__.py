@@ -1,15 +1,15 @@
-"""HS-CAN contract of the DCT HIL rig: the shipped DBC and its frame codec.
+"""The HS-CAN contract of the DCT HIL rig: the shipped DBC and the code that speaks it.
 
-``dct_hscan.dbc`` (package data) is the contract between the plant, the TCM
-and the rig: 500 kbit/s, 11-bit identifiers, classic 8-byte frames, Intel
-byte order; every frame carries a CRC-8 SAE J1850 in byte 0 and a 4-bit alive
-counter in bits 8..11.
-
-* :func:`load_database` -- the cached cantools database, :data:`DBC_FILE`;
-* :func:`crc8_sae_j1850`, :func:`frame_crc` -- the frame checksum;
-* :class:`Encoder` -- one per sending node (counters, CRC, saturation);
-* :class:`Receiver` -- one per receiving node (checks, last good values,
-  timeouts), :class:`MessageStatus`.
+``dct_hscan.dbc`` (package data) is the contract between the plant, the TCM and the rig (500
+kbit/s, 11-bit identifiers, classic 8-byte frames, Intel byte order, a CRC-8 SAE J1850 in byte 0
+and a 4-bit alive counter in bits 8..11 of every frame); this room imports nothing of ours (not
+plant, tcm or hil: they all build on it). Its modules: ``database`` loads the DBC (cached) and
+answers small queries on it; ``crc`` is the frame checksum; ``enums`` the value tables as
+IntEnums; ``encoder`` the :class:`Encoder`, one per sending node (counters, CRC, saturation);
+``receiver`` the :class:`Receiver`, one per receiving node (checks, last good values, E2E state,
+timeouts); ``reception`` the error kinds, E2E parameters and :class:`MessageStatus` it reports
+in; ``scaling`` the raw <-> physical helpers of both; ``fastcodec`` the packers and unpackers
+generated per message; ``codec`` re-exports the encoder and receiver side.
 
 >>> from dbc import Encoder, Receiver
 >>> rx = Receiver(messages=messages_received_by("TCM"))

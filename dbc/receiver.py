@@ -238,7 +238,7 @@ class Receiver:
 
             seed = rx.crc_seed
             if seed is not None:
-                t = _T  # _crc_bytes_1_to_7, inlined
+                t = _T  # dbc.encoder._crc_bytes_1_to_7, inlined
                 crc = t[t[t[t[t[t[t[seed ^ data[1]] ^ data[2]] ^ data[3]] ^ data[4]]
                                 ^ data[5]] ^ data[6]] ^ data[7]] ^ _XOR
                 if crc != data[0]:
