@@ -24,10 +24,11 @@
    its step must quarter its error (second order, plant/kernel.py): that checks the ODE written
    here is the kernel's.  One more row restarts LSODA every 10 ms, which is what the rig would
    need (the TCM's commands change every tick).
-   ``--against`` times another kernel (a git revision's plant/kernel.py, or a file) on the same
-   replay, interleaved with this one: a kernel change's gain as a ratio from one run (this
-   machine's speed drifts by up to 2x within minutes, so two runs are not comparable), with
-   whether the two end in the same state and give the same per-call aggregates.
+   ``--against`` times another kernel (a git revision's plant/kernel.py with the
+   plant/kernel_*.py it imports, or a single-file kernel) on the same replay, interleaved with
+   this one: a kernel change's gain as a ratio from one run (this machine's speed drifts by up to
+   2x within minutes, so two runs are not comparable), with whether the two end in the same state
+   and give the same per-call aggregates.
 3. The kernel with numba off: ``kernel.advance.py_func`` (the Python loop, inner helpers still
    compiled) and a subprocess with NUMBA_DISABLE_JIT=1 (all Python), on 0.2 s of the replay,
    scaled to simulated seconds per wall second.
@@ -146,25 +147,33 @@ def replay_compiled(first, log, kernel=K, fn=None, outs=None):
 
 
 def load_kernel(rev_or_file: str):
-    """plant/kernel.py of a git revision (or a kernel file), imported as a module of its own."""
-    import importlib.util
+    """plant/kernel.py of a git revision with the plant/kernel_*.py modules it imports (or a
+    single-file kernel), imported as a package of its own: ``kernel_against.kernel``."""
+    import importlib
     path = Path(rev_or_file)
-    if not path.is_file():
+    pkg = Path(tempfile.mkdtemp(prefix="kernel_against_")) / "kernel_against"
+    pkg.mkdir()
+    if path.is_file():
+        (pkg / "kernel.py").write_text(path.read_text(encoding="utf-8"), encoding="utf-8")
+    else:
         root = Path(__file__).resolve().parent.parent
         try:
-            text = subprocess.run(["git", "show", f"{rev_or_file}:plant/kernel.py"], cwd=root, check=True,
-                                  capture_output=True, text=True).stdout
+            names = subprocess.run(["git", "ls-tree", "--name-only", f"{rev_or_file}:plant"], cwd=root,
+                                   check=True, capture_output=True, text=True).stdout.split()
+            for name in names:
+                if name == "kernel.py" or (name.startswith("kernel_") and name.endswith(".py")):
+                    text = subprocess.run(["git", "show", f"{rev_or_file}:plant/{name}"], cwd=root,
+                                          check=True, capture_output=True, text=True).stdout
+                    (pkg / name).write_text(text, encoding="utf-8")
         except (OSError, subprocess.CalledProcessError) as e:
             why = str(getattr(e, "stderr", None) or e).strip()
             raise SystemExit(f"--against {rev_or_file}: neither a file nor a git revision with "
                              f"plant/kernel.py ({why})") from None
-        path = Path(tempfile.mkdtemp(prefix="kernel_against_")) / "kernel_against.py"
-        path.write_text(text, encoding="utf-8")
-    spec = importlib.util.spec_from_file_location("kernel_against", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["kernel_against"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+        if not (pkg / "kernel.py").is_file():
+            raise SystemExit(f"--against {rev_or_file}: that revision has no plant/kernel.py")
+    (pkg / "__init__.py").write_text("", encoding="utf-8")
+    sys.path.insert(0, str(pkg.parent))
+    return importlib.import_module("kernel_against.kernel")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -408,7 +417,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--against", metavar="REV_OR_FILE",
-                    help="also time this kernel (a git revision's plant/kernel.py, or a file) on the "
+                    help="also time this kernel (a git revision's plant/kernel*.py, or a file) on the "
                          "Case 1 replay, interleaved with this one")
     args = ap.parse_args(argv)
     other = load_kernel(args.against) if args.against else None
