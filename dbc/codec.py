@@ -37,6 +37,7 @@ True
 1
 """
 
+from .database import load_database  # noqa: F401 - importable from here too (bench/frame_floor.py)
 from .encoder import Encoder
 from .receiver import Receiver
 from .reception import (
