@@ -9,12 +9,9 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from cantools.database.can import Signal
-
-if TYPE_CHECKING:
-    from .encoder import _TxField
 
 #: "signal not given" (also the default the generated encoders pass to ``get``)
 _MISSING = object()
@@ -26,7 +23,8 @@ def _phys(sig: Signal, raw: float) -> float:
     return raw * sig.scale + sig.offset
 
 
-def _as_float(value: Any, field: _TxField) -> float:
+def _as_float(value: Any, field: Any) -> float:
+    """``value`` as a float for the encoder's ``field`` (its ``name`` and value-table ``choices``)."""
     if isinstance(value, str):
         try:
             return float(field.choices[value])

@@ -24,12 +24,11 @@ This module is the kernel's import path (``from plant import kernel as K``); the
 * :mod:`plant.kernel_math` -- ``interp``, ``interp_walk``, the sign and mid-step helpers;
 * :mod:`plant.kernel_energy` -- ``kinetic_energy``, ``spring_energy``.
 
-numba's on-disk cache (``cache=True``) is invalidated only by a change to the file that defines
-the cached function, not by a change to a function or constant it uses from another file: after
-editing one of these modules, delete the cache (``plant/__pycache__/*.nb[ic]``, or the
-``NUMBA_CACHE_DIR``) before timing or trusting a run. ``tests/test_plant_physics.py``
-(``test_numba_and_pure_python_kernels_agree``) compares the compiled kernel with its Python source
-and fails on a stale cache.
+numba's on-disk cache (``cache=True``) checks an entry only against the file that defines the
+cached function, not against what it compiled in from the other files; so
+:func:`plant.kernel_layout.drop_stale_kernel_cache` drops every kernel entry when any
+``kernel*.py`` changed (at the import of the kernel). ``tests/test_plant_physics.py``
+(``test_numba_and_pure_python_kernels_agree``) compares the compiled kernel with its Python source.
 """
 from .kernel_energy import kinetic_energy, spring_energy
 from .kernel_layout import (

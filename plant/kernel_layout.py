@@ -7,6 +7,10 @@ inputs ``u`` (``U_*``, held over an ``advance`` call) and the per-call aggregate
 """
 from __future__ import annotations
 
+import hashlib
+import os
+from pathlib import Path
+
 import numpy as np
 
 #: Compile options of every kernel function. The kernel allocates nothing (it works in the arrays
@@ -21,6 +25,51 @@ import numpy as np
 #: twice); no other fast-math licence (NaN, infinity, reassociation) is given. The two together
 #: measured ~10 % of a step (bench/plant_kernel.py).
 JIT = {"cache": True, "_nrt": False, "error_model": "numpy", "fastmath": {"contract"}}
+
+_HERE = Path(__file__).resolve().parent
+#: the file beside numba's cache entries that holds the digest of the kernel sources they were built from
+CACHE_STAMP = "kernel_sources.sha256"
+
+
+def _kernel_cache_dirs() -> list[Path]:
+    """Where numba keeps this package's cache entries: ``__pycache__`` beside the sources, and
+    under ``NUMBA_CACHE_DIR`` where that is set (numba mirrors the source path below it)."""
+    dirs = [_HERE / "__pycache__"]
+    root = os.environ.get("NUMBA_CACHE_DIR")
+    if root:
+        dirs += [d for d in Path(root).rglob("*") if d.is_dir() and d.name in ("plant", _HERE.name)]
+    return dirs
+
+
+def drop_stale_kernel_cache() -> list[Path]:
+    """Remove numba's cached kernel functions when any ``kernel*.py`` source differs from the one
+    they were compiled from; returns the files removed.
+
+    numba checks a cache entry only against the file that defines the function (its time stamp and
+    size), not against the functions and constants it compiled in from other modules: an edit of
+    ``kernel_clutch.py`` would leave ``advance`` (``kernel_step.py``) running the old friction law.
+    This runs at the import of this module, which every kernel module imports before numba loads
+    any of their functions. A cache that cannot be read or written is left as it is."""
+    digest = hashlib.sha256()
+    for src in sorted(_HERE.glob("kernel*.py")):
+        digest.update(src.name.encode() + b"\0" + src.read_bytes())
+    want = digest.hexdigest()
+    removed: list[Path] = []
+    for d in _kernel_cache_dirs():
+        stamp = d / CACHE_STAMP
+        try:
+            if not d.is_dir() or (stamp.is_file() and stamp.read_text().strip() == want):
+                continue
+            for f in list(d.glob("kernel*.nbi")) + list(d.glob("kernel*.nbc")):
+                f.unlink()
+                removed.append(f)
+            stamp.write_text(want + "\n")
+        except OSError:
+            continue
+    return removed
+
+
+drop_stale_kernel_cache()
 
 # ---- state vector x -------------------------------------------------------------------------
 X_WE, X_WCO1, X_WCO2, X_WP1, X_WP2, X_WD, X_WW = 0, 1, 2, 3, 4, 5, 6

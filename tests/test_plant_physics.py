@@ -8,6 +8,7 @@ equations and the raw parameter set, or the kernel's own Python source run as pl
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -871,3 +872,43 @@ def test_energy_balance_holds_while_stalled_in_gear():
     # the kernel doc allows an O(k dphi^2) spring residue; 10 mJ over a second is far above that
     assert abs(drift) < 0.01, f"balance drifted by {drift:.3f} J in 1 s stalled"
     assert pt.x[K.X_PHI1] == pytest.approx(phi0, abs=1e-3)
+
+
+def test_an_edit_of_any_kernel_module_drops_every_cached_kernel_function(tmp_path):
+    """numba checks a cache entry only against the file that defines the function; the kernel's
+    own check (plant.kernel_layout.drop_stale_kernel_cache) drops all kernel entries when any
+    kernel*.py changed, and keeps them while none did."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+    src = Path(__file__).resolve().parents[1] / "plant"
+    pkg = tmp_path / "plant"
+    pkg.mkdir()
+    for f in src.glob("*.py"):
+        shutil.copy2(f, pkg / f.name)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def load():
+        subprocess.run([sys.executable, "-c", "import plant.kernel_layout"], cwd=tmp_path, env=env, check=True)
+
+    cache = pkg / "__pycache__"
+    cache.mkdir(exist_ok=True)
+    load()
+    entries = [cache / "kernel_step.advance-12.py311.nbi", cache / "kernel_step.advance-12.py311.1.nbc",
+               cache / "kernel_clutch.mu_dyn-9.py311.nbi"]
+    for e in entries:
+        e.write_bytes(b"compiled")
+    load()
+    assert all(e.exists() for e in entries)                 # sources unchanged: the cache stays
+    (cache / "kernel_sources.sha256").unlink()
+    load()
+    assert not any(e.exists() for e in entries)             # built from sources nobody recorded: gone
+    for e in entries:
+        e.write_bytes(b"compiled")
+    with open(pkg / "kernel_clutch.py", "a") as f:
+        f.write("\n# an edit\n")
+    load()
+    assert not any(e.exists() for e in entries)             # one module edited: every kernel entry goes
+    assert (cache / "kernel_sources.sha256").is_file()

@@ -19,6 +19,7 @@ import pytest
 distributed = pytest.importorskip("distributed")
 
 from hil.tools import sweep as S  # noqa: E402
+from hil.tools import sweep_spec  # noqa: E402
 import hil.cli.sweep as sweep_cli  # noqa: E402  (the command starts the cluster)
 from hil.cli import main  # noqa: E402
 from hil.testing.metrics import summarize  # noqa: E402
@@ -319,8 +320,8 @@ def test_bad_output_suffix_and_scenario(scenario_file, tmp_path, capsys, no_clus
 # --------------------------------------------------------------------------
 
 def test_grid_values_and_cases():
-    assert S.split_values("0.1,0.15, 0.2") == ["0.1", "0.15", "0.2"]
-    assert S.split_values("[1,2],[3,4]") == ["[1,2]", "[3,4]"]
+    assert sweep_spec.split_values("0.1,0.15, 0.2") == ["0.1", "0.15", "0.2"]
+    assert sweep_spec.split_values("[1,2],[3,4]") == ["[1,2]", "[3,4]"]
     spec = S.SweepSpec(grid=S.parse_grid(["tcm.shift.torque_phase_s=0.1,0.2", "plant.vehicle.mass_kg=1300,1500,1700"]))
     cases = S.build_cases(spec)
     assert len(cases) == 6 and [c.run_id for c in cases] == list(range(6))
