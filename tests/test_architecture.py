@@ -73,3 +73,13 @@ def test_cli_quiet_on_a_closed_pipe_and_on_ctrl_c_at_start_up():
         "sys.exit(main())\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 130 and r.stderr.strip() == "dct-hil: interrupted"
+
+
+def test_every_package_is_in_the_wheel():
+    """pyproject lists the packages by hand (setuptools packages =): every folder of ours with an
+    __init__.py must be among them, or an installed wheel lacks it."""
+    import tomllib
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for room in ("dbc", "plant", "tcm", "hil")
+             for p in (ROOT / room).rglob("__init__.py") if "__pycache__" not in p.parts}
+    assert found == listed, f"not listed: {sorted(found - listed)}; listed but absent: {sorted(listed - found)}"
