@@ -466,7 +466,8 @@ def _window_diff(t_rec: np.ndarray, v_rec: np.ndarray, t_rep: np.ndarray, v_rep:
 
 def compare(recorded: Frames, replayed: Frames, tol: Tolerances, db=None) -> tuple[dict | None, list[dict], list[str]]:
     """First divergence, per-signal divergences and failure lines of replayed vs recorded TCM frames."""
-    from hil.logs.decode import _is_e2e, decode_frames
+    from hil.logs.decode import decode_frames
+    from hil.logs.signal_table import _is_e2e
     db = db or _db()
     names = [m.name for m in db.messages if "TCM" in m.senders]
     rec = decode_frames(recorded, db, names).messages

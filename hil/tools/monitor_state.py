@@ -81,7 +81,7 @@ def load_dbcs(names: Sequence[str] | None) -> list[Any]:
 
 def _decimals(scale: float, offset: float) -> int | None:
     """Decimal places for a signal's display (the decoder's rule, at most 6 places here)."""
-    from hil.logs.decode import _decimals as decimals_for
+    from hil.logs.signal_table import _decimals as decimals_for
     return decimals_for(scale, offset, max_places=6)
 
 
