@@ -16,8 +16,8 @@ import pytest
 
 from hil.cli import main
 from hil.logs.io import read_frames, write_frames
-from hil.testing.replay_tcm import (ShiftEvent, _window_diff, match_shifts, replay_tcm, split_log,
-                            status_shifts)
+from hil.testing.replay_compare import _window_diff
+from hil.testing.replay_tcm import ShiftEvent, match_shifts, replay_tcm, split_log, status_shifts
 from hil.rig.runner import run_lockstep
 from hil.rig.scenario import load_scenario
 from tcm.calibration import load_calibration

@@ -1,0 +1,48 @@
+"""A recorded drive as replay-tcm sees it: its frames split by sender (the DBC's: the TCM's, and
+the plant side it feeds), and the times the replayed TCM steps.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hil.logs.io import FLAG_ERR, FLAG_EXT, FLAG_RTR, Frames
+
+#: the TCM's control cycle [s]
+TICK_S = 0.01
+
+
+def _db():
+    from dbc import load_database
+    return load_database()
+
+
+def tcm_frame_ids(db=None) -> set[int]:
+    db = db or _db()
+    return {m.frame_id for m in db.messages if "TCM" in m.senders}
+
+
+def split_log(frames: Frames, db=None) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of (plant-side frames, TCM frames): by the DBC sender of each frame's id.
+
+    Frames with an id not in the DBC (and error or remote frames) are plant-side: the TCM
+    saw them on the bus too, so it hears them in the replay."""
+    ids = np.fromiter(tcm_frame_ids(db), dtype=np.uint32)
+    is_tcm = np.isin(frames.can_id, ids) & ((frames.flags & (FLAG_EXT | FLAG_RTR | FLAG_ERR)) == 0)
+    return np.flatnonzero(~is_tcm), np.flatnonzero(is_tcm)
+
+
+def tick_times(frames: Frames, tcm_pos: np.ndarray) -> np.ndarray:
+    """When the replayed TCM steps (log seconds): when the recorded TCM sent TCM_ClutchCmd,
+    else every 10 ms from the first frame to the last."""
+    db = _db()
+    cmd_id = db.get_message_by_name("TCM_ClutchCmd").frame_id
+    if len(tcm_pos):
+        t = frames.t[tcm_pos][frames.can_id[tcm_pos] == cmd_id]
+        if len(t):
+            return np.sort(t)
+    if not len(frames):
+        return np.zeros(0)
+    n = int(math.floor((frames.t[-1] - frames.t0) / TICK_S + 1e-9)) + 1
+    return frames.t0 + TICK_S * np.arange(n)
