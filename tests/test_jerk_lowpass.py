@@ -7,7 +7,8 @@ import pytest
 from scipy.signal import butter, sosfiltfilt
 
 from hil.testing.limits import LaunchLimits, ShiftLimits
-from hil.testing.metrics import JERK_LOWPASS_HZ, butter2_lowpass, filtfilt_lowpass, shift_events
+from hil.testing.lowpass import butter2_lowpass, filtfilt_lowpass
+from hil.testing.metrics import JERK_LOWPASS_HZ, shift_events
 
 
 @pytest.mark.parametrize("fc_hz", [2.0, JERK_LOWPASS_HZ, 30.0])

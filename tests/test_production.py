@@ -517,7 +517,7 @@ def test_a_flared_engine_is_re_engaged_with_the_torque_cut_and_no_surge(run):
     so the clutch gives the wheels what the actuator watch's ramp allows and no more: relocked
     within 0.6 s, 7 kJ, and the car's acceleration no higher than before (2.6 against 3.1 m/s^2
     low-passed)."""
-    from hil.testing.metrics import filtfilt_lowpass
+    from hil.testing.lowpass import filtfilt_lowpass
     back_s = 6.42
     r, s = run("full-load-2-3-commands-lost",
                'duration_s = 9.0\napp_pct = [[0.0, 0.0], [0.5, 0.0], [0.5, 100.0]]\nlever = [[0.0, "D"]]\n'

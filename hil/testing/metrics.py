@@ -1,6 +1,6 @@
 """Shift and launch metrics from a run's trace (10 ms) — the plant's truth, not the TCM's word.
 
-Definitions (also in the README):
+Definitions:
 - A shift starts when the TCM status shows a target gear different from the current gear (the
   TCM's decision, preselection included) and ends when the on-coming clutch locks in the plant.
   ``duration_s`` is the time between the two.
@@ -10,11 +10,11 @@ Definitions (also in the README):
   the vehicle acceleration averaged over each 10 ms frame; a car that comes to rest within that
   tail ends it there, as a shift that ends at rest does (below): the stop is the brakes'.
 - ``max_abs_jerk_lp_m_s3``: the same span's largest |jerk| of the acceleration low-passed at
-  JERK_LOWPASS_HZ (2nd-order Butterworth, run forward and back: no phase lag), filtered over the
-  span alone (with JERK_LOWPASS_LEAD_S before it) so that a stop at its end is not smeared into
-  it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: 2.5 % more clutch
-  friction moved case1's 4-5 from 16.5 to 29.4 m/s^3, the low-passed figure from 9.2 to 9.3. Set
-  limits on this one where the figure must be stable; the 10 ms one is the worst instant.
+  JERK_LOWPASS_HZ (:mod:`.lowpass`: 2nd-order Butterworth, run forward and back, no phase lag),
+  filtered over the span alone (with JERK_LOWPASS_LEAD_S before it) so that a stop at its end is
+  not smeared into it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: a small change of
+  the drive throws it about, the low-passed figure hardly moves. Set limits on this one where the
+  figure must be stable; the 10 ms one is the worst instant.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
@@ -28,7 +28,7 @@ Definitions (also in the README):
   shift ends at rest: ``duration_s`` and the friction energy run to the first frame at rest, the
   minimum acceleration is taken over the frames before it, and the jerk over the frames before the
   last one before it (whose central difference holds half the stop). The stop itself (the brakes
-  take the car from ~-10 m/s^2 to rest within a frame, ~500 m/s^3) is the brakes', not the shift's.
+  take the car to rest within a frame: a jerk far above any shift's) is the brakes', not the shift's.
 - ``preselections``: every synchronizer change (the plant's sync state SYNCHRONIZING to the gear),
   with the largest |jerk| from the frame before it to PRESELECT_TAIL_S after: the cone's torque,
   reacted through the new gear at the wheels, starts and ends in a step. One that starts in a
@@ -41,12 +41,12 @@ Definitions (also in the README):
 """
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from dbc.enums import SYNCHRONIZING   # the synchronizer's state on the bus (trace sync_p1/p2) while a change runs
+from hil.testing.lowpass import FILTFILT_EDGE, filtfilt_lowpass
 
 POWER_ON_CLUTCH_TORQUE_NM = 10.0
 NEG_TORQUE_TOL_NM = 1.0
@@ -80,47 +80,6 @@ def _first(mask: np.ndarray, start: int = 0) -> int | None:
 def _jerk(accel: np.ndarray, dt: float) -> np.ndarray:
     """Vehicle jerk from the frame-averaged acceleration (zero for a trace too short to tell)."""
     return np.gradient(accel, dt) if len(accel) > 2 else np.zeros_like(accel)
-
-
-def butter2_lowpass(fc_hz: float, fs_hz: float) -> tuple[tuple[float, float, float], tuple[float, float]]:
-    """2nd-order Butterworth low-pass by the bilinear transform, pre-warped at ``fc_hz``:
-    ``(b0, b1, b2), (a1, a2)`` (a0 = 1), the coefficients of ``scipy.signal.butter(2, fc, fs=fs)``."""
-    k = math.tan(math.pi * fc_hz / fs_hz)
-    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
-    b0 = k * k * norm
-    return (b0, 2.0 * b0, b0), (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
-
-
-#: samples of odd extension at each end of :func:`filtfilt_lowpass` (scipy's padlen for one section)
-FILTFILT_EDGE = 9
-
-
-def filtfilt_lowpass(x: np.ndarray, fc_hz: float, fs_hz: float) -> np.ndarray:
-    """``x`` low-passed forward and back (zero phase) by :func:`butter2_lowpass`, as
-    ``scipy.signal.sosfiltfilt`` does it: odd extension by 9 samples at each end, each pass started
-    in the steady state of its first sample (direct form II transposed). Needs 10 samples or more."""
-    (b0, b1, b2), (a1, a2) = butter2_lowpass(fc_hz, fs_hz)
-    edge = FILTFILT_EDGE
-    x = np.asarray(x, dtype=float)
-    if len(x) <= edge:
-        raise ValueError(f"filtfilt_lowpass needs more than {edge} samples, got {len(x)}")
-    ext = np.concatenate((2.0 * x[0] - x[edge:0:-1], x, 2.0 * x[-1] - x[-2:-edge - 2:-1]))
-    zi0 = (b1 - a1 * b0 + b2 - a2 * b0) / (1.0 + a1 + a2)      # the steady state of a unit step
-    zi1 = b2 - a2 * b0 - a2 * zi0
-
-    def one_pass(u: list[float]) -> list[float]:
-        z0, z1 = zi0 * u[0], zi1 * u[0]
-        out = []
-        for v in u:
-            y = b0 * v + z0
-            z0 = b1 * v - a1 * y + z1
-            z1 = b2 * v - a2 * y
-            out.append(y)
-        return out
-
-    y = one_pass(ext.tolist())
-    y = one_pass(y[::-1])[::-1]
-    return np.asarray(y[edge:-edge])
 
 
 def _lowpass_jerk_max(accel: np.ndarray, dt: float, lo: int, hi: int) -> float | None:
