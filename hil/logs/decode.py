@@ -2,7 +2,8 @@
 
     dct-hil decode runs/case1/can.log --signals EngineSpeed,VehicleSpeed -o case1.csv
 
-Any log python-can reads (.log candump -L, .asc, .blf, ...; bad lines are skipped and named).  Frames are grouped by identifier into
+Any log python-can reads (.log candump -L, .asc, .blf, ...; bad lines are skipped and named).
+Frames are grouped by identifier into
 ``(n, 8)`` byte arrays and every signal is cut out of all frames of its message at once
 with 64-bit integer arithmetic (Intel and Motorola, signed, IEEE float), then scaled.  A
 frame is used only if its id is in the DBC, its length is the message's length and its

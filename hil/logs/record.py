@@ -38,10 +38,9 @@ __all__ = ["BusLoadMeter", "Recorder", "open_bus", "StopSignals", "enlarge_recei
 
 #: receive buffer asked of the kernel for the bus's socket (SocketCAN, udp_multicast). The default
 #: (net.core.rmem_default, 208 KiB) holds about 250 udp_multicast datagrams (~830 bytes each in the
-#: kernel): 60 ms of a 4000 frames/s bus. A recorder the loaded machine stalls for longer lost frames
-#: there (bench/record.py: 3728 of 480000 in 120 s, all of them kernel drops at ~13 % CPU). 16 MiB
-#: (the kernel doubles it for its bookkeeping) is seconds of full load; memory is taken only while
-#: the recorder is behind.
+#: kernel): 60 ms of a 4000 frames/s bus. A recorder the loaded machine stalls for longer loses
+#: frames there, in the kernel (bench/record.py measures it). 16 MiB (the kernel doubles it for its
+#: bookkeeping) is seconds of full load; memory is taken only while the recorder is behind.
 RCVBUF_BYTES = 16 * 1024 * 1024
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 #: on a stop, at most this long to write the frames the socket received before it (a full buffer,
@@ -144,7 +143,7 @@ class Recorder:
         through: a frame stamped at or after it was read, or the socket holds nothing more.
         A recorder behind the bus (a stall, a slow machine) has up to its receive buffer queued
         there, which stopping at once would lose.  False when ``until`` (monotonic) cut it short,
-        None for a bus without a socket to look at (stopped at once, as before)."""
+        None for a bus without a socket to look at (it stops at once)."""
         try:
             fd = self.bus.fileno()
         except Exception:  # noqa: BLE001 - NotImplementedError or a backend's own

@@ -182,11 +182,10 @@ def replay_frames(frames: Frames, positions: np.ndarray, send: Callable[[int, ca
     gaps = np.diff(t)
     gaps = gaps[gaps > 0]
     period = (t[-1] - t[0] + (float(np.median(gaps)) if len(gaps) else 0.01)) / speed
-    # Each message is built when it is sent (~3 us) and dropped after: none is kept. A cache of
-    # them grew the heap by an object per frame (480000 on a 120 s log), and Python's full collections
-    # over such a heap stalled the playback for up to 0.3 s (bench/record.py, 120 s at 4000
-    # frames/s). The heap of the start-up (numba, cantools: ~110k objects, a 66 ms full
-    # collection) is frozen out of the collector while playing, for the same reason.
+    # Each message is built when it is sent (~3 us) and dropped after: none is kept, because an
+    # object per frame held (a long log has hundreds of thousands) makes Python's full collections
+    # long enough to stall the playback. The heap of the start-up (numba, cantools) is frozen out of
+    # the collector while playing, for the same reason.
     message = frames.message
     frozen = hasattr(gc, "freeze") and gc.get_freeze_count() == 0
     if frozen:

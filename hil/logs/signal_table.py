@@ -133,7 +133,8 @@ def signal_table(res: DecodeResult, columns, period: float | None = None) -> dic
 
 def decode_log(path, signals: Sequence[str] | None = None, *, period: float | None = None,
                dbc=None) -> SignalTable:
-    """Decode the log at ``path`` into ``{"t_s": ..., "<Signal>": ...}`` (layout: :mod:`hil.logs.decode`).
+    """Decode the log at ``path`` into ``{"t_s": ..., "<Signal>": ...}`` (layout:
+    :mod:`hil.logs.decode`).
 
     ``signals``: names (``Signal`` or ``Message.Signal``); all but CRC/counter if None.
     ``dbc``: a cantools database, or None for the shipped contract.  Bad lines and rejected

@@ -23,15 +23,14 @@ POWER_ON_UPSHIFT = ShiftLimits(max_duration_s=0.8, no_negative_offgoing_torque=T
 #: power-off shifts are quick and light: no driver demand, the engine follows on its own
 POWER_OFF = ShiftLimits(max_duration_s=0.6, max_friction_energy_j=5000.0,
                         kinds=("power_off_upshift", "power_off_downshift"))
-#: launches from rest: no stall, no shock at the lock-up (a slammed launch clutch reads 28-65
-#: m/s^3; ours 4-11 in lockstep, ~14 in real time), and on a hill no roll-back over 2 km/h
+#: launches from rest: no stall, no shock at the lock-up (the jerk limit lies between a smooth
+#: launch's and a slammed launch clutch's), and on a hill no roll-back over 2 km/h
 LAUNCH = LaunchLimits(max_lock_jerk_m_s3=20.0, min_engine_rpm=MIN_ENGINE_RPM, max_rollback_kmh=2.0,
                       max_v_start_kmh=8.0)
 #: preselections (the next gear moved in on the free shaft): each reports its gear within 1 s (a
 #: slower one holds up the shift that waits for it: a kickdown by a second), and none is felt
-#: harder than a shift may be. Ours: 0.04-0.14 s and 7-37 m/s^3 in the test below; a TCM that
-#: leaves the forks at full force (SyncForce 0) 0.04-0.14 s and 7-32 m/s^3 there, and up to
-#: 43 m/s^3 in manual_tips: it passes too
+#: harder than a shift may be. A TCM that leaves the forks at full force (SyncForce 0) passes too:
+#: the cone's torque is felt, but not as a shift's
 PRESELECTION = PreselectionLimits(max_jerk_m_s3=60.0, max_duration_s=1.0)
 
 
@@ -54,9 +53,9 @@ def test_power_on_upshifts_down_a_slope(rig, scenario):
     """80 % pedal from rest down a 10 % slope: the engine runs up faster in each gear than on the
     flat, and much of its torque goes into its own inertia, so the clutch carries less than the
     engine gives. The power-on upshifts stay within their limits and the engine out of its fuel
-    cut. (Ours released the 1st-gear clutch against the engine's torque, not the clutch's: static
-    friction held it locked for 0.42 s, the engine ran to 6830 rpm, and the 1-2 took 0.95 s with
-    a 6.6 m/s^2 surge.)"""
+    cut. (A TCM that releases the 1st-gear clutch against the engine's torque, not the clutch's,
+    finds it held locked by static friction: the engine runs into its fuel cut and the 1-2 is long
+    and surges.)"""
     scenario.duration_s = 12.0
     drive = rig.run(scenario.grade(0.0, -0.10).brake(0.0, 100).brake(0.5, 0.0).pedal(0.6, 80, ramp_s=0.0))
     drive.expect_launch(within_s=1.0, max_duration_s=3.0)
@@ -75,8 +74,8 @@ GRABBY_CLUTCHES = {"clutch.mu_static": 0.48, "clutch.mu_coulomb": 0.36}
 def test_grabby_clutches_do_not_tie_up_the_upshifts(rig, scenario):
     """Case 1's pedal on clutches 20 % grabbier than new: the power-on upshifts stay within their
     limits, no negative off-going torque. A TCM that trusts a new clutch's torque per newton takes
-    the on-coming in too hard and the 1-2 fights itself (ours without its friction adaptation:
-    1.02 s with negative off-going torque; with it 0.75 s: the launch has taught it C1)."""
+    the on-coming in too hard and the 1-2 fights itself (negative off-going torque); ours passes by
+    its friction adaptation: the launch teaches it C1."""
     scenario.duration_s = 16.0
     drive = rig.run(scenario.pedal(0.5, 80, ramp_s=0.0), plant=GRABBY_CLUTCHES)
     drive.expect_shift(1, 2, within_s=6.0, kind="power_on_upshift")
@@ -123,9 +122,8 @@ def test_kickdown_is_a_quick_power_on_downshift(rig, scenario):
 
 
 #: power-on downshifts (a kick-down): quick, and the drive kept through them -- the car never
-#: slows while the engine flares to the lower gear. Ours: 0.52-0.58 s, 38-41 m/s^3 low-passed, the
-#: car at +0.4 m/s^2 or more in the two drives below (a TCM that flares the engine on all of its
-#: torque: 0.31 s, 74-78 m/s^3, -0.6 to -0.9 m/s^2)
+#: slows while the engine flares to the lower gear (a TCM that flares the engine on all of its
+#: torque is quicker, but jerks the car and slows it)
 POWER_ON_DOWNSHIFT = ShiftLimits(max_duration_s=0.8, max_jerk_lp_m_s3=50.0, min_accel_m_s2=0.0,
                                  kinds=("power_on_downshift",))
 
@@ -202,7 +200,7 @@ def test_reverse_is_refused_at_speed(rig, scenario):
 def test_hill_launch_does_not_roll_back(rig, scenario):
     """Brake held on a +0.12 rad (12 %) climb, released, 40 % pedal 0.3 s later: the car may roll
     back a little while the clutch closes, never faster than 2 km/h, and pulls away; the launch
-    clutch locks (ours after ~7 s: 40 % on 12 % is a slow start) without a shock or a stall."""
+    clutch locks (late: 40 % on 12 % is a slow start) without a shock or a stall."""
     scenario.duration_s = 10.0
     drive = rig.run(scenario.grade(0.0, 0.12).brake(0.0, 100).brake(1.0, 0.0, ramp_s=0.2).pedal(1.3, 40, ramp_s=0.2))
     drive.expect_always(lambda s: s["v_kmh"] > -2.0, what="roll-back under 2 km/h", show=["v_kmh", "force_c1_n"])
@@ -213,8 +211,8 @@ def test_hill_launch_does_not_roll_back(rig, scenario):
 def test_a_hill_start_on_too_little_pedal_neither_hunts_nor_rolls_away(rig, scenario):
     """Brake released on a +0.15 rad climb, 25 % pedal: at its launch speed the engine gives less
     than the slope takes (27 against ~40 N m at the clutch). The TCM may hold the car or let it
-    climb on the engine's idle governor, but it must not surge and roll back again (ours did,
-    every 2.7 s: a hold that wound up, then clamped the clutch on the governor's boost), nor let
+    climb on the engine's idle governor, but it must not surge and roll back again (a hold that
+    winds up, then clamps the clutch on the governor's boost, does that), nor let
     the car drift back: never faster than 2 km/h, never more than 0.5 m (the car behind at a light
     is a metre or two away), and no stall."""
     import numpy as np

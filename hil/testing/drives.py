@@ -17,11 +17,12 @@ pytest too::
         live.run_for(3.0)
     live.drive.expect_shift(4, 3, after_s=live.drive.t[-1] - 3.0, within_s=0.4)
 
-A :class:`Drive` holds the trace (plant truth and the TCM_Status the rig heard, 10 ms rows, see
-``hil.rig.runner.TRACE_COLUMNS``), the CAN log, the shift and launch metrics of ``hil.testing.metrics`` and
-the injected fault events. Signals are looked up by trace column (``engine_rpm``, ``v_kmh``,
-``gear``, ...) or by DBC signal name (``EngineSpeed``, ``ClutchForceC1Setpoint``, ...: decoded
-from the CAN log, sampled on the trace's time grid, last value held).
+A :class:`Drive` (:mod:`hil.testing.drive_result`) holds the trace (plant truth and the TCM_Status
+the rig heard, 10 ms rows, see ``hil.rig.runner.TRACE_COLUMNS``), the CAN log, the shift and
+launch metrics of ``hil.testing.metrics`` and the injected fault events. Signals are looked up by
+trace column (``engine_rpm``, ``v_kmh``, ``gear``, ...) or by DBC signal name (``EngineSpeed``,
+``ClutchForceC1Setpoint``, ...: decoded from the CAN log, sampled on the trace's time grid, last
+value held).
 
 Every failed expectation raises :class:`HilAssertion` (an ``AssertionError``) whose message names
 the shift or signal, the times and the figures, and what was seen instead.

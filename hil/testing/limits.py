@@ -111,9 +111,9 @@ class PreselectionLimits:
     ``UNENDED_MAX_S``: a synchronizer that never reports its gear. One the drive's end merely cut
     short is not judged."""
 
-    #: without a duration limit, a change still open after this long at the drive's end is stuck.
-    #: The plant's slowest change at the TCM's gentle preselection force, 1st at 55 km/h, takes
-    #: ~0.6 s (case1); a change slower than this would hold up the next shift by a second.
+    #: without a duration limit, a change still open after this long at the drive's end is stuck:
+    #: the plant's slowest change at the TCM's gentle preselection force (1st at 55 km/h) takes well
+    #: under it, and a change slower than this would hold up the next shift by a second.
     UNENDED_MAX_S: ClassVar[float] = 1.0
 
     max_jerk_m_s3: float | None = None
@@ -128,7 +128,7 @@ class PreselectionLimits:
             return []
         out = []
         if e["duration_s"] is None:
-            ran_s = e.get("open_s")          # None: a summary from before open_s, nothing to judge by
+            ran_s = e.get("open_s")          # None: a summary without open_s, nothing to judge by
             bound = self.UNENDED_MAX_S if self.max_duration_s is None else self.max_duration_s
             if ran_s is None:
                 out.append("the synchronizer never reported the gear")

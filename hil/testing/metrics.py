@@ -12,9 +12,9 @@ Definitions:
 - ``max_abs_jerk_lp_m_s3``: the same span's largest |jerk| of the acceleration low-passed at
   JERK_LOWPASS_HZ (:mod:`.lowpass`: 2nd-order Butterworth, run forward and back, no phase lag),
   filtered over the span alone (with JERK_LOWPASS_LEAD_S before it) so that a stop at its end is
-  not smeared into it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: a small change of
-  the drive throws it about, the low-passed figure hardly moves. Set limits on this one where the
-  figure must be stable; the 10 ms one is the worst instant.
+  not smeared into it. The 10 ms jerk holds the driveline's ringing at a lock, which is chaotic: a
+  small change of the drive throws it about, the low-passed figure hardly moves. Set limits on this
+  one where the figure must be stable; the 10 ms one is the worst instant.
 - ``friction_energy_j``: friction work of both clutches from start to lock (plant accumulators).
 - launch ``lock_jerk_m_s3``: the largest |jerk| from LOCK_LEAD_S before the launch clutch locks to
   JERK_TAIL_S after: the engagement's shock, apart from the pull-away at the launch's start.
@@ -162,7 +162,7 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         jerk_end = end - 1 if at_rest else tail
         if not at_rest and abs(tr["v_kmh"][end]) > REST_KMH:
             # locked, then the car stopped within the tail: the tail ends at the stop, as above
-            # (a 2-1 locking 0.25 s before a stop at 60 % brake read 258.7 m/s^3: the brakes')
+            # (the stop's jerk is the brakes')
             stop = _first(np.abs(tr["v_kmh"][:tail]) <= REST_KMH, end)
             if stop is not None:
                 tail, jerk_end = stop, stop - 1
@@ -230,8 +230,8 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         c = _shaft(gear)
         end = _first(tr[f"locked_c{c}"] == 1, start)
         # the driver gave it up: another gear before the lock (the lever from R to D at a stop).
-        # Merged, the D launch's lock ended the R one, 10.5 s long, its roll-back the D drive's
-        # 21.9 km/h and its jerk a brake stop's
+        # Kept apart: merged, the D launch's lock would end the R one and lend it the D drive's
+        # roll-back and jerk
         other = _first(tr["gear"] != gear_code, start)
         given_up = other if other is not None and (end is None or other < end) else None
         if given_up is not None:

@@ -158,11 +158,11 @@ DEFAULT_LIMITS = {"max_duration_s": 0.8, "max_jerk_m_s3": 60.0, "max_friction_en
                   "no_negative_offgoing_torque": False}
 
 
-#: the launch_limits fixture's defaults: our TCM's launches lock at 4-11 m/s^3 in lockstep (the
-#: built-in scenarios) and ~14 m/s^3 in real time with a tick of loop delay; 20 m/s^3 leaves margin
-#: and still fails a slammed clutch (28-65 m/s^3: a final approach still closing at 3000-6000
-#: rpm/s). 700 rpm and 2 km/h are the published suite's stall warning and hill-start roll-back
-#: bounds. Duration and energy depend on pedal and grade: a test sets them for its drive.
+#: the launch_limits fixture's defaults: 20 m/s^3 at the lock leaves our TCM's launches (lockstep,
+#: and real time with a tick of loop delay) a margin and still fails a slammed clutch (a final
+#: approach still closing at thousands of rpm/s). 700 rpm and 2 km/h are the published suite's
+#: stall warning and hill-start roll-back bounds. Duration and energy depend on pedal and grade: a
+#: test sets them for its drive.
 DEFAULT_LAUNCH_LIMITS = {"max_lock_jerk_m_s3": 20.0, "min_engine_rpm": 700.0, "max_rollback_kmh": 2.0}
 
 

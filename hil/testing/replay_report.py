@@ -78,8 +78,8 @@ def external_tolerances() -> Tolerances:
     """Defaults for an external TCM in real time. Its control cycle is not in phase with the
     recording's, so now and then it acts on a frame one cycle older or newer than the recorded TCM
     did; its integrators (launch and slip control) then drift a few per cent from the recording
-    while the TCM behaves the same (measured with our own TCM as the external one: forces within
-    5 % of their range, states within 50 ms). Its 1.5 s lead-in also starts it warm."""
+    while the TCM behaves the same (our own TCM run as the external one stays within these: forces
+    within 5 % of their range, states within 50 ms). Its 1.5 s lead-in also starts it warm."""
     return Tolerances(time_tol_s=0.05, skip_s=0.1, max_frames=5, rel_tol=0.05)
 
 

@@ -1,6 +1,6 @@
 """A drive's ``summary.json``: the shift, launch and fault figures of the test framework's metrics,
 with the frame counts and the plant's energy balance, as ``dct-hil run`` and the test rig write it.
-The keys are defined in the document's own ``definitions`` and in docs/metrics.md."""
+The keys are defined in the document's own ``definitions``."""
 from __future__ import annotations
 
 from typing import Any
