@@ -3,15 +3,15 @@
     dct-hil decode runs/case1/can.log --signals EngineSpeed,VehicleSpeed -o case1.csv
 
 Any log python-can reads (.log candump -L, .asc, .blf, ...; bad lines are skipped and named).
-Frames are grouped by identifier into
-``(n, 8)`` byte arrays and every signal is cut out of all frames of its message at once
-with 64-bit integer arithmetic (Intel and Motorola, signed, IEEE float), then scaled.  A
-frame is used only if its id is in the DBC, its length is the message's length and its
-CRC in byte 0 is right (CRC-8 SAE J1850, as dbc.frame_crc); the others are counted per kind
-(wrong DLCs per message, with the DLC seen).  A log none of whose frames matches the DBC says
-so, with the ids seen and the frames of each.  A file that is no log at all (missing, a
-directory, an unknown suffix, binary data under a text suffix, garbage) or has no frame is a
-one-line error and exit status 2; a damaged log keeps its good frames and names the damage.
+Frames are grouped by identifier into ``(n, 8)`` byte arrays and every signal is cut out of all
+frames of its message at once with 64-bit integer arithmetic (Intel and Motorola, signed, IEEE
+float), then scaled.  A frame is used only if its id is in the DBC, its length is the message's
+length and its CRC in byte 0 is right (CRC-8 SAE J1850, as dbc.frame_crc); the others are
+counted per kind (wrong DLCs per message, with the DLC seen).  A log none of whose frames
+matches the DBC says so, with the ids seen and the frames of each.  A file that is no log at all
+(missing, a directory, an unknown suffix, binary data under a text suffix, garbage) or has no
+frame is a one-line error and exit status 2; a damaged log keeps its good frames and names the
+damage.
 
 Layout of the table (:func:`decode_log`, the CSV): a ``t_s`` column -- seconds since the
 first frame of the log -- then one column per signal, named as in the DBC.  By default

@@ -30,7 +30,7 @@ LAUNCH = LaunchLimits(max_lock_jerk_m_s3=20.0, min_engine_rpm=MIN_ENGINE_RPM, ma
 #: preselections (the next gear moved in on the free shaft): each reports its gear within 1 s (a
 #: slower one holds up the shift that waits for it: a kickdown by a second), and none is felt
 #: harder than a shift may be. A TCM that leaves the forks at full force (SyncForce 0) passes too:
-#: the cone's torque is felt, but not as a shift's
+#: its cone torque is felt, but within a shift's jerk limit
 PRESELECTION = PreselectionLimits(max_jerk_m_s3=60.0, max_duration_s=1.0)
 
 
