@@ -90,7 +90,7 @@ class CoastEngagement:
         # with it: a frozen engine speed (the engine seemed not to rise) wound the PI up to 1195 N
         # in the 0.2 s before the freeze was confirmed, the engine yanked up: -0.8 m/s^2, 33 m/s^3
         most = cal.coast_engage.torque_margin * (cal.coast_engage.inertia_torque_nm + max(-inp.torque_engine_nm, 0.0))
-        force = min(self._force_for_torque(g, max(torque, -most), slip), cal.shift.oncoming_force_limit_n)
+        force = min(self.adaptation.force_for_torque(g, max(torque, -most), slip), cal.shift.oncoming_force_limit_n)
         if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))          # at lock, or past it: never let go again
         self._set_force(g, force)

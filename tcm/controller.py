@@ -57,7 +57,7 @@ def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
     return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
 
 
-class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptation, Guards, RoadLoad):
+class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards, RoadLoad):
     """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
     standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
     the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,
@@ -65,9 +65,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
 
     def __init__(self, cal: Calibration | None = None):
         self.cal = cal or load_calibration()
-        self.s = TcmState()
-        self.s.friction_ratio = [self.cal.adaptation.initial_ratio_c1, self.cal.adaptation.initial_ratio_c2]
-        self.s.ratio_in_use = list(self.s.friction_ratio)
+        self.adaptation = FrictionAdaptation(self.cal)
+        self.s = TcmState(adaptation=self.adaptation.s)
         self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
         self._road_mass_kg = [equivalent_mass_kg(r, self.cal) for r in self.cal.gearbox.overall_ratio]
         self._t_last: float | None = None
@@ -86,7 +85,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         inp = self._plausibility(inp, dt)
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
-        self._adapt_friction(inp, dt)
+        self.adaptation.update(inp, s.phase, s.limp, s.plaus, dt)
         self._estimate_road_load(inp, self._gear_locked, dt)
         self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
@@ -153,7 +152,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
             return False
         force = inp.force(shaft_of(s.gear))
         return plausibility.clutch_holds(force, self._locked_torque_nm(inp, s.gear), self.cal,
-                                         self._static_ratio(s.gear))
+                                         self.adaptation.static_ratio(s.gear))
 
     def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
         """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
@@ -173,7 +172,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         torque signal against the driver demand of the same frame; failed, the demand stands in."""
         s = self.s
         locked = self._gear_locked = self._locked_gear(inp, dt)
-        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self._ratio(1), self._ratio(2)))
+        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self.adaptation.ratio(1), self.adaptation.ratio(2)))
         # the request of the cycle before (this cycle's is decided later)
         s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
         plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
@@ -284,7 +283,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         self.s.phase = phase
         # what the adaptation learned counts from the next phase on: a k-factor that moved under
         # the launch's or a shift's closed loop would move its force for the same torque mid-way
-        self.s.ratio_in_use = list(self.s.friction_ratio)
+        self.adaptation.take_in_use()
         self.s.t_phase_s = 0.0
         self.s.integ = 0.0
         self.s.lock_timer_s = 0.0
@@ -358,7 +357,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
         return laws.clamp_force_n(max(self._locked_torque_nm(inp, gear), inp.torque_demand_nm), self.cal,
-                                  self._static_ratio(gear))
+                                  self.adaptation.static_ratio(gear))
 
     def _locked_torque_nm(self, inp: TcmInputs, gear: int) -> float:
         """The torque ``gear``'s clutch carries locked: the engine's, less what accelerates the

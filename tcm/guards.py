@@ -83,6 +83,7 @@ class Guards:
 
     def _thermal(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
+        ratio = self.adaptation.s.friction_ratio
         for h in (0, 1):
             if math.isnan(s.temp_c[h]):
                 s.temp_c[h] = inp.ambient_c + cal.thermal.housing_offset_k
@@ -93,7 +94,7 @@ class Guards:
             known = s.plaus.engine_known and (inp.shafts_valid or s.plaus.output_known)
             slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if known else 0.0
             s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal,
-                                                     s.friction_ratio[h])
+                                                     ratio[h])
         hottest = max(s.temp_c)
         if hottest > cal.thermal.critical_c:
             s.overheated = True
@@ -297,7 +298,7 @@ class Guards:
                                            cal.launch.close_accel_filter_s)
         accel_ref = dslip + s.limp_shaft_accel
         t_on = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, 0.0, s.limp_hold_nm, cal)
-        self._set_force(gear, min(self._force_for_torque(gear, t_on, 1.0), cal.shift.oncoming_force_limit_n))
+        self._set_force(gear, min(self.adaptation.force_for_torque(gear, t_on, 1.0), cal.shift.oncoming_force_limit_n))
 
     def _hold_target(self) -> None:
         """A shift handed over to its target without slip control: the target is the gear, DRIVE

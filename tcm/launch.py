@@ -54,7 +54,7 @@ class LaunchPhases:
         # start only while the shaft is well below the engine (never drag a locked engine below
         # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
         s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
-        target = self._force_for_torque(g, cal.creep.torque_nm, 1.0) if s.creeping else 0.0
+        target = self.adaptation.force_for_torque(g, cal.creep.torque_nm, 1.0) if s.creeping else 0.0
         by_speed = not slow and not pedal and not inp.brake_pressed
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
                                            cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
@@ -281,7 +281,7 @@ class LaunchPhases:
                 # its reference, so the engine flared 300 rpm past its target before the clutch
                 # took it, and then the clutch took it at once: 33 -> 85 N m in 0.1 s, a lurch)
                 s.integ = integ_prev
-        force = self._force_for_torque(g, torque, slip)
+        force = self.adaptation.force_for_torque(g, torque, slip)
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out
             s.integ = integ_prev

@@ -153,7 +153,7 @@ class ShiftPhases:
         # and static friction holding a third more than slipping): the release waited 0.42 s, the
         # engine ran into its fuel cut at 6800 rpm, and the 1-2 took 0.95 s with a 6.6 m/s^2 surge
         carried = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * max(s.engine_accel, 0.0)
-        floor = 0.6 * self._force_for_torque(s.gear, carried, 1.0)
+        floor = 0.6 * self.adaptation.force_for_torque(s.gear, carried, 1.0)
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
         if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
             s.ramp = 0.0
@@ -171,7 +171,7 @@ class ShiftPhases:
         if s.kind is ShiftType.POWER_ON_UPSHIFT:
             # on-coming takes the torque; off-going slip held positive by a slip controller
             t_on = s.ramp * max(t_e, 0.0)
-            self._set_force(s.target, self._force_for_torque(s.target, t_on, 1.0))
+            self._set_force(s.target, self.adaptation.force_for_torque(s.target, t_on, 1.0))
             slip_off = self._slip(inp, s.gear)
             err = slip_off - cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM
             corr, s.integ = laws.pi_step(err, s.integ, cal.shift.slip_kp_nm_s_rad, cal.shift.slip_ki_nm_rad,
@@ -189,14 +189,14 @@ class ShiftPhases:
             # slip read backwards, -0.3 rpm, is the input shaft ringing after the break-away, and
             # with the slip's sign it opened the clutch for two ticks)
             t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
-            f_off = min(self._force_for_torque(s.gear, t_off, 1.0), s.force_entry_n)
+            f_off = min(self.adaptation.force_for_torque(s.gear, t_off, 1.0), s.force_entry_n)
             self._set_force(s.gear, f_off if s.ramp < 1.0 else 0.0)
             if s.ramp >= 1.0:
                 self._begin_inertia(inp, controlling=s.target)
         elif s.kind is ShiftType.POWER_ON_DOWNSHIFT:
             # the engine is at the on-coming speed (+ overshoot): hand the torque over
             t_on = s.ramp * max(t_e, 0.0)
-            self._set_force(s.target, self._force_for_torque(s.target, t_on, 1.0))
+            self._set_force(s.target, self.adaptation.force_for_torque(s.target, t_on, 1.0))
             self._set_force(s.gear, (1.0 - s.ramp) * s.force_entry_n)
             if s.ramp >= 1.0:
                 self._set_force(s.gear, 0.0)
@@ -291,7 +291,7 @@ class ShiftPhases:
                 s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
             t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
             slip_off = self._slip(inp, s.gear)
-            self._set_force(s.gear, self._force_for_torque(s.gear, t_off, slip_off))
+            self._set_force(s.gear, self.adaptation.force_for_torque(s.gear, t_off, slip_off))
             self._set_force(s.target, 0.0)
             if slip_on >= 0.5 * goal and synced:
                 s.force_entry_n = self._force(s.gear)
@@ -316,7 +316,7 @@ class ShiftPhases:
         err = slip_on - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
-        f_on = min(self._force_for_torque(s.target, t_on, slip_on), cal.shift.oncoming_force_limit_n)
+        f_on = min(self.adaptation.force_for_torque(s.target, t_on, slip_on), cal.shift.oncoming_force_limit_n)
         if slip_on * s.inertia_slip_sign < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             # at lock, or past it (the engine overshot the shaft, or the shaft's ringing reads so):
             # never let go again. Within the lock band only, a reading 44 rpm past it gave a slip

@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum, auto
+from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
 from . import plausibility
 from .driver import DriverState
+
+if TYPE_CHECKING:
+    from .adaptation import AdaptationState
 
 
 class Phase(Enum):
@@ -52,28 +56,6 @@ class TcmOutputs:
     refused: RefuseReason = RefuseReason.NONE
     clutch_temp_est_c: tuple[float, float] = (20.0, 20.0)
     implausible: tuple[str, ...] = ()  # speed sensors the plausibility monitor has confirmed bad
-
-
-@dataclass
-class AdaptWindow:
-    """A clutch's open friction-adaptation window (TcmController._adapt_friction): the slip's sign,
-    how long it has run, the engine speed at its start and at its last cycle, the engine torque and
-    the actual force at that cycle, and their integrals over the window."""
-    sign: float
-    omega_start_rad_s: float
-    omega_last_rad_s: float
-    torque_last_nm: float
-    force_last_n: float
-    duration_s: float = 0.0
-    torque_int_nm_s: float = 0.0
-    force_int_n_s: float = 0.0
-
-    def add(self, omega_rad_s: float, torque_nm: float, force_n: float, dt_s: float) -> None:
-        """One more cycle (trapezoids between this cycle's samples and the last's)."""
-        self.duration_s += dt_s
-        self.torque_int_nm_s += 0.5 * (self.torque_last_nm + torque_nm) * dt_s
-        self.force_int_n_s += 0.5 * (self.force_last_n + force_n) * dt_s
-        self.omega_last_rad_s, self.torque_last_nm, self.force_last_n = omega_rad_s, torque_nm, force_n
 
 
 @dataclass
@@ -158,10 +140,17 @@ class TcmState:
     actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
     actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
     actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
-    friction_ratio: list[float] = field(default_factory=lambda: [1.0, 1.0])  # per clutch: learned k / calibrated k
-    ratio_in_use: list[float] = field(default_factory=lambda: [1.0, 1.0])    # ... as the control uses it (taken
-                                                                              # at each phase's entry)
-    adapted_s: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per clutch: time the adaptation has run
-    adapt_window: list[AdaptWindow | None] = field(default_factory=lambda: [None, None])  # per clutch: open window
     road: RoadLoadState = field(default_factory=RoadLoadState)   # the road-load estimate
+    #: the adaptation's state (tcm.adaptation), for the read-only views below only
+    adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def friction_ratio(self) -> list[float]:
+        """Read-only view for hil.runner.adaptation_of: the adaptation's learned ratios."""
+        return self.adaptation.friction_ratio
+
+    @property
+    def adapted_s(self) -> list[float]:
+        """Read-only view for hil.runner.adaptation_of: the time each clutch learned from."""
+        return self.adaptation.adapted_s
 

@@ -20,7 +20,7 @@ from hil.scenario import load_scenario, scenario_from_dict
 from plant.params import load_params
 from tcm import laws
 from tcm.calibration import load_calibration
-from tcm.state import AdaptWindow
+from tcm.adaptation import AdaptWindow
 
 CAL = load_calibration()
 GRABBY = {"clutch.mu_static": "0.48", "clutch.mu_coulomb": "0.36"}     # +20 % on both facings
@@ -75,7 +75,7 @@ def test_the_learned_ratio_is_the_plants_friction(plant, name):
     """Case 1: the launch alone (2 s of C1 slipping) brings C1's ratio within 3 % of the plant's
     truth; C2 slips only in the 1-2 and 3-4 inertia phases (0.6 s), and gets most of the way."""
     r = _run(plant)
-    s = r.tcm.controller.s
+    s = r.tcm.controller.adaptation.s
     truth = [_truth_ratio(r.trace, 1), _truth_ratio(r.trace, 2)]
     assert s.adapted_s[0] > 1.5 and s.adapted_s[1] > 0.4, s.adapted_s
     assert s.friction_ratio[0] == pytest.approx(truth[0], abs=0.03), (name, s.friction_ratio, truth)
@@ -106,24 +106,24 @@ def test_learned_ratios_carried_to_the_next_drive_give_a_clean_1_2(nominal_12):
     """A production TCM keeps what it learned: the next drive starts from it (initial_ratio_*),
     and its 1-2 on the grabby clutch is clean and as quick as on the calibrated one, within 10 %;
     what the first drive learned is also kept, not unlearned."""
-    first = _run(GRABBY).tcm.controller.s.friction_ratio
+    first = _run(GRABBY).tcm.controller.adaptation.s.friction_ratio
     r = _run(GRABBY, **{"adaptation.initial_ratio_c1": str(first[0]), "adaptation.initial_ratio_c2": str(first[1])})
     s12 = _shift_12(r.trace)
     assert not s12["negative_offgoing_torque"], s12
     assert s12["duration_s"] == pytest.approx(nominal_12["duration_s"], rel=0.10), (s12, nominal_12)
     truth = _truth_ratio(r.trace, 2)
-    assert r.tcm.controller.s.friction_ratio[1] == pytest.approx(truth, abs=0.03)
+    assert r.tcm.controller.adaptation.s.friction_ratio[1] == pytest.approx(truth, abs=0.03)
 
 
 def test_no_learning_without_its_signals_or_when_disabled():
     """Disabled: the ratios stay at their start values. The engine frame lost for the whole
     launch (limp-home, no slip control): nothing is learned from the substitutes."""
     r = _run(**{"adaptation.enabled": "false", "adaptation.initial_ratio_c1": "1.1"})
-    assert r.tcm.controller.s.friction_ratio == [1.1, 1.0] and r.tcm.controller.s.adapted_s == [0.0, 0.0]
+    assert r.tcm.controller.adaptation.s.friction_ratio == [1.1, 1.0] and r.tcm.controller.adaptation.s.adapted_s == [0.0, 0.0]
     sc = scenario_from_dict({"name": "lost_engine", "duration_s": 4.0, "app_pct": [[0.0, 0.0], [0.5, 80.0]],
                              "faults": [{"message": "ECM_EngineData", "kind": "drop", "start_s": 0.0}]})
     r = run_lockstep(sc, load_params(), load_calibration())
-    assert r.tcm.controller.s.adapted_s == [0.0, 0.0] and r.tcm.controller.s.friction_ratio == [1.0, 1.0]
+    assert r.tcm.controller.adaptation.s.adapted_s == [0.0, 0.0] and r.tcm.controller.adaptation.s.friction_ratio == [1.0, 1.0]
 
 
 def test_the_learned_ratios_are_reported_and_carry_over_as_printed():
@@ -132,7 +132,7 @@ def test_the_learned_ratios_are_reported_and_carry_over_as_printed():
     from hil.cli import format_adaptation, run_summary
     from hil.sweep import run_metrics
     r = _run(GRABBY)
-    s = r.tcm.controller.s
+    s = r.tcm.controller.adaptation.s
     adapt = run_summary(r, load_params())["tcm_adaptation"]
     assert adapt == {f"c{h + 1}": {"ratio": round(s.friction_ratio[h], 4), "learned_s": round(s.adapted_s[h], 2)}
                      for h in (0, 1)}
