@@ -34,7 +34,7 @@ from .guards import Guards
 from .inputs import TcmInputs
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
-from .roadload import RoadLoad, equivalent_mass_kg
+from .roadload import RoadLoad
 from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
@@ -57,7 +57,7 @@ def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
     return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
 
 
-class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards, RoadLoad):
+class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
     """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
     standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
     the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,
@@ -68,7 +68,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards, RoadLoad
         self.adaptation = FrictionAdaptation(self.cal)
         self.s = TcmState(adaptation=self.adaptation.s)
         self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
-        self._road_mass_kg = [equivalent_mass_kg(r, self.cal) for r in self.cal.gearbox.overall_ratio]
+        self.road = RoadLoad(self.cal)
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -86,7 +86,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards, RoadLoad
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
         self.adaptation.update(inp, s.phase, s.limp, s.plaus, dt)
-        self._estimate_road_load(inp, self._gear_locked, dt)
+        self.road.update(inp, self._gear_locked, s.phase, s.gear, s.reverse, s.limp, dt)
         self._watch_actuators(inp, dt)
         self._thermal(inp, dt)
         self._limp(inp, dt)

@@ -18,16 +18,31 @@ settled residual with ``estimate_s``. It is held (not updated, not forgotten) wh
 does not hold: in a shift or a launch, braking, slipping, below ``min_kmh``, in limp-home, with
 the speeds, the engine torque or the ABS data lost, and its window starts again after each break.
 
-A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
-the controller's state (``self.s.road``) and calibration (``self.cal``).
+Part of the strategy: :class:`RoadLoad` owns :class:`RoadLoadState` and the gears' equivalent
+masses; ``update`` runs once per cycle on the validated inputs, and the shift schedule asks
+``climb_holds_gear`` before an automatic upshift.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from .calibration import Calibration
 from .inputs import TcmInputs
 from .laws import RAD_S_PER_RPM, low_pass
-from .state import Phase, RoadLoadState
+from .state import Phase
 
 GRAVITY_M_S2 = 9.81
+
+
+@dataclass
+class RoadLoadState:
+    """The balance's low-passed speed and force in the current window, how long the window has
+    lasted, and the estimate."""
+    v_lp_m_s: float = 0.0
+    f_lp_n: float = 0.0
+    window_s: float = 0.0
+    extra_n: float = 0.0               # road load beyond the flat road's (a climb: m g sin theta) [N]
+    known: bool = False                # a window has settled since the start
 
 
 def equivalent_mass_kg(ratio: float, cal) -> float:
@@ -84,15 +99,21 @@ def predicted_accel_m_s2(st: RoadLoadState, torque_net_nm: float, omega_engine_r
 
 
 class RoadLoad:
-    """The road-load estimate and the climb's upshift hold (a mixin of TcmController, which
-    keeps the gears' equivalent masses in ``_road_mass_kg``)."""
+    """The road-load estimate and the climb's upshift hold."""
 
-    def _estimate_road_load(self, inp: TcmInputs, gear_locked: int | None, dt: float) -> None:
-        s, cal = self.s, self.cal
-        rl, st = cal.roadload, s.road
-        g = s.gear
-        if not (gear_locked == g and s.phase is Phase.DRIVE and rl.enabled and 1 <= g <= 6
-                and not s.reverse and not s.limp and inp.engine_valid
+    def __init__(self, cal: Calibration):
+        self.cal = cal
+        self.s = RoadLoadState()
+        self.mass_kg = [equivalent_mass_kg(r, cal) for r in cal.gearbox.overall_ratio]
+
+    def update(self, inp: TcmInputs, gear_locked: int | None, phase: Phase, g: int, reverse: bool, limp: bool,
+               dt: float) -> None:
+        """One cycle: a window runs while gear ``g``'s clutch is surely locked (``gear_locked``) in
+        DRIVE and the balance holds; anything else ends it."""
+        cal = self.cal
+        rl, st = cal.roadload, self.s
+        if not (gear_locked == g and phase is Phase.DRIVE and rl.enabled and 1 <= g <= 6
+                and not reverse and not limp and inp.engine_valid
                 and inp.shafts_valid and inp.vehicle_valid and not inp.brake_pressed
                 and inp.v_vehicle_m_s * 3.6 >= rl.min_kmh):
             st.window_s = 0.0
@@ -100,25 +121,24 @@ class RoadLoad:
         ratio = cal.gearbox.overall_ratio[g - 1]
         v = inp.v_vehicle_m_s
         force = drive_force_n(inp.torque_engine_nm, inp.omega_engine_rad_s, ratio, cal) - flat_road_force_n(v, cal)
-        road_load_step(st, v, force, self._road_mass_kg[g - 1], dt, cal)
+        road_load_step(st, v, force, self.mass_kg[g - 1], dt, cal)
 
     def climb_pct(self) -> float:
         """The estimated extra road load as a climb [%] (100 x sin of the grade that would make it;
         0 until a window has settled)."""
-        st, rl = self.s.road, self.cal.roadload
+        st, rl = self.s, self.cal.roadload
         return 100.0 * st.extra_n / (rl.mass_kg * GRAVITY_M_S2) if st.known else 0.0
 
-    def _climb_holds_gear(self, inp: TcmInputs, want: int) -> bool:
-        """An automatic upshift to ``want`` the climb would not let pull: the estimated climb above
-        roadload.climb_min_pct, the car in ``want`` at the pedal's torque accelerating less than
-        roadload.upshift_min_accel_m_s2, and the gear it is in pulling at least
+    def climb_holds_gear(self, inp: TcmInputs, g: int, want: int) -> bool:
+        """An automatic upshift from ``g`` to ``want`` the climb would not let pull: the estimated
+        climb above roadload.climb_min_pct, the car in ``want`` at the pedal's torque accelerating
+        less than roadload.upshift_min_accel_m_s2, and ``g`` pulling at least
         roadload.hold_min_pull_loss_m_s2 more (a pedal lifted pulls in neither: the lift-off
         upshift goes, as the thesis's case 2 drops 4-5-6 on its 5 % crest). Never above
         roadload.hold_max_engine_rpm."""
-        s, cal = self.s, self.cal
+        cal = self.cal
         rl = cal.roadload
-        g = s.gear
-        if not (rl.enabled and s.road.known and 1 <= g < want <= 6) or self.climb_pct() < rl.climb_min_pct:
+        if not (rl.enabled and self.s.known and 1 <= g < want <= 6) or self.climb_pct() < rl.climb_min_pct:
             return False
         if inp.omega_engine_rad_s > rl.hold_max_engine_rpm * RAD_S_PER_RPM:
             return False
@@ -126,13 +146,13 @@ class RoadLoad:
         ratio = r[want - 1]
         omega_new = inp.omega_engine_rad_s * ratio / r[g - 1]
         torque, v = max(inp.torque_demand_nm, 0.0), inp.v_vehicle_m_s
-        mass = self._road_mass_kg
-        a_new = predicted_accel_m_s2(s.road, torque, omega_new, ratio, mass[want - 1], v, cal)
+        mass = self.mass_kg
+        a_new = predicted_accel_m_s2(self.s, torque, omega_new, ratio, mass[want - 1], v, cal)
         if a_new >= rl.upshift_min_accel_m_s2:
             return False
-        a_now = predicted_accel_m_s2(s.road, torque, inp.omega_engine_rad_s, r[g - 1], mass[g - 1], v, cal)
+        a_now = predicted_accel_m_s2(self.s, torque, inp.omega_engine_rad_s, r[g - 1], mass[g - 1], v, cal)
         return a_now - a_new >= rl.hold_min_pull_loss_m_s2
 
 
-__all__ = ["RoadLoad", "equivalent_mass_kg", "flat_road_force_n", "drive_force_n", "road_load_step",
+__all__ = ["RoadLoad", "RoadLoadState", "equivalent_mass_kg", "flat_road_force_n", "drive_force_n", "road_load_step",
            "predicted_accel_m_s2"]

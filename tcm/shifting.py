@@ -33,7 +33,7 @@ class ShiftPhases:
         want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
         if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
             return g              # braking: the car slows, an upshift now would be undone at once
-        if want > g and self._climb_holds_gear(inp, want):
+        if want > g and self.road.climb_holds_gear(inp, g, want):
             return g              # a climb the next gear would not pull: it would slow to the down line
         return want
 

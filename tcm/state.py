@@ -59,17 +59,6 @@ class TcmOutputs:
 
 
 @dataclass
-class RoadLoadState:
-    """The road-load estimate (tcm/roadload.py): the balance's low-passed speed and force in the
-    current window, how long the window has lasted, and the estimate."""
-    v_lp_m_s: float = 0.0
-    f_lp_n: float = 0.0
-    window_s: float = 0.0
-    extra_n: float = 0.0               # road load beyond the flat road's (a climb: m g sin theta) [N]
-    known: bool = False                # a window has settled since the start
-
-
-@dataclass
 class TcmState:
     phase: Phase = Phase.NEUTRAL
     gear: int = 0                      # gear whose clutch carries the torque (0: none)
@@ -140,7 +129,6 @@ class TcmState:
     actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
     actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
     actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
-    road: RoadLoadState = field(default_factory=RoadLoadState)   # the road-load estimate
     #: the adaptation's state (tcm.adaptation), for the read-only views below only
     adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
 
