@@ -38,8 +38,8 @@ class CoastEngagement:
     def _coast_engage_can_run(self, inp: TcmInputs, g: int) -> bool:
         """What a coast engagement needs to begin and to go on: slip control (no limp-home, the
         engine running and measured, g's slip known) and g's clutch following its command."""
-        return (not self.s.limp and inp.engine_valid and inp.engine_running and self._slip_known(inp, g)
-                and not self._not_following(g))
+        return (not self.protection.s.limp and inp.engine_valid and inp.engine_running and self._slip_known(inp, g)
+                and not self.protection.not_following(g))
 
     def _begin_coast_engage(self, inp: TcmInputs, g: int) -> None:
         """The coast engagement's slip path: the launch's minimum-jerk final approach (eq. 4.2,
@@ -82,7 +82,7 @@ class CoastEngagement:
             # no cut (one left from a lift mid-way would ramp out only with the next pedal, at its
             # pace, holding that pedal's torque back)
             demand = max(inp.torque_demand_nm, 0.0)
-            s.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
+            self.cmd.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
         err = slip - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, s.integ, cal)

@@ -32,14 +32,16 @@ from .coast import CoastEngagement
 from .driver import FORWARD, lever_mode, tip_edges, tip_target
 from .guards import Guards
 from .inputs import TcmInputs
+from .protection import Protection
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
 from .roadload import RoadLoad
 from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
-from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
+from .state import BUS_PHASE, SHIFTING, ActuatorCommand, Phase, TcmOutputs, TcmState
 
 DRIVING = (*FORWARD, DriveMode.R)
+_LIMP_TAKES_OVER = SHIFTING | {Phase.LAUNCH}      # the phases limp-home's beginning acts on
 
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
 
@@ -67,6 +69,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         self.cal = cal or load_calibration()
         self.adaptation = FrictionAdaptation(self.cal)
         self.s = TcmState(adaptation=self.adaptation.s)
+        self.cmd = ActuatorCommand()
+        self.protection = Protection(self.cal)
         self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
         self.road = RoadLoad(self.cal)
         self._t_last: float | None = None
@@ -85,12 +89,17 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         inp = self._plausibility(inp, dt)
         self._estimate_shaft_accel(inp, dt)
         inp = self._age_compensated(inp)
-        self.adaptation.update(inp, s.phase, s.limp, s.plaus, dt)
-        self.road.update(inp, self._gear_locked, s.phase, s.gear, s.reverse, s.limp, dt)
-        self._watch_actuators(inp, dt)
-        self._thermal(inp, dt)
-        self._limp(inp, dt)
-        s.request = (TorqueRequestMode.NONE, 0.0)
+        prot = self.protection
+        self.adaptation.update(inp, s.phase, prot.s.limp, s.plaus, dt)
+        self.road.update(inp, self._gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
+        prot.watch_actuators(inp, self.cmd.force_n, dt)
+        prot.thermal(inp, self.cmd.force_n, self.adaptation.s.friction_ratio, s.plaus, dt)
+        degraded_changed, limp_begins = prot.update_limp(inp, self._engine_speed_ok(inp), s.plaus, dt)
+        if degraded_changed and s.phase is Phase.STANDSTILL and not s.reverse:
+            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
+        if limp_begins and s.phase in _LIMP_TAKES_OVER:
+            self._limp_takes_over(inp)
+        self.cmd.request = (TorqueRequestMode.NONE, 0.0)
 
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
@@ -113,7 +122,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 s.reverse = reverse
                 s.gear = Gear.REVERSE if reverse else self._start_gear(inp.app, inp)
                 s.target = s.gear
-                s.force_n = [min(s.force_n[0], 0.0), min(s.force_n[1], 0.0)]
+                self.cmd.force_n = [min(self.cmd.force_n[0], 0.0), min(self.cmd.force_n[1], 0.0)]
                 self._enter(Phase.STANDSTILL)
             if step and not reverse and 1 <= s.gear <= 6:
                 self._tip(inp, mode, step)
@@ -121,10 +130,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 handler = getattr(self, "_" + s.phase.name.lower())
                 handler(inp, dt)
         s.driver.mode = mode
-        self._torque_cut(inp, dt)
-        self._limp_speed_limit(inp, dt)
-        self._neutral_speed_limit(inp)
-        self._actuator_torque_limit(inp, dt)
+        prot.limit_torque(inp, s.phase, s.gear, self.cmd, s.plaus, dt)
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------
@@ -174,13 +180,13 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         locked = self._gear_locked = self._locked_gear(inp, dt)
         plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self.adaptation.ratio(1), self.adaptation.ratio(2)))
         # the request of the cycle before (this cycle's is decided later)
-        s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
+        s.request_free_s = 0.0 if self.cmd.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
         plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
         sub = substitutes.substitute_speeds(s.plaus, inp, locked, self.cal)
         if s.plaus.torque.failed:
             # the demand, as the TCM's own request of the cycle before shapes it (a torque cut in
             # the inertia phase, a blip): what the engine is asked to give
-            mode, value = s.request
+            mode, value = self.cmd.request
             t_sub = inp.torque_demand_nm
             if mode is TorqueRequestMode.LIMIT:
                 t_sub = min(t_sub, value)
@@ -228,7 +234,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
     def _start_gear(self, app: float, inp: TcmInputs) -> int:
         """Gear to engage while rolling: by the schedule, but never one that over-revs."""
         g = start_gear(self.cal, app, inp.v_vehicle_m_s)
-        if self.s.degraded and not self.s.reverse:
+        if self.protection.s.degraded and not self.s.reverse:
             g = max(g, self.cal.limp.launch_gear)    # limp-home holds the gear it starts in
         while g < 6 and self._overrevs(g):
             g += 1
@@ -273,8 +279,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                     and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
                 s.gear = s.target = g
                 s.reverse = False
-                s.force_n[h - 1] = force
-                s.sync = [inp.sync_p1, inp.sync_p2]
+                self.cmd.force_n[h - 1] = force
+                self.cmd.sync = [inp.sync_p1, inp.sync_p2]
                 self._enter(Phase.DRIVE)
                 return
 
@@ -347,13 +353,13 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         return s.lock_timer_s >= self.cal.clutch.lock_confirm_s
 
     def _set_force(self, gear: int, force: float) -> None:
-        self.s.force_n[shaft_of(gear) - 1] = min(max(force, 0.0), self.cal.clutch.clamp_force_max_n)
+        self.cmd.force_n[shaft_of(gear) - 1] = min(max(force, 0.0), self.cal.clutch.clamp_force_max_n)
 
     def _force(self, gear: int) -> float:
-        return self.s.force_n[shaft_of(gear) - 1]
+        return self.cmd.force_n[shaft_of(gear) - 1]
 
     def _select(self, gear: int) -> None:
-        self.s.sync[shaft_of(gear) - 1] = gear
+        self.cmd.sync[shaft_of(gear) - 1] = gear
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
         return laws.clamp_force_n(max(self._locked_torque_nm(inp, gear), inp.torque_demand_nm), self.cal,
@@ -384,17 +390,17 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         s = self.s
         rate = self.cal.shift.release_rate_n_s
         for h in (0, 1):
-            s.force_n[h] = laws.rate_limit(s.force_n[h], 0.0, rate, rate, dt)
-        if max(s.force_n) == 0.0:
+            self.cmd.force_n[h] = laws.rate_limit(self.cmd.force_n[h], 0.0, rate, rate, dt)
+        if max(self.cmd.force_n) == 0.0:
             # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
             g = self._start_gear(0.0, inp)
             other = self._preselect_beside(g)
-            s.sync[shaft_of(g) - 1] = g
-            s.sync[shaft_of(other) - 1] = other
+            self.cmd.sync[shaft_of(g) - 1] = g
+            self.cmd.sync[shaft_of(other) - 1] = other
 
     # ---- outputs -----------------------------------------------------------------------------
     def _outputs(self, inp: TcmInputs, mode: DriveMode) -> TcmOutputs:
-        s, cal = self.s, self.cal
+        s, cal, cmd, prot = self.s, self.cal, self.cmd, self.protection.s
         shifting = s.phase in SHIFTING and s.target != s.gear
         if s.phase is Phase.NEUTRAL:
             cur = Gear.PARK if mode == DriveMode.P else Gear.NEUTRAL
@@ -402,7 +408,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         else:
             cur = Gear(s.gear)
             tgt = Gear(s.target) if shifting else cur
-        hot = max(s.temp_c)
+        hot = max(prot.temp_c)
         bad = s.plaus.failed_set()
         # nothing waits for a gear in DRIVE with no shift wanted, nor in STANDSTILL rolling with the
         # pedal off (a coast engagement waits, unhurried): there a gear changed at the full force as
@@ -411,22 +417,22 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             and inp.app * 100.0 <= cal.launch.app_min_pct
         fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not s.shift_wanted) or rolling, cal)
         return TcmOutputs(
-            force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
+            force_c1_n=cmd.force_n[0], force_c2_n=cmd.force_n[1], sync_p1=cmd.sync[0], sync_p2=cmd.sync[1],
             sync_force_p1_n=fork_n, sync_force_p2_n=fork_n,
-            torque_request_mode=s.request[0], torque_request_nm=s.request[1],
+            torque_request_mode=cmd.request[0], torque_request_nm=cmd.request[1],
             current_gear=cur, target_gear=tgt, shift_active=shifting,
             shift_phase=BUS_PHASE[s.phase], shift_type=s.kind if shifting else ShiftType.NONE,
-            drive_mode=DriveMode.LIMP_HOME if s.limp else mode,
+            drive_mode=DriveMode.LIMP_HOME if prot.limp else mode,
             # a flag means the data is unusable: its message lost (E2E or timeout) or, for the
             # speeds, the value implausible (tcm.plausibility)
             faults={"FaultEngineData": not inp.engine_valid or bool(bad & {"engine", "engine_torque"}),
                     "FaultVehicleSpeed": not inp.vehicle_valid or "vehicle" in bad,
                     "FaultShaftSpeeds": not inp.shafts_valid or bool(bad & {"input1", "input2", "output"}),
                     "FaultActuatorFeedback": not inp.feedback_valid,
-                    "FaultLever": not inp.lever_valid, "LimpHome": s.limp,
+                    "FaultLever": not inp.lever_valid, "LimpHome": prot.limp,
                     "FaultClutchTempWarning": hot > cal.thermal.warning_c,
-                    "FaultClutchTempCritical": s.overheated},
+                    "FaultClutchTempCritical": prot.overheated},
             refused=s.driver.refused,
-            clutch_temp_est_c=(s.temp_c[0], s.temp_c[1]),
+            clutch_temp_est_c=(prot.temp_c[0], prot.temp_c[1]),
             implausible=tuple(sorted(bad)),
         )

@@ -7,11 +7,9 @@ controller.py.
 """
 from __future__ import annotations
 
-import math
+from dbc.enums import ShiftType
 
-from dbc.enums import ShiftType, TorqueRequestMode
-
-from . import laws, thermal
+from . import laws
 from .inputs import TcmInputs
 from .schedule import shaft_of
 from .state import SHIFTING, Phase
@@ -21,176 +19,26 @@ class Guards:
     """Torque cut, limp-home, the neutral speed limit, thermal protection, actuator watch (a mixin
     of TcmController)."""
 
-    def _torque_cut(self, inp: TcmInputs, dt: float) -> None:
-        """Apply the power-on upshift torque cut [N m]; outside the inertia phase ramp it out."""
-        s, cal = self.s, self.cal
-        if s.cut <= 0.0:
-            return
-        demand = max(inp.torque_demand_nm, 0.0)
-        if s.phase is not Phase.INERTIA:
-            s.cut = max(0.0, s.cut - cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_release_s)
-        if s.request[0] is TorqueRequestMode.NONE and s.cut > 0.0:
-            s.request = (TorqueRequestMode.LIMIT, demand - s.cut)
-
-    def _limp_speed_limit(self, inp: TcmInputs, dt: float) -> None:
-        """Limp-home holds one gear: keep the engine below limp.engine_speed_max_rpm by a torque
-        limit request, on the engine speed the TCM trusts (the locked input shaft if need be).
-        DRIVE with the actuator feedback lost holds its gear too (no shift decisions): there the
-        limit is limp.hold_engine_speed_max_rpm, below the fuel cut. Without it the engine ran into
-        its fuel cut in 1st (6851 rpm at 80 % pedal), and the 1-2 once the feedback was back began
-        with no engine torque: the car pushed shaft 1 past the governed engine, negative torque on
-        the off-going clutch and a 1.05 s shift. The limit moves at limp.speed_limit_ramp_nm_s from
-        the torque the engine gives, in and out: a step would set the driveline shuffling."""
-        s, cal = self.s, self.cal
-        demand = max(inp.torque_demand_nm, 0.0)
-        if not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
-            s.limp_limit_nm = None
-            return
-        held = not inp.feedback_valid and s.phase is Phase.DRIVE
-        rate = cal.limp.speed_limit_ramp_nm_s
-        if s.limp or held:
-            max_rpm = None if s.limp else cal.limp.hold_engine_speed_max_rpm
-            target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, max_rpm)
-            if s.limp_limit_nm is None:
-                if target >= demand:
-                    return
-                s.limp_limit_nm = max(min(inp.torque_engine_nm, demand), 0.0)
-        elif s.limp_limit_nm is None:
-            return
-        else:
-            target = demand                            # the gear is free again: ramp out
-        s.limp_limit_nm = laws.rate_limit(s.limp_limit_nm, target, rate, rate, dt)
-        if s.limp_limit_nm >= demand:
-            s.limp_limit_nm = None                     # the driver asks for less: no limit
-            return
-        s.request = (TorqueRequestMode.LIMIT, s.limp_limit_nm)
-
-    def _neutral_speed_limit(self, inp: TcmInputs) -> None:
-        """P or N (both clutches open): keep a free-revving engine below
-        driver.neutral_engine_speed_max_rpm by a torque limit request. Without it the pedal took
-        the engine to its fuel cut, 6936 rpm (the lever frame lost at 80 % pedal in 1st, when that
-        still meant N after driver.lever_hold_s; now at rest). No ramp: nothing is coupled to the
-        wheels."""
-        s, cal = self.s, self.cal
-        if s.phase is not Phase.NEUTRAL or not s.plaus.engine_known or s.request[0] is not TorqueRequestMode.NONE:
-            return
-        # below zero above the limit: a free engine held at zero net torque keeps its speed (it
-        # stayed at 4772 rpm), one asked for less than its friction is cut and comes down
-        target = laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, cal.driver.neutral_engine_speed_max_rpm,
-                                            cal.driver.neutral_limit_min_nm)
-        if target < max(inp.torque_demand_nm, 0.0):
-            s.request = (TorqueRequestMode.LIMIT, target)
-
-    def _thermal(self, inp: TcmInputs, dt: float) -> None:
-        s, cal = self.s, self.cal
-        ratio = self.adaptation.s.friction_ratio
-        for h in (0, 1):
-            if math.isnan(s.temp_c[h]):
-                s.temp_c[h] = inp.ambient_c + cal.thermal.housing_offset_k
-            force = inp.force(h + 1)
-            if not inp.feedback_valid:
-                force = s.force_n[h]
-            # without engine or shaft speeds the slip is unknown: only the cooling is modelled then
-            known = s.plaus.engine_known and (inp.shafts_valid or s.plaus.output_known)
-            slip = inp.omega_engine_rad_s - inp.omega_in(h + 1) if known else 0.0
-            s.temp_c[h] = thermal.temperature_step_c(s.temp_c[h], force, slip, inp.ambient_c, dt, cal,
-                                                     ratio[h])
-        hottest = max(s.temp_c)
-        if hottest > cal.thermal.critical_c:
-            s.overheated = True
-        elif hottest < cal.thermal.recover_c:
-            s.overheated = False
-
-    def _warm(self) -> bool:
-        return max(self.s.temp_c) > self.cal.thermal.warning_c
-
-    def _limp(self, inp: TcmInputs, dt: float) -> None:
-        """Engine speed/torque or shaft speeds lost: hold a safe gear, no slip control."""
-        s, cal = self.s, self.cal
-        bad = s.plaus.failed_set()
-        # an implausible engine speed has a substitute only while a clutch is locked: no slip
-        # control, so limp-home; one bad shaft sensor has one, two have not
-        ok = self._engine_speed_ok(inp) and inp.shafts_valid and len(bad & {"input1", "input2", "output"}) < 2
-        s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
-        changed = s.degraded == ok
-        s.degraded = not ok
-        if changed and s.phase is Phase.STANDSTILL and not s.reverse:
-            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
-        if not ok:
-            if not s.limp and s.phase in (SHIFTING | {Phase.LAUNCH}):
-                if s.phase is Phase.LAUNCH:
-                    if not self._slip_known(inp, s.gear):
-                        self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
-                elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
-                        (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
-                        or self._overrevs(s.gear)
-                        or (inp.engine_valid and inp.shafts_valid and self._limp_overrevs_upshift())):
-                    # the on-coming carries the drive already, or the gear the shift leaves would
-                    # over-rev: limp holds the target. Sent back to the off-going, a 1-2 whose
-                    # engine speed froze in its inertia phase clamped C1 onto a shaft 1400 rpm
-                    # faster than the engine (-177 N m, -6.3 -> +5.8 m/s^2), and one caught in
-                    # its release held 1st at 6500 rpm, 1.7 s in the fuel cut
-                    self._limp_inertia_hold(inp)
-                    self._hold_target()
-                else:
-                    self._abort()
-            s.limp = True
-        elif s.limp and s.engine_valid_s >= cal.limp.recover_s:
-            s.limp = False
-
-    def _watch_actuators(self, inp: TcmInputs, dt: float) -> None:
-        """Time each clutch's actual force (feedback) has stayed well below what the TCM commanded
-        (its commands lost on the way, the actuator without power). Once it counts as not
-        following, it does until the feedback meets the command again: a small command that the
-        open clutch happens to be near must not end it."""
-        s, c = self.s, self.cal.clutch
-        for h in (0, 1):
-            actual = inp.force(h + 1)
-            # a healthy actuator rises at its rate: a command step is judged against where it
-            # could be by now, not against the step (else a healthy clutch would count as lost),
-            # and as of a cycle ago (the feedback comes a cycle or two after the command)
-            cmd = s.actuator_expect_n[h]
-            want = s.force_n[h]
-            s.actuator_expect_n[h] = want if want <= cmd else min(want, cmd + c.actuator_rise_rate_n_s * dt)
-            if not inp.feedback_valid:
-                s.actuator_lag_s[h] = 0.0
-            elif self._not_following_h(h):
-                meets = abs(actual - cmd) <= c.actuator_back_margin_n + c.actuator_back_fraction * cmd
-                s.actuator_lag_s[h] = 0.0 if meets else s.actuator_lag_s[h] + dt
-            else:
-                lagging = actual < c.actuator_lag_fraction * cmd - c.actuator_lag_margin_n
-                s.actuator_lag_s[h] = s.actuator_lag_s[h] + dt if lagging else 0.0
-
-    def _actuator_torque_limit(self, inp: TcmInputs, dt: float) -> None:
-        """While the clutch of the gear that should carry the drive does not follow, or while the
-        car waits in a gear with its engine speed unknown (engine frame lost: no launch can be
-        controlled), ask the engine for no more than clutch.actuator_lost_torque_nm: it would
-        flare to the fuel cut against an open clutch, and the clutch would have that much more
-        to pull down once it can act again. (The TCM's requests still reach the ECM when only
-        the ECM's frames to the TCM are lost.)"""
+    def _limp_takes_over(self, inp: TcmInputs) -> None:
+        """Limp-home begins in a launch or a shift (no slip control from now on). A launch goes on
+        if its slip is known (substitutes), else the car waits in STANDSTILL. A shift whose
+        on-coming carries the drive already, or whose gear left would over-rev, is held in its
+        target; any other goes back to the gear it left."""
         s = self.s
-        if s.request[0] is TorqueRequestMode.RAISE or not 1 <= s.gear <= 7:
-            return                       # a shift's blip is its own (a power-on downshift's flare goes on)
-        c = self.cal.clutch
-        driving = s.phase in (Phase.LAUNCH, Phase.DRIVE, Phase.FINISH) and self._not_following(s.gear)
-        waiting_blind = s.phase is Phase.STANDSTILL and not s.plaus.engine_known
-        if driving or waiting_blind:
-            s.actuator_limit_nm = c.actuator_lost_torque_nm
-        elif s.actuator_limit_nm is not None:
-            # the clutch follows again: the limit goes out at clutch.actuator_back_ramp_nm_s. A step
-            # gave the re-engaging clutch the driver's whole torque at once (a kickdown with the
-            # commands lost 2 s: 0 -> 189 N m in 0.15 s, the car -1.2 -> +7 m/s^2)
-            s.actuator_limit_nm += c.actuator_back_ramp_nm_s * dt
-            if s.actuator_limit_nm >= max(inp.torque_demand_nm, 0.0):
-                s.actuator_limit_nm = None
-                return
+        if s.phase is Phase.LAUNCH:
+            if not self._slip_known(inp, s.gear):
+                self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
+        elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
+                (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
+                or self._overrevs(s.gear)
+                or (inp.engine_valid and inp.shafts_valid and self._limp_overrevs_upshift())):
+            # the on-coming carries the drive already, or the gear the shift leaves would
+            # over-rev: limp holds the target (sent back to the off-going, the off-going's clutch
+            # would clamp onto a shaft far faster than the engine, or hold it in the fuel cut)
+            self._limp_inertia_hold(inp)
+            self._hold_target()
         else:
-            return
-        # with another limit asked for (a given-up upshift's torque cut ramping out) the lower one
-        # holds: the cut's ramp-out used to win, the engine flared into its fuel cut against the
-        # open clutches (100 % pedal, the commands lost in the 2-3's torque phase: 6967 rpm)
-        if s.request[0] is TorqueRequestMode.NONE or s.actuator_limit_nm < s.request[1]:
-            s.request = (TorqueRequestMode.LIMIT, s.actuator_limit_nm)
+            self._abort()
 
     def _shift_actuator_lost(self, inp: TcmInputs) -> bool:
         """The clutch a shift under way hangs on does not follow (its commands lost, the actuator
@@ -215,7 +63,7 @@ class Guards:
             # speed and clamped the on-coming at 5500 N (a 3-2 kickdown: 91 m/s^3)
             return False
         carrying = self._carrying_gear()
-        if not self._not_following(carrying):
+        if not self.protection.not_following(carrying):
             return False
         if s.phase is Phase.PRESELECT:
             self._abort()
@@ -310,8 +158,3 @@ class Guards:
         s.aborted_shifts += 1
         self._enter(Phase.DRIVE)
 
-    def _not_following(self, gear: int) -> bool:
-        return self._not_following_h(shaft_of(gear) - 1)
-
-    def _not_following_h(self, h: int) -> bool:
-        return self.s.actuator_lag_s[h] >= self.cal.clutch.actuator_lost_s - 1e-9

@@ -34,10 +34,10 @@ class LaunchPhases:
             self._ramp_force(g, 0.0, dt, cal.shift.release_rate_n_s)
             return                                   # wait for the synchronizer
         pedal = inp.app * 100.0 > cal.launch.app_min_pct
-        if pedal and s.overheated:
+        if pedal and self.protection.s.overheated:
             self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
-        if pedal and inp.engine_valid and inp.engine_running and not s.overheated \
-                and (not s.limp or self._slip_known(inp, g)):
+        if pedal and inp.engine_valid and inp.engine_running and not self.protection.s.overheated \
+                and (not self.protection.s.limp or self._slip_known(inp, g)):
             self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)
             return
@@ -50,7 +50,7 @@ class LaunchPhases:
         # as it came in; braking or the pedal release it at once
         slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if s.creeping else 0.0)
         allowed = (not pedal and not inp.brake_pressed and slow
-                   and not s.limp and not s.overheated and inp.engine_running)
+                   and not self.protection.s.limp and not self.protection.s.overheated and inp.engine_running)
         # start only while the shaft is well below the engine (never drag a locked engine below
         # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
         s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
@@ -66,7 +66,7 @@ class LaunchPhases:
         lost in a braked 5-4) left the car waiting in 4th down to rest, and the next launch
         slipped 4th for 7 s: 53 kJ, 11 km/h after 7 s at 40 % pedal."""
         s, cal = self.s, self.cal
-        if s.reverse or s.limp or not 1 <= g <= 6 or self._force(g) > 0.0:
+        if s.reverse or self.protection.s.limp or not 1 <= g <= 6 or self._force(g) > 0.0:
             return g
         table = self._schedule_table()
         for _ in range(5):
@@ -74,7 +74,7 @@ class LaunchPhases:
             if w == g or (w < g and self._overrevs(w)):
                 break
             g = w
-        if s.degraded:
+        if self.protection.s.degraded:
             g = max(g, cal.limp.launch_gear)            # as _start_gear: limp-home's launch gear
         return g
 
@@ -90,7 +90,7 @@ class LaunchPhases:
         s.launch_app = inp.app
         s.tip_out = False
         s.tip_in = False
-        s.launch_factor = self.cal.thermal.warning_launch_speed_factor if self._warm() else 1.0
+        s.launch_factor = self.cal.thermal.warning_launch_speed_factor if self.protection.warm() else 1.0
         s.rollback_nm = 0.0
         s.launch_behind_m = 0.0
         s.closing = False
@@ -113,7 +113,7 @@ class LaunchPhases:
         actuator watch's limit while it ramps back in after the clutch followed again (its
         drivability ramp, _actuator_torque_limit)."""
         demand = max(inp.torque_demand_nm, 0.0)
-        lim = self.s.actuator_limit_nm
+        lim = self.protection.s.actuator_limit_nm
         return demand if lim is None else min(demand, lim)
 
     def _reengage_cut(self, inp: TcmInputs, decel: float) -> None:
@@ -126,11 +126,11 @@ class LaunchPhases:
         the engine near zero already, so the engine's inertia went to the wheels (4.7 -> 6.3 m/s^2,
         24 -> 78 m/s^3 low-passed)."""
         s = self.s
-        if s.launch_descent <= 0.0 or decel <= 0.0 or s.request[0] is not TorqueRequestMode.NONE:
+        if s.launch_descent <= 0.0 or decel <= 0.0 or self.cmd.request[0] is not TorqueRequestMode.NONE:
             return
         want = max(0.0, self._reengage_allowed_nm(inp) - self.cal.model.engine_inertia_kgm2 * decel)
         if want < max(inp.torque_demand_nm, 0.0):
-            s.request = (TorqueRequestMode.LIMIT, want)
+            self.cmd.request = (TorqueRequestMode.LIMIT, want)
 
     def _launch(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -148,7 +148,7 @@ class LaunchPhases:
         # re-engagement on a moving car (a shift given up, its clutch commands lost) left 1st in
         # beside 2nd, and shaft 1 ran to 7516 rpm as the car drew away
         self._select(other)
-        if self._not_following(g):
+        if self.protection.not_following(g):
             # the clutch does not follow (commands lost, actuator without power): the engine flares
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
             # is brought down along the reference when the actuator is back, not by a wound-up PI
@@ -164,7 +164,7 @@ class LaunchPhases:
             s.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
-        warm = self._warm()
+        warm = self.protection.warm()
         app_eff = inp.app
         # the thermal warning lowers the target speed; coming on mid-launch it does so gradually: a
         # step took the reference down at eq. 4.1's rate at once, the feed-forward's J_e x a with it
@@ -313,7 +313,7 @@ class LaunchPhases:
         up for a clutch that does not follow: that one's command goes at once.)"""
         s = self.s
         if not ramp_other:
-            s.force_n[2 - shaft_of(g)] = 0.0
+            self.cmd.force_n[2 - shaft_of(g)] = 0.0
         s.gear = s.target = g
         s.kind = ShiftType.NONE
         # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
@@ -364,7 +364,7 @@ class LaunchPhases:
                 return False
             self._reengage(inp, g, ramp_other=True)
             return True
-        s.force_n = [0.0, 0.0]
+        self.cmd.force_n = [0.0, 0.0]
         s.gear = self._start_gear(0.0, inp)
         s.target = s.gear
         s.kind = ShiftType.NONE

@@ -47,18 +47,18 @@ class ShiftPhases:
         slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid \
             and not self._clutch_holds(inp)
         s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
-        if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not s.limp and inp.engine_valid:
+        if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not self.protection.s.limp and inp.engine_valid:
             if inp.app * 100.0 > cal.launch.app_min_pct:
                 self._restart_launch_reference(inp, g)
                 self._enter(Phase.LAUNCH)
             else:
                 self._enter(Phase.STANDSTILL)
             return
-        if s.limp and s.limp_hold_s > 0.0:
+        if self.protection.s.limp and s.limp_hold_s > 0.0:
             self._limp_inertia_step(inp, g, dt)              # limp took a shift mid-way: its inertia phase ends first
         else:
             s.limp_hold_s = 0.0                              # (limp over meanwhile: no open loop left for later)
-            self._ramp_force(g, cal.limp.clamp_force_n if s.limp else self._clamp_target(inp, g), dt)
+            self._ramp_force(g, cal.limp.clamp_force_n if self.protection.s.limp else self._clamp_target(inp, g), dt)
         other = self._preselect_beside(g)
         want = self._wanted_gear(inp)
         s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force
@@ -69,7 +69,7 @@ class ShiftPhases:
             self._select(other)
         if not self._decisions_allowed(inp):
             return
-        if self._not_following(g) or s.actuator_limit_nm is not None:
+        if self.protection.not_following(g) or self.protection.s.actuator_limit_nm is not None:
             # no shift decisions either while the gear's clutch does not follow, or the engine
             # torque it took away is coming back: a kickdown asked for with the clutch commands
             # lost began a 2-1 every few cycles, each given up at once (_shift_actuator_lost)
@@ -86,7 +86,7 @@ class ShiftPhases:
         """A shift may be decided (or a kickdown taken deeper): not in limp-home, not on missing
         data, not while the speed signals disagree (plausibility pending)."""
         s = self.s
-        return not s.limp and inp.engine_valid and inp.shafts_valid and inp.feedback_valid \
+        return not self.protection.s.limp and inp.engine_valid and inp.shafts_valid and inp.feedback_valid \
             and not s.plaus.pending()
 
     def _downshift_target(self, inp: TcmInputs, g: int) -> int:
@@ -235,7 +235,7 @@ class ShiftPhases:
                 t_ip = cal.shift.inertia_time_poweroff_s
             else:
                 t_ip = laws.power_on_inertia_time_s(inp.app, cal)
-            if self._warm():
+            if self.protection.warm():
                 t_ip *= cal.thermal.warning_inertia_time_factor      # hot clutch: shorter slip phases
             s.slip_rate = abs(slip_on) / t_ip
         s.inertia_slip_sign = -1.0 if slip_on < 0.0 else 1.0
@@ -286,9 +286,9 @@ class ShiftPhases:
                 # a torque limit, not blipped past it (its clutch commands lost, the off-going could
                 # not hold it: the engine ran into its fuel cut while the shift waited)
                 w_max_rpm = (self._guard_shaft_speed(s.target) + goal) / RAD_S_PER_RPM
-                s.request = (TorqueRequestMode.LIMIT, laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, w_max_rpm))
+                self.cmd.request = (TorqueRequestMode.LIMIT, laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, w_max_rpm))
             elif cal.intervention.enabled:    # blip: the engine flares faster, the off-going slips less
-                s.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
+                self.cmd.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
             t_off = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)
             slip_off = self._slip(inp, s.gear)
             self._set_force(s.gear, self.adaptation.force_for_torque(s.gear, t_off, slip_off))
@@ -303,16 +303,16 @@ class ShiftPhases:
         # the on-coming clutch brings the engine to its shaft speed
         s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
         accel_ref = dslip + s.shaft_accel[h_on]
-        if (cal.intervention.enabled or self._warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
+        if (cal.intervention.enabled or self.protection.warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
             # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own
             # inertia, so the on-coming clutch keeps carrying the driver's torque: no hump in the
             # inertia phase, no dip at lock; ramped in here, ramped out after lock in _torque_cut()
             demand = max(inp.torque_demand_nm, 0.0)
             want = min(cal.model.engine_inertia_kgm2 * max(-accel_ref, 0.0), cal.intervention.upshift_cut_fraction * demand)
             step = cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_ramp_s
-            s.cut = min(want, s.cut + step) if want > s.cut else want
+            self.cmd.cut = min(want, self.cmd.cut + step) if want > self.cmd.cut else want
         elif cal.intervention.enabled and s.kind is ShiftType.POWER_OFF_DOWNSHIFT and slip_on < 0.0:
-            s.request = (TorqueRequestMode.RAISE, cal.intervention.poweroff_blip_nm)
+            self.cmd.request = (TorqueRequestMode.RAISE, cal.intervention.poweroff_blip_nm)
         err = slip_on - s.slip_ref
         _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         t_on = laws.controlling_clutch_torque_nm(t_e, accel_ref, err, s.integ, cal)

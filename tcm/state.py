@@ -2,7 +2,6 @@
 and its phases (:class:`Phase`), shared by the controller and its phase modules."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import Enum, auto
 from typing import TYPE_CHECKING
@@ -59,6 +58,21 @@ class TcmOutputs:
 
 
 @dataclass
+class ActuatorCommand:
+    """What the TCM commands, the one thing its components share: owned by the controller, built
+    up anew each cycle in the pipeline's order and sent as it stands at the cycle's end. The clutch
+    forces and synchronizer targets are written by the phase that runs (launch or shift control)
+    and by the stall guard and limp-home's reactions; the engine torque request is cleared at the
+    cycle's start, may be set by the phase, and protection's limits come last in a fixed order;
+    the upshift's torque cut is set by an inertia phase or a coast engagement and ramped out by
+    protection."""
+    force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # C1 and C2 [N]
+    sync: list[int] = field(default_factory=lambda: [1, 2])            # P1 and P2: gear codes
+    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
+    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
+
+
+@dataclass
 class TcmState:
     phase: Phase = Phase.NEUTRAL
     gear: int = 0                      # gear whose clutch carries the torque (0: none)
@@ -68,8 +82,6 @@ class TcmState:
     t_shift_s: float = 0.0             # time since the shift was decided
     t_since_shift_s: float = 1e9
     shift_wanted: bool = False         # in DRIVE: the schedule wants another gear (the shift waits)
-    force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # commanded, C1 and C2
-    sync: list[int] = field(default_factory=lambda: [1, 2])            # commanded, P1 and P2
     integ: float = 0.0
     ramp: float = 0.0
     w_ref: float = 0.0
@@ -112,23 +124,12 @@ class TcmState:
     driver: DriverState = field(default_factory=DriverState)
     reverse: bool = False
     manual_target: int = 0             # gear a tip asked for (0: none pending)
-    limp: bool = False
-    degraded: bool = False             # a cause of limp-home is present now (limp stays for recover_s after)
-    engine_valid_s: float = 0.0
-    temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
-    overheated: bool = False
-    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
     request_free_s: float = 1e9        # time since the TCM last sent a torque request
-    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
     lever_valid_t_s: float = -1e9
     creeping: bool = False
     plaus: plausibility.PlausibilityState = field(default_factory=plausibility.PlausibilityState)
     guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
     held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
-    limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
-    actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
-    actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
-    actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
     #: the adaptation's state (tcm.adaptation), for the read-only views below only
     adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
 

@@ -662,21 +662,21 @@ def test_limp_speed_limit_ramps_in_and_out():
     """The limit starts from the engine's torque and moves at the ramp rate; released once the
     driver asks for less than it."""
     c = TcmController(CAL)
-    c.s.limp = True
+    c.protection.s.limp = True
     w = (CAL.limp.engine_speed_max_rpm + 100.0) * RAD
     inp = TcmInputs(t_s=0.0, omega_engine_rad_s=w, torque_engine_nm=150.0, torque_demand_nm=150.0)
     got = []
     for k in range(40):
-        c.s.request = (P_NONE, 0.0)
-        c._limp_speed_limit(inp._replace(t_s=0.01 * k), 0.01)
-        got.append(c.s.request[1])
+        c.cmd.request = (P_NONE, 0.0)
+        c.protection.limp_speed_limit(inp._replace(t_s=0.01 * k), c.s.phase, c.cmd, c.s.plaus, 0.01)
+        got.append(c.cmd.request[1])
     ramp = CAL.limp.speed_limit_ramp_nm_s * 0.01
     assert got[0] == pytest.approx(150.0 - ramp)
     assert all(a - b == pytest.approx(ramp) for a, b in zip(got[:30], got[1:30]))
     assert got[-1] == 0.0
-    c.s.request = (P_NONE, 0.0)
-    c._limp_speed_limit(inp._replace(torque_demand_nm=0.0), 0.01)
-    assert c.s.request == (P_NONE, 0.0) and c.s.limp_limit_nm is None
+    c.cmd.request = (P_NONE, 0.0)
+    c.protection.limp_speed_limit(inp._replace(torque_demand_nm=0.0), c.s.phase, c.cmd, c.s.plaus, 0.01)
+    assert c.cmd.request == (P_NONE, 0.0) and c.protection.s.limp_limit_nm is None
 
 
 def test_limp_speed_limit_law():

@@ -606,19 +606,19 @@ def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
     """A command step to 4000 N: a healthy actuator rises at 20000 N/s and its feedback comes two
     cycles late, so it is far below the step for 0.2 s -- not lost. One whose feedback stays at
     0 N is lost within actuator_lost_s of the expected force passing the margin."""
-    from tcm.controller import TcmController
     from tcm.inputs import TcmInputs
+    from tcm.protection import Protection
     rate = CAL.clutch.actuator_rise_rate_n_s
 
     def run(feedback):
-        c = TcmController(CAL)
+        p = Protection(CAL)
         lost_at = None
         for k in range(40):
             t = 0.01 * k
-            c.s.force_n = [4000.0, 0.0]                        # the step, from t = 0
+            force_cmd = [4000.0, 0.0]                           # the step, from t = 0
             inp = TcmInputs(t_s=t, force_c1_n=feedback(t), feedback_valid=True)
-            c._watch_actuators(inp, 0.01)
-            if lost_at is None and c._not_following_h(0):
+            p.watch_actuators(inp, force_cmd, 0.01)
+            if lost_at is None and p.not_following_h(0):
                 lost_at = t
         return lost_at
 
