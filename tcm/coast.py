@@ -38,7 +38,7 @@ class CoastEngagement:
     def _coast_engage_can_run(self, inp: TcmInputs, g: int) -> bool:
         """What a coast engagement needs to begin and to go on: slip control (no limp-home, the
         engine running and measured, g's slip known) and g's clutch following its command."""
-        return (not self.protection.s.limp and inp.engine_valid and inp.engine_running and self._slip_known(inp, g)
+        return (not self.protection.s.limp and inp.engine_valid and inp.engine_running and self.signals.slip_known(inp, g)
                 and not self.protection.not_following(g))
 
     def _begin_coast_engage(self, inp: TcmInputs, g: int) -> None:
@@ -72,7 +72,7 @@ class CoastEngagement:
         s.close_t_s += dt
         way, rate = laws.final_approach_reference(s.close_t_s, s.close_slip0, 0.0, s.close_duration_s, cal)
         s.slip_ref = -way
-        accel_ref = s.shaft_accel[h - 1] - rate         # the engine's: the shaft's plus the slip's rise
+        accel_ref = self.signals.s.shaft_accel[h - 1] - rate         # the engine's: the shaft's plus the slip's rise
         if cal.intervention.enabled:
             # the pedal came mid-way: a clutch cannot hold back an engine below its shaft, so the
             # engine gets what its own acceleration along the path needs and no more (a cut, ramped

@@ -26,12 +26,13 @@ from __future__ import annotations
 
 from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftType, TorqueRequestMode
 
-from . import laws, plausibility, substitutes
+from . import laws
 from .calibration import Calibration, load_calibration
 from .coast import CoastEngagement
 from .driver import FORWARD, lever_mode, tip_edges, tip_target
 from .guards import Guards
 from .inputs import TcmInputs
+from .signals import SignalValidation, locked_torque_nm
 from .protection import Protection
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
@@ -48,17 +49,6 @@ __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "Tcm
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 
-def _sample_time(rx_s: float | None, valid: bool, t_s: float) -> float:
-    """When the speed sample in use was taken: its frame's receive time; a lost or substituted
-    speed (or inputs without receive times) counts as sampled this cycle."""
-    return rx_s if valid and rx_s is not None else t_s
-
-
-def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
-    """Time from the last sample to a new one (the cycle time for the first)."""
-    return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
-
-
 class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
     """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
     standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
@@ -68,10 +58,10 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
     def __init__(self, cal: Calibration | None = None):
         self.cal = cal or load_calibration()
         self.adaptation = FrictionAdaptation(self.cal)
+        self.signals = SignalValidation(self.cal, self.adaptation)
         self.s = TcmState(adaptation=self.adaptation.s)
         self.cmd = ActuatorCommand()
         self.protection = Protection(self.cal)
-        self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
         self.road = RoadLoad(self.cal)
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
@@ -86,15 +76,15 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         s.t_phase_s += dt
         s.t_shift_s += dt
         s.t_since_shift_s += dt
-        inp = self._plausibility(inp, dt)
-        self._estimate_shaft_accel(inp, dt)
-        inp = self._age_compensated(inp)
+        inp = self.signals.update(inp, dt, s.phase, s.gear, self.cmd.request)
+        sig = self.signals.s
+        plaus = sig.plaus
         prot = self.protection
-        self.adaptation.update(inp, s.phase, prot.s.limp, s.plaus, dt)
-        self.road.update(inp, self._gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
+        self.adaptation.update(inp, s.phase, prot.s.limp, plaus, dt)
+        self.road.update(inp, sig.gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
         prot.watch_actuators(inp, self.cmd.force_n, dt)
-        prot.thermal(inp, self.cmd.force_n, self.adaptation.s.friction_ratio, s.plaus, dt)
-        degraded_changed, limp_begins = prot.update_limp(inp, self._engine_speed_ok(inp), s.plaus, dt)
+        prot.thermal(inp, self.cmd.force_n, self.adaptation.s.friction_ratio, plaus, dt)
+        degraded_changed, limp_begins = prot.update_limp(inp, self.signals.engine_speed_ok(inp), plaus, dt)
         if degraded_changed and s.phase is Phase.STANDSTILL and not s.reverse:
             s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
         if limp_begins and s.phase in _LIMP_TAKES_OVER:
@@ -130,7 +120,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 handler = getattr(self, "_" + s.phase.name.lower())
                 handler(inp, dt)
         s.driver.mode = mode
-        prot.limit_torque(inp, s.phase, s.gear, self.cmd, s.plaus, dt)
+        prot.limit_torque(inp, s.phase, s.gear, self.cmd, plaus, dt)
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------
@@ -150,82 +140,10 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             return True
         return s.driver.mode in DRIVING and abs(v_fwd_m_s) * 3.6 > cal.driver.lever_lost_rest_kmh
 
-    def _clutch_holds(self, inp: TcmInputs) -> bool:
-        """The gear's clutch, kept clamped in this phase, holds the engine torque with margin by
-        its actual force (plausibility.clutch_holds): it cannot slip."""
-        s = self.s
-        if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
-            return False
-        force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, self._locked_torque_nm(inp, s.gear), self.cal,
-                                         self.adaptation.static_ratio(s.gear))
-
-    def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
-        """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
-        its actual force has held the engine torque with margin for plausibility.lock_settle_s
-        (the driven plate rings on its damper for a while after a lock), else None. ``dt`` > 0
-        advances the hold timer (once per cycle)."""
-        s = self.s
-        holds = self._clutch_holds(inp)
-        if dt > 0.0:
-            s.held_s = s.held_s + dt if holds else 0.0
-        return s.gear if holds and s.held_s >= self.cal.plausibility.lock_settle_s - 1e-9 else None
-
-    def _plausibility(self, inp: TcmInputs, dt: float) -> TcmInputs:
-        """Check the speed sensors against each other, then replace every failed or lost speed
-        by its substitute (tcm.plausibility): lost or implausible ABS speed from the output shaft,
-        an input shaft from output x ratio, the engine from the locked input shaft. The engine's
-        torque signal against the driver demand of the same frame; failed, the demand stands in."""
-        s = self.s
-        locked = self._gear_locked = self._locked_gear(inp, dt)
-        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self.adaptation.ratio(1), self.adaptation.ratio(2)))
-        # the request of the cycle before (this cycle's is decided later)
-        s.request_free_s = 0.0 if self.cmd.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
-        plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
-        sub = substitutes.substitute_speeds(s.plaus, inp, locked, self.cal)
-        if s.plaus.torque.failed:
-            # the demand, as the TCM's own request of the cycle before shapes it (a torque cut in
-            # the inertia phase, a blip): what the engine is asked to give
-            mode, value = self.cmd.request
-            t_sub = inp.torque_demand_nm
-            if mode is TorqueRequestMode.LIMIT:
-                t_sub = min(t_sub, value)
-            elif mode is TorqueRequestMode.RAISE:
-                t_sub = max(t_sub, value)
-            sub["torque_engine_nm"] = t_sub
-        if sub:
-            inp = inp._replace(**sub)
-        s.guard_out_rad_s = substitutes.guard_output_speed_rad_s(s.plaus, inp, self.cal)
-        return inp
-
-    def _engine_speed_ok(self, inp: TcmInputs) -> bool:
-        return inp.engine_valid and not self.s.plaus.failed("engine")
-
-    def _slip_known(self, inp: TcmInputs, gear: int) -> bool:
-        """The slip of ``gear``'s clutch is known: the engine speed is measured and plausible, and
-        the gear's input shaft is measured or follows from the output speed through the engaged
-        gear (the ABS speed when the shaft-speed frame is lost). Then a launch can be controlled,
-        in limp-home too."""
-        if not self._engine_speed_ok(inp) or not 1 <= gear <= 7:
-            return False
-        h = shaft_of(gear)
-        if inp.shafts_valid and not self.s.plaus.failed(f"input{h}"):
-            return True
-        return self.s.plaus.output_known and inp.feedback_valid and inp.sync(h) == gear
-
-    def _overrevs(self, gear: int) -> bool:
-        """Over-rev guard: the engine would run above downshift_max_engine_rpm in ``gear``."""
-        w = substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
-        return w > self.cal.gearbox.downshift_max_engine_rpm * RAD_S_PER_RPM
-
-    def _guard_shaft_speed(self, gear: int) -> float:
-        """Input-shaft speed of ``gear`` from the guard's output speed (highest plausible)."""
-        return substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
-
     def _preselect_beside(self, gear: int) -> int:
         """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin
         that shaft past preselect_max_shaft_rpm at the guard's output speed."""
-        return preselect_while_driving(gear, self.cal, self._guard_shaft_speed(gear))
+        return preselect_while_driving(gear, self.cal, self.signals.guard_shaft_speed(gear))
 
     def _schedule_table(self):
         """The shift schedule the driver's mode selects (S: the sport table, else D's)."""
@@ -236,7 +154,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         g = start_gear(self.cal, app, inp.v_vehicle_m_s)
         if self.protection.s.degraded and not self.s.reverse:
             g = max(g, self.cal.limp.launch_gear)    # limp-home holds the gear it starts in
-        while g < 6 and self._overrevs(g):
+        while g < 6 and self.signals.overrevs(g):
             g += 1
         return g
 
@@ -256,7 +174,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         # engine speed in the base gear from the shaft the current gear turns (not the engine, which
         # may be slipping): what the engine will run at after the shift
         w_base = max(inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1],
-                     self._guard_shaft_speed(base))
+                     self.signals.guard_shaft_speed(base))
         target, reason = tip_target(base, step, w_base, cal)
         self._refuse(reason, inp.t_s)
         if reason is RefuseReason.NONE and target != s.gear:
@@ -298,49 +216,6 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         if phase is not Phase.DRIVE:
             self.s.limp_hold_s = 0.0       # limp's open-loop inertia phase (_limp_inertia_hold) is DRIVE's
 
-    def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
-        """Filtered derivatives of the engine and input-shaft speeds, over the samples as they
-        came: a frame that was not renewed this cycle (late, jittered on the bus) is no new sample,
-        and the next one counts over the time since the last (a stale repeat read as zero
-        acceleration, then a double step, used to jolt the launch control near lock-up). A
-        substituted or lost speed counts as sampled every cycle."""
-        s = self.s
-        f = self.cal.model.shaft_accel_filter_s
-        t_e = _sample_time(inp.engine_rx_s, inp.engine_valid, inp.t_s)
-        if t_e != s.engine_sample_t_s:
-            gap = _sample_gap(t_e, s.engine_sample_t_s, dt)
-            s.engine_sample_t_s, s.engine_new_at_s = t_e, inp.t_s
-            s.engine_accel = laws.filtered_derivative(s.engine_accel, inp.omega_engine_rad_s,
-                                                      s.engine_speed_prev, gap, f)
-            s.engine_speed_prev = inp.omega_engine_rad_s
-        t_sh = _sample_time(inp.shafts_rx_s, inp.shafts_valid, inp.t_s)
-        if t_sh != s.shaft_sample_t_s:
-            gap = _sample_gap(t_sh, s.shaft_sample_t_s, dt)
-            s.shaft_sample_t_s, s.shaft_new_at_s = t_sh, inp.t_s
-            for h in (0, 1):
-                w = inp.omega_in(h + 1)
-                s.shaft_accel[h] = laws.filtered_derivative(s.shaft_accel[h], w, s.shaft_speed_prev[h], gap, f)
-                s.shaft_speed_prev[h] = w
-
-    def _age_compensated(self, inp: TcmInputs) -> TcmInputs:
-        """The engine and input-shaft speeds of a frame that was not renewed this cycle (late,
-        jittered on the bus) brought forward by their filtered acceleration x the cycles it
-        missed, at most model.max_sample_age_s: the two speeds whose difference is the slip then
-        belong to the same instant, whichever frame came late. A frame renewed every cycle is
-        used as it is, whatever the phase of its sender (as in lockstep)."""
-        s, cap = self.s, self.cal.model.max_sample_age_s
-        age_e = inp.t_s - s.engine_new_at_s if inp.engine_valid else 0.0
-        age_sh = inp.t_s - s.shaft_new_at_s if inp.shafts_valid else 0.0
-        if age_e <= 0.0 and age_sh <= 0.0:
-            return inp
-        kw = {}
-        if age_e > 0.0:
-            kw["omega_engine_rad_s"] = inp.omega_engine_rad_s + s.engine_accel * min(age_e, cap)
-        if age_sh > 0.0:
-            kw["omega_in1_rad_s"] = inp.omega_in1_rad_s + s.shaft_accel[0] * min(age_sh, cap)
-            kw["omega_in2_rad_s"] = inp.omega_in2_rad_s + s.shaft_accel[1] * min(age_sh, cap)
-        return inp._replace(**kw)
-
     def _slip(self, inp: TcmInputs, gear: int) -> float:
         return inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))
 
@@ -362,24 +237,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         self.cmd.sync[shaft_of(gear) - 1] = gear
 
     def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        return laws.clamp_force_n(max(self._locked_torque_nm(inp, gear), inp.torque_demand_nm), self.cal,
+        return laws.clamp_force_n(max(locked_torque_nm(inp, gear, self.cal), inp.torque_demand_nm), self.cal,
                                   self.adaptation.static_ratio(gear))
-
-    def _locked_torque_nm(self, inp: TcmInputs, gear: int) -> float:
-        """The torque ``gear``'s clutch carries locked: the engine's, less what accelerates the
-        engine with the car (J_e x the car's acceleration through the gear), the larger in
-        magnitude of that and the engine's own. Braking hard in a low gear the engine's inertia is
-        most of it: 80 % brake on a 15 % climb in 1st at 2800 rpm, ~330 rad/s^2 on the 0.22 kg m^2
-        (roadload.input_inertia_kgm2: engine, driven plate, primary shaft), 73 N m against the
-        engine's -20, and the clutch at its 600 N minimum (47 N m) slipped 340 rpm. The
-        car's acceleration (ABS), not the shaft's: the driveline's shuffle after a shift is no
-        load to clamp against."""
-        t_e = inp.torque_engine_nm
-        if not (1 <= gear <= 6 and inp.vehicle_valid):
-            return abs(t_e)
-        cal = self.cal
-        alpha = inp.accel_vehicle_m_s2 * cal.gearbox.overall_ratio[gear - 1] / cal.roadload.tyre_radius_m
-        return max(abs(t_e), abs(t_e - cal.roadload.input_inertia_kgm2 * alpha))
 
     def _ramp_force(self, gear: int, target: float, dt: float, rate_down: float | None = None) -> None:
         rate = self.cal.clutch.clamp_ramp_n_s
@@ -387,16 +246,16 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
 
     # ---- phases ------------------------------------------------------------------------------
     def _neutral(self, inp: TcmInputs, dt: float) -> None:
-        s = self.s
+        cmd = self.cmd
         rate = self.cal.shift.release_rate_n_s
         for h in (0, 1):
-            self.cmd.force_n[h] = laws.rate_limit(self.cmd.force_n[h], 0.0, rate, rate, dt)
-        if max(self.cmd.force_n) == 0.0:
+            cmd.force_n[h] = laws.rate_limit(cmd.force_n[h], 0.0, rate, rate, dt)
+        if max(cmd.force_n) == 0.0:
             # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
             g = self._start_gear(0.0, inp)
             other = self._preselect_beside(g)
-            self.cmd.sync[shaft_of(g) - 1] = g
-            self.cmd.sync[shaft_of(other) - 1] = other
+            cmd.sync[shaft_of(g) - 1] = g
+            cmd.sync[shaft_of(other) - 1] = other
 
     # ---- outputs -----------------------------------------------------------------------------
     def _outputs(self, inp: TcmInputs, mode: DriveMode) -> TcmOutputs:
@@ -409,7 +268,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             cur = Gear(s.gear)
             tgt = Gear(s.target) if shifting else cur
         hot = max(prot.temp_c)
-        bad = s.plaus.failed_set()
+        bad = self.signals.s.plaus.failed_set()
         # nothing waits for a gear in DRIVE with no shift wanted, nor in STANDSTILL rolling with the
         # pedal off (a coast engagement waits, unhurried): there a gear changed at the full force as
         # the rolling gear stepped down gave -0.83 m/s^2 for a few cycles at 53 km/h

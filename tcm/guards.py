@@ -26,11 +26,11 @@ class Guards:
         target; any other goes back to the gear it left."""
         s = self.s
         if s.phase is Phase.LAUNCH:
-            if not self._slip_known(inp, s.gear):
+            if not self.signals.slip_known(inp, s.gear):
                 self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
         elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
                 (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
-                or self._overrevs(s.gear)
+                or self.signals.overrevs(s.gear)
                 or (inp.engine_valid and inp.shafts_valid and self._limp_overrevs_upshift())):
             # the on-coming carries the drive already, or the gear the shift leaves would
             # over-rev: limp holds the target (sent back to the off-going, the off-going's clutch
@@ -76,7 +76,7 @@ class Guards:
             # the clutches'): the gear that is in on that shaft, if one fits the speed, else the
             # off-going's
             engaged = inp.sync(shaft_of(g))
-            g = engaged if 1 <= engaged <= 6 and shaft_of(engaged) == shaft_of(g) and not self._overrevs(engaged) \
+            g = engaged if 1 <= engaged <= 6 and shaft_of(engaged) == shaft_of(g) and not self.signals.overrevs(engaged) \
                 else s.gear
         self._reengage(inp, g)
         return True
@@ -101,7 +101,7 @@ class Guards:
         in the torque phase, going back to the gear left stayed the gentler way (42-46 against
         56-62 m/s^3 low-passed, 10 kJ less)."""
         s = self.s
-        return s.target > s.gear and self._guard_shaft_speed(s.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
+        return s.target > s.gear and self.signals.guard_shaft_speed(s.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
 
     def _limp_inertia_hold(self, inp: TcmInputs) -> None:
         """Limp-home takes a shift's target before the on-coming has brought the engine to its
@@ -128,7 +128,7 @@ class Guards:
         else:
             s.limp_hold_nm = s.integ           # what the phase's PI had learned stays (without it: -507 N)
         s.limp_hold_s = abs(s.slip_ref) / s.slip_rate + 5.0 * cal.shift.ease_time_s   # at most
-        s.limp_shaft_accel = s.shaft_accel[shaft_of(s.target) - 1]
+        s.limp_shaft_accel = self.signals.s.shaft_accel[shaft_of(s.target) - 1]
 
     def _limp_inertia_step(self, inp: TcmInputs, gear: int, dt: float) -> None:
         """One cycle of the open-loop inertia phase (_limp_inertia_hold): the on-coming's torque
@@ -142,7 +142,7 @@ class Guards:
             s.limp_hold_s = 0.0                          # the reference is through: clamp from here
         # the shaft's acceleration through the launch's final-approach filter: its ringing fed
         # straight into an open-loop force stepped it by 630 N
-        s.limp_shaft_accel = laws.low_pass(s.limp_shaft_accel, s.shaft_accel[shaft_of(gear) - 1], dt,
+        s.limp_shaft_accel = laws.low_pass(s.limp_shaft_accel, self.signals.s.shaft_accel[shaft_of(gear) - 1], dt,
                                            cal.launch.close_accel_filter_s)
         accel_ref = dslip + s.limp_shaft_accel
         t_on = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, 0.0, s.limp_hold_nm, cal)

@@ -37,7 +37,7 @@ class LaunchPhases:
         if pedal and self.protection.s.overheated:
             self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
         if pedal and inp.engine_valid and inp.engine_running and not self.protection.s.overheated \
-                and (not self.protection.s.limp or self._slip_known(inp, g)):
+                and (not self.protection.s.limp or self.signals.slip_known(inp, g)):
             self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)
             return
@@ -71,7 +71,7 @@ class LaunchPhases:
         table = self._schedule_table()
         for _ in range(5):
             w = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
-            if w == g or (w < g and self._overrevs(w)):
+            if w == g or (w < g and self.signals.overrevs(w)):
                 break
             g = w
         if self.protection.s.degraded:
@@ -86,7 +86,7 @@ class LaunchPhases:
         s.slip_ref = 0.0
         s.launch_on_shaft = inp.omega_in(shaft_of(gear)) >= self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
         s.launch_descent, s.launch_descent_s = self._reengage_descent(inp, gear), 0.0
-        s.launch_accel = s.launch_shaft_accel = s.shaft_accel[shaft_of(gear) - 1]
+        s.launch_accel = s.launch_shaft_accel = self.signals.s.shaft_accel[shaft_of(gear) - 1]
         s.launch_app = inp.app
         s.tip_out = False
         s.tip_in = False
@@ -138,7 +138,7 @@ class LaunchPhases:
         if s.coast_engage:
             self._coast_engage_step(inp, dt)        # the pedal too: _coast_engage_step says why
             return
-        if inp.app * 100.0 <= cal.launch.app_min_pct or not self._slip_known(inp, g):
+        if inp.app * 100.0 <= cal.launch.app_min_pct or not self.signals.slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
         other = self._preselect_beside(g)
@@ -183,7 +183,7 @@ class LaunchPhases:
             target = min(target, max(inp.omega_in(h), cal.launch.reengage_shaft_rpm * RAD_S_PER_RPM))
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
         # would feed back through the final approach's references)
-        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, s.shaft_accel[h - 1], dt,
+        s.launch_shaft_accel = laws.low_pass(s.launch_shaft_accel, self.signals.s.shaft_accel[h - 1], dt,
                                              cal.launch.close_accel_filter_s)
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
@@ -319,7 +319,7 @@ class LaunchPhases:
         # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
         # gear, which it moved in under the re-engaging clutch once the commands were back
         self._select(g)
-        if inp.app * 100.0 > self.cal.launch.app_min_pct and self._slip_known(inp, g):
+        if inp.app * 100.0 > self.cal.launch.app_min_pct and self.signals.slip_known(inp, g):
             self._restart_launch_reference(inp, g)
             self._enter(Phase.LAUNCH)
         else:
@@ -342,7 +342,7 @@ class LaunchPhases:
         it to a shaft below launch.close_min_shaft_rpm: the start gear slips under engine-speed
         control, as in a launch."""
         s, cal = self.s, self.cal
-        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not s.plaus.engine_known:
+        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not self.signals.s.plaus.engine_known:
             return False
         # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
         # the speed alone decides, else the last pedal seen would hold the clutch into a stall
@@ -360,7 +360,7 @@ class LaunchPhases:
             # the engine): the start gear's clutch slips under engine-speed control, as in a launch
             g = self._start_gear(inp.app, inp)
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
-                    or not self._slip_known(inp, g):
+                    or not self.signals.slip_known(inp, g):
                 return False
             self._reengage(inp, g, ramp_other=True)
             return True

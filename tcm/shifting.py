@@ -45,7 +45,7 @@ class ShiftPhases:
         # whose actual force holds the torque with margin cannot slip: a speed difference then is a
         # sensor error, for the plausibility monitor
         slipping = abs(self._slip(inp, g)) > cal.clutch.unlock_slip_rpm * RAD_S_PER_RPM and inp.shafts_valid \
-            and not self._clutch_holds(inp)
+            and not self.signals.clutch_holds(inp, s.phase, s.gear)
         s.lock_timer_s = s.lock_timer_s + dt if slipping else 0.0
         if s.lock_timer_s >= cal.clutch.unlock_confirm_s and not self.protection.s.limp and inp.engine_valid:
             if inp.app * 100.0 > cal.launch.app_min_pct:
@@ -76,7 +76,7 @@ class ShiftPhases:
             return
         if s.t_since_shift_s < cal.schedule.min_time_in_gear_s:
             return
-        if want < g and self._overrevs(g - 1):
+        if want < g and self.signals.overrevs(g - 1):
             return                     # over-rev guard: whatever asked for it, no such downshift
         if want != g:
             s.manual_target = 0
@@ -85,9 +85,8 @@ class ShiftPhases:
     def _decisions_allowed(self, inp: TcmInputs) -> bool:
         """A shift may be decided (or a kickdown taken deeper): not in limp-home, not on missing
         data, not while the speed signals disagree (plausibility pending)."""
-        s = self.s
         return not self.protection.s.limp and inp.engine_valid and inp.shafts_valid and inp.feedback_valid \
-            and not s.plaus.pending()
+            and not self.signals.s.plaus.pending()
 
     def _downshift_target(self, inp: TcmInputs, g: int) -> int:
         """The gear a downshift from ``g`` goes to: the next lower, or, power-on in D or S with
@@ -104,7 +103,7 @@ class ShiftPhases:
         while low > 1 and desired_gear(cal, low, inp.app, inp.v_vehicle_m_s, table) < low:
             low -= 1
         for target in range(low, g - 2):
-            if shaft_of(target) != shaft_of(g) and not self._overrevs(target):
+            if shaft_of(target) != shaft_of(g) and not self.signals.overrevs(target):
                 return target
         return g - 1
 
@@ -114,7 +113,7 @@ class ShiftPhases:
         s.t_shift_s = 0.0
         s.kickdown_deepened = False
         s.shift_wanted = False        # back in DRIVE after it, the next preselection is gentle again
-        clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * s.engine_accel
+        clutch_torque = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * self.signals.s.engine_accel
         # power-on needs the driver on the pedal: braking also makes the clutch carry engine inertia
         power_on = clutch_torque > cal.shift.power_on_torque_nm and inp.app * 100.0 > cal.launch.app_min_pct
         up = target > s.gear
@@ -152,7 +151,7 @@ class ShiftPhases:
         # engine accelerates fast (80 % pedal down a 10 % slope in 1st: 134 N m given, 98 carried,
         # and static friction holding a third more than slipping): the release waited 0.42 s, the
         # engine ran into its fuel cut at 6800 rpm, and the 1-2 took 0.95 s with a 6.6 m/s^2 surge
-        carried = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * max(s.engine_accel, 0.0)
+        carried = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * max(self.signals.s.engine_accel, 0.0)
         floor = 0.6 * self.adaptation.force_for_torque(s.gear, carried, 1.0)
         self._set_force(s.gear, max(floor, self._force(s.gear) - cal.shift.release_rate_n_s * dt))
         if slip_off > 0.5 * cal.shift.offgoing_slip_rpm * RAD_S_PER_RPM or s.t_phase_s > 0.5:
@@ -258,7 +257,7 @@ class ShiftPhases:
                 if s.t_phase_s > cal.shift.preselect_timeout_s:
                     self._abort()
                     return
-                slip_on = inp.omega_engine_rad_s - self._guard_shaft_speed(s.target)
+                slip_on = inp.omega_engine_rad_s - self.signals.guard_shaft_speed(s.target)
             goal = cal.shift.downshift_overshoot_rpm * RAD_S_PER_RPM
             prev = s.slip_ref
             # the flare no faster than takes at most shift.downshift_drive_drop_max_nm of the
@@ -274,8 +273,8 @@ class ShiftPhases:
             # too: the estimate of a shaft brought 1500 rpm up in 80 ms ran at 2000 rad/s^2 for a
             # while, the reference with it, and the off-going let the engine go, then held it
             # flat for 0.15 s
-            shaft_accel = s.shaft_accel[h_on] if synced and not s.kickdown_deepened else \
-                s.shaft_accel[h_off] * cal.gearbox.overall_ratio[s.target - 1] / cal.gearbox.overall_ratio[s.gear - 1]
+            shaft_accel = self.signals.s.shaft_accel[h_on] if synced and not s.kickdown_deepened else \
+                self.signals.s.shaft_accel[h_off] * cal.gearbox.overall_ratio[s.target - 1] / cal.gearbox.overall_ratio[s.gear - 1]
             rate = min(s.slip_rate, max(spare - shaft_accel, 0.0))
             s.slip_ref = min(goal, s.slip_ref + rate * dt)
             accel_ref = (s.slip_ref - prev) / dt + shaft_accel
@@ -285,7 +284,7 @@ class ShiftPhases:
                 # the engine at the deeper gear's speed, its synchronizer not there yet: held there by
                 # a torque limit, not blipped past it (its clutch commands lost, the off-going could
                 # not hold it: the engine ran into its fuel cut while the shift waited)
-                w_max_rpm = (self._guard_shaft_speed(s.target) + goal) / RAD_S_PER_RPM
+                w_max_rpm = (self.signals.guard_shaft_speed(s.target) + goal) / RAD_S_PER_RPM
                 self.cmd.request = (TorqueRequestMode.LIMIT, laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, w_max_rpm))
             elif cal.intervention.enabled:    # blip: the engine flares faster, the off-going slips less
                 self.cmd.request = (TorqueRequestMode.RAISE, max(inp.torque_demand_nm, 0.0) + cal.intervention.downshift_blip_nm)
@@ -302,7 +301,7 @@ class ShiftPhases:
             return
         # the on-coming clutch brings the engine to its shaft speed
         s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
-        accel_ref = dslip + s.shaft_accel[h_on]
+        accel_ref = dslip + self.signals.s.shaft_accel[h_on]
         if (cal.intervention.enabled or self.protection.warm()) and s.kind is ShiftType.POWER_ON_UPSHIFT:
             # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own
             # inertia, so the on-coming clutch keeps carrying the driver's torque: no hump in the
@@ -345,7 +344,7 @@ class ShiftPhases:
         new = self._downshift_target(inp, s.gear)
         if new >= s.target or shaft_of(new) != shaft_of(s.target):
             return
-        added = self._guard_shaft_speed(new) - self._guard_shaft_speed(s.target)
+        added = self.signals.guard_shaft_speed(new) - self.signals.guard_shaft_speed(s.target)
         s.target = new
         s.kickdown_deepened = True
         self._select(new)

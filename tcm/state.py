@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
-from . import plausibility
 from .driver import DriverState
 
 if TYPE_CHECKING:
@@ -110,26 +109,14 @@ class TcmState:
     limp_hold_s: float = 0.0           # limp-home took a shift's target mid-way: its open-loop inertia phase, at most
     limp_hold_nm: float = 0.0          # ... with the inertia phase's PI integral kept [N m]
     limp_shaft_accel: float = 0.0      # ... and its on-coming shaft's acceleration, low-passed [rad/s^2]
-    shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    engine_speed_prev: float = 0.0
-    engine_accel: float = 0.0
-    engine_sample_t_s: float | None = None      # receive time of the samples the derivatives last
-    shaft_sample_t_s: float | None = None       #   used (a frame not renewed is no new sample)
-    engine_new_at_s: float = 0.0                # the cycle that first used the sample in use
-    shaft_new_at_s: float = 0.0
     controlling: int = 0               # gear whose clutch controls the inertia phase
     kickdown_deepened: bool = False    # the shift's target was taken deeper in its flare (_deepen_kickdown)
     aborted_shifts: int = 0
     driver: DriverState = field(default_factory=DriverState)
     reverse: bool = False
     manual_target: int = 0             # gear a tip asked for (0: none pending)
-    request_free_s: float = 1e9        # time since the TCM last sent a torque request
     lever_valid_t_s: float = -1e9
     creeping: bool = False
-    plaus: plausibility.PlausibilityState = field(default_factory=plausibility.PlausibilityState)
-    guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
-    held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
     #: the adaptation's state (tcm.adaptation), for the read-only views below only
     adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
 

@@ -426,7 +426,7 @@ def test_engine_torque_stuck_low_is_flagged_and_the_demand_stands_in(run):
     t_det = first(tr, "fault_engine", 6.0)
     assert t_det is not None and t_det - 6.0 <= CAL.plausibility.debounce_torque_s + STATUS_S + 0.01, t_det
     assert first(tr, "limp_home", 6.0) is None
-    assert r.tcm.controller.s.plaus.failed_set() == {"engine_torque"}
+    assert r.tcm.controller.signals.s.plaus.failed_set() == {"engine_torque"}
     after = [x for x in s["shifts"] if x["t_start_s"] > 6.0]
     ref = [x for x in healthy["shifts"] if x["t_start_s"] > 6.0]
     assert [(x["from_gear"], x["to_gear"], x["kind"]) for x in after] == \
@@ -470,7 +470,7 @@ def test_healthy_speeds_raise_no_flag(name):
     r = run_lockstep(load_scenario(name))
     for col in FLAGS:
         assert not np.any(r.trace[col] == 1), col
-    assert not r.tcm.controller.s.plaus.failed_set()
+    assert not r.tcm.controller.signals.s.plaus.failed_set()
 
 
 # ---- the rules -----------------------------------------------------------------------------------
@@ -569,8 +569,8 @@ def test_guard_uses_the_highest_plausible_speed_and_refuses_the_overrev():
     st = P.PlausibilityState()
     assert S.guard_output_speed_rad_s(st, inp, CAL) == pytest.approx(w_out, rel=1e-6)
     c = TcmController(CAL)
-    c.s.guard_out_rad_s = S.guard_output_speed_rad_s(st, inp, CAL)
-    assert c._overrevs(1) and not c._overrevs(2)
+    c.signals.s.guard_out_rad_s = S.guard_output_speed_rad_s(st, inp, CAL)
+    assert c.signals.overrevs(1) and not c.signals.overrevs(2)
     assert c._start_gear(0.0, inp) == 2                # the schedule alone says 1st (v = 0)
     # a sensor confirmed bad no longer counts
     st.sensors["output"].failed = True
@@ -668,14 +668,14 @@ def test_limp_speed_limit_ramps_in_and_out():
     got = []
     for k in range(40):
         c.cmd.request = (P_NONE, 0.0)
-        c.protection.limp_speed_limit(inp._replace(t_s=0.01 * k), c.s.phase, c.cmd, c.s.plaus, 0.01)
+        c.protection.limp_speed_limit(inp._replace(t_s=0.01 * k), c.s.phase, c.cmd, c.signals.s.plaus, 0.01)
         got.append(c.cmd.request[1])
     ramp = CAL.limp.speed_limit_ramp_nm_s * 0.01
     assert got[0] == pytest.approx(150.0 - ramp)
     assert all(a - b == pytest.approx(ramp) for a, b in zip(got[:30], got[1:30]))
     assert got[-1] == 0.0
     c.cmd.request = (P_NONE, 0.0)
-    c.protection.limp_speed_limit(inp._replace(torque_demand_nm=0.0), c.s.phase, c.cmd, c.s.plaus, 0.01)
+    c.protection.limp_speed_limit(inp._replace(torque_demand_nm=0.0), c.s.phase, c.cmd, c.signals.s.plaus, 0.01)
     assert c.cmd.request == (P_NONE, 0.0) and c.protection.s.limp_limit_nm is None
 
 

@@ -81,7 +81,7 @@ def test_the_flare_follows_its_reference_through_the_synchronizer(kickdown):
 def _controller_at(gear: int, v_kmh: float, cal) -> tuple[TcmController, TcmInputs]:
     c = TcmController(cal)
     c.s.gear = c.s.target = gear
-    c.s.guard_out_rad_s = v_kmh / 3.6 / cal.vehicle.output_radius_m_per_rad
+    c.signals.s.guard_out_rad_s = v_kmh / 3.6 / cal.vehicle.output_radius_m_per_rad
     return c, TcmInputs(t_s=0.0, v_vehicle_m_s=v_kmh / 3.6)
 
 
@@ -104,7 +104,7 @@ def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_o
                 if target != gear - 1:
                     skips += 1
                     assert target <= gear - 3 and shaft_of(target) != shaft_of(gear), (gear, v, app, target)
-                    assert target >= low and not c._overrevs(target), (gear, v, app, target)
+                    assert target >= low and not c.signals.overrevs(target), (gear, v, app, target)
     assert skips > 10
 
     def target(gear, v_kmh, app, **over):

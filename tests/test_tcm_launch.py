@@ -115,7 +115,7 @@ def _inertia_1_2(engine_rpm, shaft2_rpm, force_c2_n=1900.0):
     s.phase, s.gear, s.target, s.kind, s.controlling = Phase.INERTIA, 1, 2, ShiftType.POWER_ON_UPSHIFT, 2
     c.cmd.force_n = [0.0, force_c2_n]
     s.slip_ref, s.slip_rate, s.inertia_slip_sign = 5.0 * RPM, 2000.0 * RPM, 1.0
-    s.shaft_accel, s.engine_accel = [0.0, 0.0], 0.0
+    c.signals.s.shaft_accel, c.signals.s.engine_accel = [0.0, 0.0], 0.0
     c.update(inputs(0.01, force_c2_n))
     return c
 
