@@ -24,12 +24,12 @@ outputs.
 """
 from __future__ import annotations
 
-from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftType, TorqueRequestMode
+from dbc.enums import Gear, DriveMode, ShiftType, TorqueRequestMode
 
 from . import laws
 from .calibration import Calibration, load_calibration
 from .coast import CoastEngagement
-from .driver import FORWARD, lever_mode, tip_edges, tip_target
+from .driver import DRIVING, FORWARD, DriverIntent
 from .guards import Guards
 from .inputs import TcmInputs
 from .signals import SignalValidation, locked_torque_nm
@@ -41,7 +41,6 @@ from .schedule import preselect_while_driving, shaft_of, start_gear
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, ActuatorCommand, Phase, TcmOutputs, TcmState
 
-DRIVING = (*FORWARD, DriveMode.R)
 _LIMP_TAKES_OVER = SHIFTING | {Phase.LAUNCH}      # the phases limp-home's beginning acts on
 
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
@@ -59,6 +58,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         self.cal = cal or load_calibration()
         self.adaptation = FrictionAdaptation(self.cal)
         self.signals = SignalValidation(self.cal, self.adaptation)
+        self.driver = DriverIntent(self.cal, self.signals)
         self.s = TcmState(adaptation=self.adaptation.s)
         self.cmd = ActuatorCommand()
         self.protection = Protection(self.cal)
@@ -93,14 +93,11 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
 
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
-        lever = inp.lever if self._lever_held(inp, v_fwd) else Lever.N
-        mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)
-        self._refuse(refused, inp.t_s)
+        mode, step = self.driver.update(inp, v_fwd)
         if self._fresh and inp.engine_valid and inp.shafts_valid and inp.feedback_valid and inp.lever_valid:
             self._fresh = False
             if mode in FORWARD:
                 self._resume(inp)
-        step = tip_edges(s.driver, inp.tip_up, inp.tip_down)
         if mode not in DRIVING:
             if s.phase is not Phase.NEUTRAL:
                 self._enter(Phase.NEUTRAL)
@@ -115,30 +112,15 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 self.cmd.force_n = [min(self.cmd.force_n[0], 0.0), min(self.cmd.force_n[1], 0.0)]
                 self._enter(Phase.STANDSTILL)
             if step and not reverse and 1 <= s.gear <= 6:
-                self._tip(inp, mode, step)
+                self.driver.tip(inp, mode, step, s.gear)
             if not self._stall_guard(inp) and not self._shift_actuator_lost(inp):
                 handler = getattr(self, "_" + s.phase.name.lower())
                 handler(inp, dt)
-        s.driver.mode = mode
+        self.driver.take_mode(mode)
         prot.limit_torque(inp, s.phase, s.gear, self.cmd, plaus, dt)
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------
-
-    def _lever_held(self, inp: TcmInputs, v_fwd_m_s: float) -> bool:
-        """Whether the lever position the TCM acts on is the last valid one (``inp.lever``), else N.
-        A lost GSM_Lever keeps it for driver.lever_hold_s (a short gap must not throw the car into
-        neutral); past that a drive mode is kept while the car moves faster than
-        driver.lever_lost_rest_kmh (losing the drive at speed, with no way for the driver to select
-        it again, is the greater hazard: it went to N at 100 km/h, +15 kJ to re-engage), N once it
-        is at rest (no creep nobody can cancel). TCM_Status.FaultLever reports the loss throughout."""
-        s, cal = self.s, self.cal
-        if inp.lever_valid:
-            s.lever_valid_t_s = inp.t_s
-            return True
-        if inp.t_s - s.lever_valid_t_s <= cal.driver.lever_hold_s:
-            return True
-        return s.driver.mode in DRIVING and abs(v_fwd_m_s) * 3.6 > cal.driver.lever_lost_rest_kmh
 
     def _preselect_beside(self, gear: int) -> int:
         """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin
@@ -147,7 +129,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
 
     def _schedule_table(self):
         """The shift schedule the driver's mode selects (S: the sport table, else D's)."""
-        return self.cal.schedule_sport if self.s.driver.mode == DriveMode.S else self.cal.schedule
+        return self.cal.schedule_sport if self.driver.s.mode == DriveMode.S else self.cal.schedule
 
     def _start_gear(self, app: float, inp: TcmInputs) -> int:
         """Gear to engage while rolling: by the schedule, but never one that over-revs."""
@@ -157,31 +139,6 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         while g < 6 and self.signals.overrevs(g):
             g += 1
         return g
-
-    def _refuse(self, reason: RefuseReason, t_s: float) -> None:
-        d = self.s.driver
-        if reason is not RefuseReason.NONE:
-            d.refused = reason
-            d.refused_shown_until_s = t_s + 0.5
-        elif t_s > d.refused_shown_until_s:
-            d.refused = RefuseReason.NONE
-
-    def _tip(self, inp: TcmInputs, mode: DriveMode, step: int) -> None:
-        s, cal = self.s, self.cal
-        if mode != DriveMode.M:
-            s.driver.manual_until_s = inp.t_s + cal.driver.manual_timeout_s
-        base = s.manual_target or s.gear
-        # engine speed in the base gear from the shaft the current gear turns (not the engine, which
-        # may be slipping): what the engine will run at after the shift
-        w_base = max(inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1],
-                     self.signals.guard_shaft_speed(base))
-        target, reason = tip_target(base, step, w_base, cal)
-        self._refuse(reason, inp.t_s)
-        if reason is RefuseReason.NONE and target != s.gear:
-            s.manual_target = target
-
-    def _manual(self, inp: TcmInputs) -> bool:
-        return self.s.driver.mode == DriveMode.M or inp.t_s < self.s.driver.manual_until_s
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
@@ -291,7 +248,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                     "FaultLever": not inp.lever_valid, "LimpHome": prot.limp,
                     "FaultClutchTempWarning": hot > cal.thermal.warning_c,
                     "FaultClutchTempCritical": prot.overheated},
-            refused=s.driver.refused,
+            refused=self.driver.s.refused,
             clutch_temp_est_c=(prot.temp_c[0], prot.temp_c[1]),
             implausible=tuple(sorted(bad)),
         )

@@ -35,7 +35,7 @@ class LaunchPhases:
             return                                   # wait for the synchronizer
         pedal = inp.app * 100.0 > cal.launch.app_min_pct
         if pedal and self.protection.s.overheated:
-            self._refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
+            self.driver.refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
         if pedal and inp.engine_valid and inp.engine_running and not self.protection.s.overheated \
                 and (not self.protection.s.limp or self.signals.slip_known(inp, g)):
             self._restart_launch_reference(inp, g)

@@ -27,8 +27,8 @@ class ShiftPhases:
         g = s.gear
         if s.reverse or not 1 <= g <= 6:
             return g
-        if self._manual(inp):
-            return s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
+        if self.driver.manual(inp):
+            return self.driver.s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
         table = self._schedule_table()
         want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
         if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
@@ -79,7 +79,7 @@ class ShiftPhases:
         if want < g and self.signals.overrevs(g - 1):
             return                     # over-rev guard: whatever asked for it, no such downshift
         if want != g:
-            s.manual_target = 0
+            self.driver.take_manual_target()
             self._start_shift(inp, g + 1 if want > g else self._downshift_target(inp, g))
 
     def _decisions_allowed(self, inp: TcmInputs) -> bool:
@@ -95,7 +95,7 @@ class ShiftPhases:
         else the one above it, on the other shaft; never one that over-revs. The synchronizer
         moves the skipped-to gear in on the free shaft in the shift's PRESELECT."""
         s, cal = self.s, self.cal
-        if not cal.shift.skip_downshifts or self._manual(inp) or s.reverse \
+        if not cal.shift.skip_downshifts or self.driver.manual(inp) or s.reverse \
                 or inp.app * 100.0 <= cal.launch.app_min_pct:
             return g - 1
         table = self._schedule_table()

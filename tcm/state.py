@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
-from .driver import DriverState
 
 if TYPE_CHECKING:
     from .adaptation import AdaptationState
@@ -112,10 +111,7 @@ class TcmState:
     controlling: int = 0               # gear whose clutch controls the inertia phase
     kickdown_deepened: bool = False    # the shift's target was taken deeper in its flare (_deepen_kickdown)
     aborted_shifts: int = 0
-    driver: DriverState = field(default_factory=DriverState)
     reverse: bool = False
-    manual_target: int = 0             # gear a tip asked for (0: none pending)
-    lever_valid_t_s: float = -1e9
     creeping: bool = False
     #: the adaptation's state (tcm.adaptation), for the read-only views below only
     adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
