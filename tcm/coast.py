@@ -67,7 +67,7 @@ class CoastEngagement:
         if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or not self._coast_engage_can_run(inp, g):
             self._enter(Phase.STANDSTILL)
             return
-        self._select(self._preselect_beside(g))
+        self._select(self.strategy.preselect_beside(g))
         slip = self._slip(inp, g)                       # < 0: the engine below its shaft
         s.close_t_s += dt
         way, rate = laws.final_approach_reference(s.close_t_s, s.close_slip0, 0.0, s.close_duration_s, cal)

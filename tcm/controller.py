@@ -33,11 +33,11 @@ from .driver import DRIVING, FORWARD, DriverIntent
 from .guards import Guards
 from .inputs import TcmInputs
 from .signals import SignalValidation, locked_torque_nm
+from .strategy import Strategy
 from .protection import Protection
 from .adaptation import FrictionAdaptation
 from .launch import LaunchPhases
-from .roadload import RoadLoad
-from .schedule import preselect_while_driving, shaft_of, start_gear
+from .schedule import shaft_of
 from .shifting import ShiftPhases
 from .state import BUS_PHASE, SHIFTING, ActuatorCommand, Phase, TcmOutputs, TcmState
 
@@ -62,7 +62,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         self.s = TcmState(adaptation=self.adaptation.s)
         self.cmd = ActuatorCommand()
         self.protection = Protection(self.cal)
-        self.road = RoadLoad(self.cal)
+        self.strategy = Strategy(self.cal, self.signals, self.driver, self.protection)
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -81,12 +81,12 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         plaus = sig.plaus
         prot = self.protection
         self.adaptation.update(inp, s.phase, prot.s.limp, plaus, dt)
-        self.road.update(inp, sig.gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
+        self.strategy.road.update(inp, sig.gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
         prot.watch_actuators(inp, self.cmd.force_n, dt)
         prot.thermal(inp, self.cmd.force_n, self.adaptation.s.friction_ratio, plaus, dt)
         degraded_changed, limp_begins = prot.update_limp(inp, self.signals.engine_speed_ok(inp), plaus, dt)
         if degraded_changed and s.phase is Phase.STANDSTILL and not s.reverse:
-            s.gear = self._start_gear(0.0, inp)          # waiting to launch: limp's gear, or back
+            s.gear = self.strategy.start_gear(0.0, inp, s.reverse)          # waiting to launch: limp's gear, or back
         if limp_begins and s.phase in _LIMP_TAKES_OVER:
             self._limp_takes_over(inp)
         self.cmd.request = (TorqueRequestMode.NONE, 0.0)
@@ -107,7 +107,7 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             reverse = mode == DriveMode.R
             if s.phase is Phase.NEUTRAL or reverse != s.reverse:
                 s.reverse = reverse
-                s.gear = Gear.REVERSE if reverse else self._start_gear(inp.app, inp)
+                s.gear = Gear.REVERSE if reverse else self.strategy.start_gear(inp.app, inp, s.reverse)
                 s.target = s.gear
                 self.cmd.force_n = [min(self.cmd.force_n[0], 0.0), min(self.cmd.force_n[1], 0.0)]
                 self._enter(Phase.STANDSTILL)
@@ -121,24 +121,6 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         return self._outputs(inp, mode)
 
     # ---- driver, signals, heat ---------------------------------------------------------------
-
-    def _preselect_beside(self, gear: int) -> int:
-        """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin
-        that shaft past preselect_max_shaft_rpm at the guard's output speed."""
-        return preselect_while_driving(gear, self.cal, self.signals.guard_shaft_speed(gear))
-
-    def _schedule_table(self):
-        """The shift schedule the driver's mode selects (S: the sport table, else D's)."""
-        return self.cal.schedule_sport if self.driver.s.mode == DriveMode.S else self.cal.schedule
-
-    def _start_gear(self, app: float, inp: TcmInputs) -> int:
-        """Gear to engage while rolling: by the schedule, but never one that over-revs."""
-        g = start_gear(self.cal, app, inp.v_vehicle_m_s)
-        if self.protection.s.degraded and not self.s.reverse:
-            g = max(g, self.cal.limp.launch_gear)    # limp-home holds the gear it starts in
-        while g < 6 and self.signals.overrevs(g):
-            g += 1
-        return g
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
@@ -209,8 +191,8 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             cmd.force_n[h] = laws.rate_limit(cmd.force_n[h], 0.0, rate, rate, dt)
         if max(cmd.force_n) == 0.0:
             # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
-            g = self._start_gear(0.0, inp)
-            other = self._preselect_beside(g)
+            g = self.strategy.start_gear(0.0, inp, self.s.reverse)
+            other = self.strategy.preselect_beside(g)
             cmd.sync[shaft_of(g) - 1] = g
             cmd.sync[shaft_of(other) - 1] = other
 

@@ -13,7 +13,7 @@ from dbc.enums import RefuseReason, ShiftType, TorqueRequestMode
 
 from . import laws
 from .inputs import TcmInputs
-from .schedule import desired_gear, shaft_of
+from .schedule import shaft_of
 from .state import Phase
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
@@ -25,8 +25,8 @@ class LaunchPhases:
     def _standstill(self, inp: TcmInputs, dt: float) -> None:
         """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
         s, cal = self.s, self.cal
-        g = s.gear = s.target = self._rolling_gear(inp, s.gear)
-        other = self._preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
+        g = s.gear = s.target = self.strategy.rolling_gear(inp, s.gear, s.reverse, self.cmd.force_n)
+        other = self.strategy.preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
         self._set_force(other, 0.0)
         self._select(g)
         self._select(other)
@@ -58,25 +58,6 @@ class LaunchPhases:
         by_speed = not slow and not pedal and not inp.brake_pressed
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
                                            cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
-
-    def _rolling_gear(self, inp: TcmInputs, g: int) -> int:
-        """The gear a car rolling in STANDSTILL waits in, its clutch open: the schedule's, step by
-        step from ``g`` (its hysteresis counted from there), never one that over-revs; limp-home
-        and a creeping clutch keep ``g``. A shift given up with the pedal off (the clutch commands
-        lost in a braked 5-4) left the car waiting in 4th down to rest, and the next launch
-        slipped 4th for 7 s: 53 kJ, 11 km/h after 7 s at 40 % pedal."""
-        s, cal = self.s, self.cal
-        if s.reverse or self.protection.s.limp or not 1 <= g <= 6 or self._force(g) > 0.0:
-            return g
-        table = self._schedule_table()
-        for _ in range(5):
-            w = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
-            if w == g or (w < g and self.signals.overrevs(w)):
-                break
-            g = w
-        if self.protection.s.degraded:
-            g = max(g, cal.limp.launch_gear)            # as _start_gear: limp-home's launch gear
-        return g
 
     def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
         """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's
@@ -141,7 +122,7 @@ class LaunchPhases:
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self.signals.slip_known(inp, g):
             self._enter(Phase.STANDSTILL)
             return
-        other = self._preselect_beside(g)
+        other = self.strategy.preselect_beside(g)
         if self._force(other) > 0.0:              # the stall guard's hand-over: the other clutch out
             self._ramp_force(other, 0.0, dt, cal.shift.release_rate_n_s)
         # the free shaft holds the gear beside the launch's, never one that over-spins it: a
@@ -358,14 +339,14 @@ class LaunchPhases:
             # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at
             # a stop: a power-on 2-1 locked C1 at 2443 N at 2 km/h against 60 % brake and stalled
             # the engine): the start gear's clutch slips under engine-speed control, as in a launch
-            g = self._start_gear(inp.app, inp)
+            g = self.strategy.start_gear(inp.app, inp, s.reverse)
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self.signals.slip_known(inp, g):
                 return False
             self._reengage(inp, g, ramp_other=True)
             return True
         self.cmd.force_n = [0.0, 0.0]
-        s.gear = self._start_gear(0.0, inp)
+        s.gear = self.strategy.start_gear(0.0, inp, s.reverse)
         s.target = s.gear
         s.kind = ShiftType.NONE
         self._enter(Phase.STANDSTILL)

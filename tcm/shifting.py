@@ -11,9 +11,8 @@ from __future__ import annotations
 from dbc.enums import ShiftType, TorqueRequestMode
 
 from . import laws
-from .driver import forced_manual_gear
 from .inputs import TcmInputs
-from .schedule import desired_gear, shaft_of
+from .schedule import shaft_of
 from .state import Phase
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
@@ -21,21 +20,6 @@ RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 class ShiftPhases:
     """DRIVE and the phases of a shift (a mixin of TcmController)."""
-
-    def _wanted_gear(self, inp: TcmInputs) -> int:
-        s, cal = self.s, self.cal
-        g = s.gear
-        if s.reverse or not 1 <= g <= 6:
-            return g
-        if self.driver.manual(inp):
-            return self.driver.s.manual_target or forced_manual_gear(g, inp.omega_engine_rad_s, cal)
-        table = self._schedule_table()
-        want = desired_gear(cal, g, inp.app, inp.v_vehicle_m_s, table)
-        if want > g and inp.brake_pressed and cal.schedule.inhibit_upshift_braking:
-            return g              # braking: the car slows, an upshift now would be undone at once
-        if want > g and self.road.climb_holds_gear(inp, g, want):
-            return g              # a climb the next gear would not pull: it would slow to the down line
-        return want
 
     def _drive(self, inp: TcmInputs, dt: float) -> None:
         s, cal = self.s, self.cal
@@ -59,8 +43,8 @@ class ShiftPhases:
         else:
             s.limp_hold_s = 0.0                              # (limp over meanwhile: no open loop left for later)
             self._ramp_force(g, cal.limp.clamp_force_n if self.protection.s.limp else self._clamp_target(inp, g), dt)
-        other = self._preselect_beside(g)
-        want = self._wanted_gear(inp)
+        other = self.strategy.preselect_beside(g)
+        want = self.strategy.wanted_gear(inp, g, s.reverse)
         s.shift_wanted = want != g    # a preselection now is for a shift that waits: at the shift's force
         if 1 <= g < 6 and want > g:
             other = g + 1             # the schedule already wants the next gear: preselect it now
@@ -80,32 +64,13 @@ class ShiftPhases:
             return                     # over-rev guard: whatever asked for it, no such downshift
         if want != g:
             self.driver.take_manual_target()
-            self._start_shift(inp, g + 1 if want > g else self._downshift_target(inp, g))
+            self._start_shift(inp, g + 1 if want > g else self.strategy.downshift_target(inp, g, s.reverse))
 
     def _decisions_allowed(self, inp: TcmInputs) -> bool:
         """A shift may be decided (or a kickdown taken deeper): not in limp-home, not on missing
         data, not while the speed signals disagree (plausibility pending)."""
         return not self.protection.s.limp and inp.engine_valid and inp.shafts_valid and inp.feedback_valid \
             and not self.signals.s.plaus.pending()
-
-    def _downshift_target(self, inp: TcmInputs, g: int) -> int:
-        """The gear a downshift from ``g`` goes to: the next lower, or, power-on in D or S with
-        shift.skip_downshifts, the lowest gear the schedule's down lines step to now if that gear
-        is on the other shaft (a DCT shifts between its shafts, so 6-3 is one shift; 6-4 is not),
-        else the one above it, on the other shaft; never one that over-revs. The synchronizer
-        moves the skipped-to gear in on the free shaft in the shift's PRESELECT."""
-        s, cal = self.s, self.cal
-        if not cal.shift.skip_downshifts or self.driver.manual(inp) or s.reverse \
-                or inp.app * 100.0 <= cal.launch.app_min_pct:
-            return g - 1
-        table = self._schedule_table()
-        low = g - 1
-        while low > 1 and desired_gear(cal, low, inp.app, inp.v_vehicle_m_s, table) < low:
-            low -= 1
-        for target in range(low, g - 2):
-            if shaft_of(target) != shaft_of(g) and not self.signals.overrevs(target):
-                return target
-        return g - 1
 
     def _start_shift(self, inp: TcmInputs, target: int) -> None:
         s, cal = self.s, self.cal
@@ -332,7 +297,7 @@ class ShiftPhases:
     def _deepen_kickdown(self, inp: TcmInputs) -> None:
         """A power-on downshift whose pedal was still coming in as it began (a kickdown: the schedule
         wanted the next gear at 57 % on the pedal's way to 100 %) takes the deeper target the
-        schedule wants now (_downshift_target) while the engine flares in its first
+        schedule wants now (Strategy.downshift_target) while the engine flares in its first
         shift.skip_retarget_s, the on-coming still open: the free shaft's synchronizer moves it in
         meanwhile, the flare's reference moves by the slip the new target adds, and its rate is
         set for that slip over the phase's time again."""
@@ -341,7 +306,7 @@ class ShiftPhases:
             return
         if not self._decisions_allowed(inp):
             return
-        new = self._downshift_target(inp, s.gear)
+        new = self.strategy.downshift_target(inp, s.gear, s.reverse)
         if new >= s.target or shaft_of(new) != shaft_of(s.target):
             return
         added = self.signals.guard_shaft_speed(new) - self.signals.guard_shaft_speed(s.target)

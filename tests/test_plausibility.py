@@ -571,7 +571,7 @@ def test_guard_uses_the_highest_plausible_speed_and_refuses_the_overrev():
     c = TcmController(CAL)
     c.signals.s.guard_out_rad_s = S.guard_output_speed_rad_s(st, inp, CAL)
     assert c.signals.overrevs(1) and not c.signals.overrevs(2)
-    assert c._start_gear(0.0, inp) == 2                # the schedule alone says 1st (v = 0)
+    assert c.strategy.start_gear(0.0, inp, c.s.reverse) == 2                # the schedule alone says 1st (v = 0)
     # a sensor confirmed bad no longer counts
     st.sensors["output"].failed = True
     assert S.guard_output_speed_rad_s(st, inp._replace(omega_out_rad_s=0.0), CAL) == pytest.approx(w_out, rel=1e-6)

@@ -64,8 +64,8 @@ def test_the_estimate_reads_the_plants_grade(grade_pct, pedal_pct):
     try:
         while ses.step():
             c = ses.tcm.controller
-            if c.road.s.known:
-                est.append(c.road.climb_pct())
+            if c.strategy.road.s.known:
+                est.append(c.strategy.road.climb_pct())
     finally:
         ses.close()
     truth = 100.0 * math.sin(math.atan(grade_pct / 100.0))

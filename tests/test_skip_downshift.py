@@ -86,7 +86,7 @@ def _controller_at(gear: int, v_kmh: float, cal) -> tuple[TcmController, TcmInpu
 
 
 def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_over_revving():
-    """_downshift_target over 2nd-6th x 10-200 km/h x pedals: the next lower gear, or one on the
+    """Strategy.downshift_target over 2nd-6th x 10-200 km/h x pedals: the next lower gear, or one on the
     other shaft at least three gears down that the schedule's down lines reach and that does not
     over-rev; the cases a driver meets: 6-3 at 64 km/h and 5-2 at 40 km/h at full pedal, 6-5 at
     85 km/h (4th wanted, on 6th's shaft), one step at a light pedal or with the skip off."""
@@ -97,7 +97,7 @@ def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_o
             for app in (0.1, 0.3, 0.6, 1.0):
                 c, inp = _controller_at(gear, float(v), cal)
                 inp = inp._replace(app=app)
-                target = c._downshift_target(inp, gear)
+                target = c.strategy.downshift_target(inp, gear, c.s.reverse)
                 low = gear - 1
                 while low > 1 and desired_gear(cal, low, app, v / 3.6) < low:
                     low -= 1
@@ -110,7 +110,7 @@ def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_o
     def target(gear, v_kmh, app, **over):
         k = load_calibration(over) if over else cal
         c, inp = _controller_at(gear, v_kmh, k)
-        return c._downshift_target(inp._replace(app=app), gear)
+        return c.strategy.downshift_target(inp._replace(app=app), gear, c.s.reverse)
     assert target(6, 64.0, 1.0) == 3
     assert target(5, 40.0, 1.0) == 2
     assert target(6, 85.0, 1.0) == 5
