@@ -1,11 +1,9 @@
-"""The TCM's coast engagement: D with the pedal and the brake off, the car rolling with its
-clutches open (the lever back from N at speed, a clutch let go by lost commands, a TCM restart),
-the rolling gear's clutch pulls the engine up to its shaft and the car coasts on in gear (engine
-braking, fuel cut). It runs as the LAUNCH phase (``s.coast_engage``), entered from STANDSTILL.
-
-A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
-the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_slip``,
-``_set_force``, ``_enter``...), which live in controller.py.
+"""The coast engagement: D with the pedal and the brake off, the car rolling with its clutches open
+(the lever back from N at speed, a clutch let go by lost commands, a TCM restart), the rolling
+gear's clutch pulls the engine up to its shaft and the car coasts on in gear (engine braking,
+fuel cut). It runs as the LAUNCH phase (``p.coast_engage``), entered from STANDSTILL: a part of
+launch control (:class:`tcm.launch.LaunchControl` derives from :class:`CoastEngagement`), in its
+own module to be read on its own; its slip path is in the launch's state.
 """
 from __future__ import annotations
 
@@ -13,22 +11,23 @@ from dbc.enums import ShiftType
 
 from . import laws
 from .inputs import TcmInputs
+from .phase import PhaseControl
 from .schedule import shaft_of
 from .state import Phase
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 
-class CoastEngagement:
-    """The coast engagement (a mixin of TcmController): calibration [coast_engage]."""
+class CoastEngagement(PhaseControl):
+    """The coast engagement (calibration [coast_engage]), launch control's."""
 
     def _coast_engage_wanted(self, inp: TcmInputs, g: int) -> bool:
         """Pedal off in STANDSTILL, the car rolling in ``g`` with its clutch open and the engine at
         or below g's shaft, fast enough (calibration [coast_engage]): g's clutch is to pull the
         engine up, as a coast runs in gear. Not braking (the stall guard's zone), not in reverse or
         limp-home (no slip control), and only with g's slip known and its clutch following."""
-        s, c = self.s, self.cal.coast_engage
-        if not c.enabled or inp.brake_pressed or s.reverse or s.creeping or not 1 <= g <= 6 \
+        p, c = self.p, self.cal.coast_engage
+        if not c.enabled or inp.brake_pressed or p.reverse or p.creeping or not 1 <= g <= 6 \
                 or not self._coast_engage_can_run(inp, g):
             return False
         w_shaft = inp.omega_in(shaft_of(g))
@@ -46,9 +45,9 @@ class CoastEngagement:
         laws.final_approach_reference) from the slip there is, at rest relative to the shaft, over
         the time that keeps the engine's own acceleration within coast_engage.inertia_torque_nm
         (the quintic's peak rate is 1.875 x slip / time)."""
-        s, c = self.s, self.cal.coast_engage
+        s, p, c = self.s, self.p, self.cal.coast_engage
         self._enter(Phase.LAUNCH)
-        s.coast_engage = True
+        p.coast_engage = True
         s.close_t_s = 0.0
         s.close_slip0 = inp.omega_in(shaft_of(g)) - inp.omega_engine_rad_s     # >= 0: engine below
         t = 1.875 * self.cal.model.engine_inertia_kgm2 * s.close_slip0 / c.inertia_torque_nm
@@ -61,8 +60,8 @@ class CoastEngagement:
         slip PI), and once locked FINISH clamps it and DRIVE coasts on. The shaft slowing below
         coast_engage.abort_shaft_rpm, the slip no longer known, limp-home or the clutch not
         following: open again (STANDSTILL ramps the force out)."""
-        s, cal = self.s, self.cal
-        g = s.gear
+        s, p, cal = self.s, self.p, self.cal
+        g = p.gear
         h = shaft_of(g)
         if inp.omega_in(h) < cal.coast_engage.abort_shaft_rpm * RAD_S_PER_RPM or not self._coast_engage_can_run(inp, g):
             self._enter(Phase.STANDSTILL)
@@ -84,8 +83,8 @@ class CoastEngagement:
             demand = max(inp.torque_demand_nm, 0.0)
             self.cmd.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
         err = slip - s.slip_ref
-        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
-        torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, s.integ, cal)
+        _, p.integ = laws.pi_step(err, p.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
+        torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, p.integ, cal)
         # at most coast_engage.torque_margin x what the path needs at its peak, the engine's drag
         # with it: a frozen engine speed (the engine seemed not to rise) wound the PI up to 1195 N
         # in the 0.2 s before the freeze was confirmed, the engine yanked up: -0.8 m/s^2, 33 m/s^3
@@ -94,7 +93,7 @@ class CoastEngagement:
         if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             force = max(force, self._force(g))          # at lock, or past it: never let go again
         self._set_force(g, force)
-        if self._locked(slip, dt) or s.t_phase_s > cal.coast_engage.time_max_s + cal.shift.max_shift_time_s:
+        if self._locked(slip, dt) or p.t_phase_s > cal.coast_engage.time_max_s + cal.shift.max_shift_time_s:
             self._enter(Phase.FINISH)
-            s.target = g
-            s.kind = ShiftType.NONE
+            p.target = g
+            p.kind = ShiftType.NONE

@@ -1,68 +1,80 @@
-"""TCM state machine: inputs -> shift schedule, preselection, launch and clutch control -> outputs.
+"""The TCM's cycle: validated inputs -> driver intent -> strategy -> launch or shift control ->
+protection -> outputs. ``TcmController(cal).update(inputs) -> TcmOutputs``, no I/O.
 
-Phases are an Enum; each phase's clutch law is a small function in `tcm.laws`. The controller holds
-no I/O: ``update(inputs) -> TcmOutputs``.
+Components, each owning its state (``.s``, a small dataclass) and called with what it needs:
 
-Strategies (thesis chapter 4):
-- Launch (4.1, 4.2): C1 torque closed-loop on engine speed; the reference rises at `a` to an
-  APP-dependent speed, holds, then follows the input shaft with a decaying slip.
-- Power-on upshift: RELEASE the off-going clutch until it slips positively; TORQUE phase: the
-  on-coming takes the engine torque while a slip controller keeps the off-going slip positive (no
-  negative off-going torque), then the off-going opens; INERTIA phase: the on-coming pulls the
-  engine down along a slip ramp with limited force, eased before lock (fig. 5.6).
-- Power-on downshift: INERTIA phase first (the off-going lets the engine flare to the on-coming
-  shaft speed plus a small overshoot), then TORQUE phase (handover), then the on-coming closes.
-- Power-off up/downshifts: the clutches cross over without slip control, then the on-coming
-  clutch brings the engine to its shaft speed (pulls it down, or drags it up).
-- Preselection per table 4.1; synchronizers are commanded only on the shaft whose clutch is open.
+- ``signals`` (tcm.signals.SignalValidation): plausibility, substitutes, sample ages, shaft
+  accelerations; returns the validated inputs the rest of the cycle uses.
+- ``adaptation`` (tcm.adaptation.FrictionAdaptation): the clutches' learned friction.
+- ``strategy`` (tcm.strategy.Strategy) with its ``road`` load estimate (tcm.roadload): schedule,
+  preselection, target gear.
+- ``protection`` (tcm.protection.Protection): heat, limp-home, actuator watch, torque limits.
+- ``driver`` (tcm.driver.DriverIntent): lever, mode, tips, refusals.
+- ``launch`` (tcm.launch.LaunchControl, with tcm.coast): STANDSTILL, LAUNCH, the stall guard.
+- ``shift`` (tcm.shifting.ShiftControl, with tcm.guards): DRIVE and a shift's phases.
 
-Layout: this module runs the cycle and holds the helpers; the phases' handlers are in
-`tcm.launch` (STANDSTILL, LAUNCH, the stall guard), `tcm.coast` (the coast engagement, run as
-LAUNCH) and `tcm.shifting` (DRIVE and a shift's phases, skip downshifts), the friction adaptation in `tcm.adaptation`, the torque cut, limp-home, thermal
-protection and actuator watch in `tcm.guards`; `tcm.state` has the phases, the state and the
-outputs.
+What they share is owned here and passed explicitly: the phase state ``s``
+(tcm.state.TcmState: phase, gear, target, timers), written by launch and shift control in their
+phase transitions and by this controller when the drive mode changes; and the actuator command
+``cmd`` (tcm.state.ActuatorCommand: clutch forces, synchronizer targets, torque request, torque
+cut). Each cycle ``cmd.request`` is cleared, the one phase that runs (or the stall guard, or a
+shift's actuator guard, which pre-empt it) writes the forces, synchronizers and maybe a request,
+and protection's limits (``limit_torque``) come last; ``cmd`` as it stands then is sent. The
+running phase is chosen by an explicit table over :class:`~tcm.state.Phase`
+(``self._phase_step``). Control laws are small pure functions in tcm.laws; calibration is data
+(tcm.calibration).
 """
 from __future__ import annotations
 
 from dbc.enums import Gear, DriveMode, ShiftType, TorqueRequestMode
 
 from . import laws
-from .calibration import Calibration, load_calibration
-from .coast import CoastEngagement
-from .driver import DRIVING, FORWARD, DriverIntent
-from .guards import Guards
-from .inputs import TcmInputs
-from .signals import SignalValidation, locked_torque_nm
-from .strategy import Strategy
-from .protection import Protection
 from .adaptation import FrictionAdaptation
-from .launch import LaunchPhases
+from .calibration import Calibration, load_calibration
+from .driver import DRIVING, FORWARD, DriverIntent
+from .inputs import TcmInputs
+from .launch import LaunchControl
+from .phase import enter_phase
+from .protection import Protection
 from .schedule import shaft_of
-from .shifting import ShiftPhases
+from .shifting import ShiftControl
+from .signals import SignalValidation
 from .state import BUS_PHASE, SHIFTING, ActuatorCommand, Phase, TcmOutputs, TcmState
-
-_LIMP_TAKES_OVER = SHIFTING | {Phase.LAUNCH}      # the phases limp-home's beginning acts on
+from .strategy import Strategy
 
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 
-class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
-    """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
-    standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
-    the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,
-    actuator watch) in tcm/guards.py."""
+class TcmController:
+    """The TCM's cycle (:meth:`update`): the components, the phase state and the actuator command
+    they share, and the arbitration between them."""
 
     def __init__(self, cal: Calibration | None = None):
-        self.cal = cal or load_calibration()
-        self.adaptation = FrictionAdaptation(self.cal)
-        self.signals = SignalValidation(self.cal, self.adaptation)
-        self.driver = DriverIntent(self.cal, self.signals)
+        cal = self.cal = cal or load_calibration()
+        self.adaptation = FrictionAdaptation(cal)
+        self.signals = SignalValidation(cal, self.adaptation)
+        self.driver = DriverIntent(cal, self.signals)
+        self.protection = Protection(cal)
+        self.strategy = Strategy(cal, self.signals, self.driver, self.protection)
         self.s = TcmState(adaptation=self.adaptation.s)
         self.cmd = ActuatorCommand()
-        self.protection = Protection(self.cal)
-        self.strategy = Strategy(self.cal, self.signals, self.driver, self.protection)
+        parts = (cal, self.s, self.cmd, self.signals, self.adaptation, self.protection, self.strategy, self.driver)
+        self.launch = LaunchControl(*parts)
+        self.shift = ShiftControl(*parts, launch=self.launch)
+        #: what runs in each phase, given a drive mode (P and N run ``_neutral`` outright)
+        self._phase_step = {
+            Phase.NEUTRAL: self._neutral,
+            Phase.STANDSTILL: self.launch.step_standstill,
+            Phase.LAUNCH: self.launch.step_launch,
+            Phase.DRIVE: self.shift.step_drive,
+            Phase.PRESELECT: self.shift.step_preselect,
+            Phase.RELEASE: self.shift.step_release,
+            Phase.TORQUE: self.shift.step_torque,
+            Phase.INERTIA: self.shift.step_inertia,
+            Phase.FINISH: self.shift.step_finish,
+        }
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -70,27 +82,32 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
 
     # ------------------------------------------------------------------------------------------
     def update(self, inp: TcmInputs) -> TcmOutputs:
-        s, cal = self.s, self.cal
+        s, cal, cmd = self.s, self.cal, self.cmd
         dt = 0.01 if self._t_last is None else max(inp.t_s - self._t_last, 1e-4)
         self._t_last = inp.t_s
         s.t_phase_s += dt
         s.t_shift_s += dt
         s.t_since_shift_s += dt
-        inp = self.signals.update(inp, dt, s.phase, s.gear, self.cmd.request)
+        # validated inputs, and what is estimated from them
+        inp = self.signals.update(inp, dt, s.phase, s.gear, cmd.request)
         sig = self.signals.s
         plaus = sig.plaus
         prot = self.protection
         self.adaptation.update(inp, s.phase, prot.s.limp, plaus, dt)
         self.strategy.road.update(inp, sig.gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
-        prot.watch_actuators(inp, self.cmd.force_n, dt)
-        prot.thermal(inp, self.cmd.force_n, self.adaptation.s.friction_ratio, plaus, dt)
+        # protection's judgement of the actuators, the heat and whether slip control is possible
+        prot.watch_actuators(inp, cmd.force_n, dt)
+        prot.thermal(inp, cmd.force_n, self.adaptation.s.friction_ratio, plaus, dt)
         degraded_changed, limp_begins = prot.update_limp(inp, self.signals.engine_speed_ok(inp), plaus, dt)
         if degraded_changed and s.phase is Phase.STANDSTILL and not s.reverse:
-            s.gear = self.strategy.start_gear(0.0, inp, s.reverse)          # waiting to launch: limp's gear, or back
-        if limp_begins and s.phase in _LIMP_TAKES_OVER:
-            self._limp_takes_over(inp)
-        self.cmd.request = (TorqueRequestMode.NONE, 0.0)
-
+            s.gear = self.strategy.start_gear(0.0, inp, s.reverse)     # waiting to launch: limp's gear, or back
+        if limp_begins:
+            if s.phase is Phase.LAUNCH:
+                self.launch.limp_begins(inp)
+            elif s.phase in SHIFTING:
+                self.shift.limp_begins(inp)
+        cmd.request = (TorqueRequestMode.NONE, 0.0)
+        # the driver's intent
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
         mode, step = self.driver.update(inp, v_fwd)
@@ -98,9 +115,10 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
             self._fresh = False
             if mode in FORWARD:
                 self._resume(inp)
+        # the phase that runs
         if mode not in DRIVING:
             if s.phase is not Phase.NEUTRAL:
-                self._enter(Phase.NEUTRAL)
+                enter_phase(s, Phase.NEUTRAL, self.adaptation)
                 s.gear = 0
             self._neutral(inp, dt)
         else:
@@ -109,18 +127,16 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 s.reverse = reverse
                 s.gear = Gear.REVERSE if reverse else self.strategy.start_gear(inp.app, inp, s.reverse)
                 s.target = s.gear
-                self.cmd.force_n = [min(self.cmd.force_n[0], 0.0), min(self.cmd.force_n[1], 0.0)]
-                self._enter(Phase.STANDSTILL)
+                cmd.force_n = [min(cmd.force_n[0], 0.0), min(cmd.force_n[1], 0.0)]
+                enter_phase(s, Phase.STANDSTILL, self.adaptation)
             if step and not reverse and 1 <= s.gear <= 6:
                 self.driver.tip(inp, mode, step, s.gear)
-            if not self._stall_guard(inp) and not self._shift_actuator_lost(inp):
-                handler = getattr(self, "_" + s.phase.name.lower())
-                handler(inp, dt)
+            if not self.launch.stall_guard(inp) and not self.shift.actuator_lost(inp):
+                self._phase_step[s.phase](inp, dt)
         self.driver.take_mode(mode)
-        prot.limit_torque(inp, s.phase, s.gear, self.cmd, plaus, dt)
+        # protection's torque limits on the request the phase left
+        prot.limit_torque(inp, s.phase, s.gear, cmd, plaus, dt)
         return self._outputs(inp, mode)
-
-    # ---- driver, signals, heat ---------------------------------------------------------------
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
@@ -138,59 +154,18 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
                 s.reverse = False
                 self.cmd.force_n[h - 1] = force
                 self.cmd.sync = [inp.sync_p1, inp.sync_p2]
-                self._enter(Phase.DRIVE)
+                enter_phase(s, Phase.DRIVE, self.adaptation)
                 return
 
-    # ---- helpers -----------------------------------------------------------------------------
-    def _enter(self, phase: Phase) -> None:
-        self.s.phase = phase
-        # what the adaptation learned counts from the next phase on: a k-factor that moved under
-        # the launch's or a shift's closed loop would move its force for the same torque mid-way
-        self.adaptation.take_in_use()
-        self.s.t_phase_s = 0.0
-        self.s.integ = 0.0
-        self.s.lock_timer_s = 0.0
-        self.s.creeping = False
-        self.s.coast_engage = False          # set again by _begin_coast_engage after its _enter
-        if phase is not Phase.DRIVE:
-            self.s.limp_hold_s = 0.0       # limp's open-loop inertia phase (_limp_inertia_hold) is DRIVE's
-
-    def _slip(self, inp: TcmInputs, gear: int) -> float:
-        return inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))
-
-    def _locked(self, slip: float, dt: float) -> bool:
-        s = self.s
-        if abs(slip) < self.cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
-            s.lock_timer_s += dt
-        else:
-            s.lock_timer_s = 0.0
-        return s.lock_timer_s >= self.cal.clutch.lock_confirm_s
-
-    def _set_force(self, gear: int, force: float) -> None:
-        self.cmd.force_n[shaft_of(gear) - 1] = min(max(force, 0.0), self.cal.clutch.clamp_force_max_n)
-
-    def _force(self, gear: int) -> float:
-        return self.cmd.force_n[shaft_of(gear) - 1]
-
-    def _select(self, gear: int) -> None:
-        self.cmd.sync[shaft_of(gear) - 1] = gear
-
-    def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        return laws.clamp_force_n(max(locked_torque_nm(inp, gear, self.cal), inp.torque_demand_nm), self.cal,
-                                  self.adaptation.static_ratio(gear))
-
-    def _ramp_force(self, gear: int, target: float, dt: float, rate_down: float | None = None) -> None:
-        rate = self.cal.clutch.clamp_ramp_n_s
-        self._set_force(gear, laws.rate_limit(self._force(gear), target, rate, rate_down or rate, dt))
-
-    # ---- phases ------------------------------------------------------------------------------
+    # ---- the phase the controller runs itself ---------------------------------------------------
     def _neutral(self, inp: TcmInputs, dt: float) -> None:
+        """P or N: both clutches open at the release rate; then the gear that fits the speed and
+        its neighbour are selected, ready for D (1st and 2nd at rest)."""
         cmd = self.cmd
         rate = self.cal.shift.release_rate_n_s
         for h in (0, 1):
             cmd.force_n[h] = laws.rate_limit(cmd.force_n[h], 0.0, rate, rate, dt)
         if max(cmd.force_n) == 0.0:
-            # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
             g = self.strategy.start_gear(0.0, inp, self.s.reverse)
             other = self.strategy.preselect_beside(g)
             cmd.sync[shaft_of(g) - 1] = g
@@ -209,11 +184,10 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, Guards):
         hot = max(prot.temp_c)
         bad = self.signals.s.plaus.failed_set()
         # nothing waits for a gear in DRIVE with no shift wanted, nor in STANDSTILL rolling with the
-        # pedal off (a coast engagement waits, unhurried): there a gear changed at the full force as
-        # the rolling gear stepped down gave -0.83 m/s^2 for a few cycles at 53 km/h
+        # pedal off (a coast engagement waits, unhurried): the synchronizers move gently there
         rolling = s.phase is Phase.STANDSTILL and inp.v_vehicle_m_s * 3.6 > cal.creep.max_kmh \
             and inp.app * 100.0 <= cal.launch.app_min_pct
-        fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not s.shift_wanted) or rolling, cal)
+        fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not self.shift.s.shift_wanted) or rolling, cal)
         return TcmOutputs(
             force_c1_n=cmd.force_n[0], force_c2_n=cmd.force_n[1], sync_p1=cmd.sync[0], sync_p2=cmd.sync[1],
             sync_force_p1_n=fork_n, sync_force_p2_n=fork_n,

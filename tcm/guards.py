@@ -1,9 +1,7 @@
-"""The TCM's guards: a part of :class:`tcm.controller.TcmController`, split out to be read on its
-own -- the upshift's torque cut, limp-home (its gear and its engine-speed limit), the clutches'
-temperature estimate and their protection, and the actuator watch (a clutch whose actual force
-does not follow its command, and the engine torque limit while it does not). The methods use the
-controller's state (``self.s``), calibration (``self.cal``) and helpers, which live in
-controller.py.
+"""Shift control's guards: what limp-home does to a shift under way, a shift whose clutch stops
+following its command, and limp-home's open-loop inertia phase. A part of shift control
+(:class:`tcm.shifting.ShiftControl` derives from :class:`ShiftGuards`), in its own module to be
+read on its own.
 """
 from __future__ import annotations
 
@@ -11,26 +9,22 @@ from dbc.enums import ShiftType
 
 from . import laws
 from .inputs import TcmInputs
+from .phase import PhaseControl
 from .schedule import shaft_of
 from .state import SHIFTING, Phase
 
 
-class Guards:
-    """Torque cut, limp-home, the neutral speed limit, thermal protection, actuator watch (a mixin
-    of TcmController)."""
+class ShiftGuards(PhaseControl):
+    """Limp-home and the actuator watch acting on a shift (shift control's)."""
 
-    def _limp_takes_over(self, inp: TcmInputs) -> None:
-        """Limp-home begins in a launch or a shift (no slip control from now on). A launch goes on
-        if its slip is known (substitutes), else the car waits in STANDSTILL. A shift whose
-        on-coming carries the drive already, or whose gear left would over-rev, is held in its
-        target; any other goes back to the gear it left."""
-        s = self.s
-        if s.phase is Phase.LAUNCH:
-            if not self.signals.slip_known(inp, s.gear):
-                self._enter(Phase.STANDSTILL)    # else the launch goes on (substitutes)
-        elif s.target != s.gear and inp.sync(shaft_of(s.target)) == s.target and (
-                (s.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == s.target)
-                or self.signals.overrevs(s.gear)
+    def limp_begins(self, inp: TcmInputs) -> None:
+        """Limp-home begins in a shift (no slip control from now on). A shift whose on-coming
+        carries the drive already, or whose gear left would over-rev, is held in its target; any
+        other goes back to the gear it left."""
+        p = self.p
+        if p.target != p.gear and inp.sync(shaft_of(p.target)) == p.target and (
+                (p.phase in (Phase.INERTIA, Phase.FINISH) and self._carrying_gear() == p.target)
+                or self.signals.overrevs(p.gear)
                 or (inp.engine_valid and inp.shafts_valid and self._limp_overrevs_upshift())):
             # the on-coming carries the drive already, or the gear the shift leaves would
             # over-rev: limp holds the target (sent back to the off-going, the off-going's clutch
@@ -40,7 +34,7 @@ class Guards:
         else:
             self._abort()
 
-    def _shift_actuator_lost(self, inp: TcmInputs) -> bool:
+    def actuator_lost(self, inp: TcmInputs) -> bool:
         """The clutch a shift under way hangs on does not follow (its commands lost, the actuator
         without power): the shift cannot be controlled. Before the off-going lets go (PRESELECT)
         the shift is given up and DRIVE re-engages the gear once its clutch slips; from RELEASE on
@@ -50,13 +44,13 @@ class Guards:
         limit while the free engine ran into its fuel cut, and took the engine down from 6832 rpm
         at once when the commands came back (1-2 at 80 % pedal, the clutch commands lost 2 s: the
         shift took 2.46 s and jerked 76 m/s^3 low-passed)."""
-        s = self.s
-        if s.phase not in SHIFTING or s.target == s.gear:
+        p = self.p
+        if p.phase not in SHIFTING or p.target == p.gear:
             return False
         # an off-going clutch let go early only flares the engine, which the shift's slip control
         # takes care of
-        synced = inp.sync(shaft_of(s.target)) == s.target
-        if s.phase is Phase.INERTIA and s.controlling == s.gear and synced:
+        synced = inp.sync(shaft_of(p.target)) == p.target
+        if p.phase is Phase.INERTIA and p.controlling == p.gear and synced:
             # a power-on downshift's flare: the off-going letting go only flares the engine
             # sooner towards the on-coming's speed, which the shift waits for anyway. Handed
             # over here, the launch's final approach met an engine flaring through the shaft
@@ -65,31 +59,31 @@ class Guards:
         carrying = self._carrying_gear()
         if not self.protection.not_following(carrying):
             return False
-        if s.phase is Phase.PRESELECT:
+        if p.phase is Phase.PRESELECT:
             self._abort()
             return True
-        s.aborted_shifts += 1
-        s.t_since_shift_s = 0.0
-        g = s.target
+        p.aborted_shifts += 1
+        p.t_since_shift_s = 0.0
+        g = p.target
         if not synced:
             # a deepened kickdown whose synchronizer never got its gear in (its commands lost with
             # the clutches'): the gear that is in on that shaft, if one fits the speed, else the
             # off-going's
             engaged = inp.sync(shaft_of(g))
             g = engaged if 1 <= engaged <= 6 and shaft_of(engaged) == shaft_of(g) and not self.signals.overrevs(engaged) \
-                else s.gear
-        self._reengage(inp, g)
+                else p.gear
+        self.launch.reengage(inp, g)
         return True
 
     def _carrying_gear(self) -> int:
         """The gear whose clutch the drive hangs on in a shift: the off-going until it slips, the
         clutch bringing the engine to its new speed in an inertia phase, else the on-coming."""
-        s = self.s
-        if s.phase in (Phase.PRESELECT, Phase.RELEASE):
-            return s.gear
-        if s.phase is Phase.INERTIA:
-            return s.controlling
-        return s.target
+        p = self.p
+        if p.phase in (Phase.PRESELECT, Phase.RELEASE):
+            return p.gear
+        if p.phase is Phase.INERTIA:
+            return p.controlling
+        return p.target
 
     def _limp_overrevs_upshift(self) -> bool:
         """An upshift whose gear left already turns its shaft above limp.engine_speed_max_rpm:
@@ -100,8 +94,8 @@ class Guards:
         the engine's torque and the shafts' speeds): with the engine frame or the shaft frame lost
         in the torque phase, going back to the gear left stayed the gentler way (42-46 against
         56-62 m/s^3 low-passed, 10 kJ less)."""
-        s = self.s
-        return s.target > s.gear and self.signals.guard_shaft_speed(s.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
+        p = self.p
+        return p.target > p.gear and self.signals.guard_shaft_speed(p.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
 
     def _limp_inertia_hold(self, inp: TcmInputs) -> None:
         """Limp-home takes a shift's target before the on-coming has brought the engine to its
@@ -113,33 +107,33 @@ class Guards:
         the limp clamp instead, the on-coming yanked the engine down 900 rpm in a 1-2 at 40 %
         pedal (230 N m, 79 m/s^3 low-passed); held at a constant force, it locked at full
         deceleration (214 N m, 80 m/s^3)."""
-        s, cal = self.s, self.cal
+        s, p, cal = self.s, self.p, self.cal
         if not (inp.engine_valid and inp.shafts_valid):
             return               # the open loop needs the engine's torque and the shafts' speeds
-        if s.phase in (Phase.RELEASE, Phase.TORQUE):
-            slip = inp.omega_in(shaft_of(s.gear)) - inp.omega_in(shaft_of(s.target))
+        if p.phase in (Phase.RELEASE, Phase.TORQUE):
+            slip = inp.omega_in(shaft_of(p.gear)) - inp.omega_in(shaft_of(p.target))
             if slip <= 0.0:
                 return
             s.slip_ref = slip
             s.slip_rate = slip / (laws.inertia_time_s(inp.app, cal) * cal.limp.inertia_time_factor)
             s.limp_hold_nm = 0.0
-        elif s.phase is not Phase.INERTIA or s.slip_rate <= 0.0 or s.slip_ref * s.inertia_slip_sign <= 0.0:
+        elif p.phase is not Phase.INERTIA or s.slip_rate <= 0.0 or s.slip_ref * s.inertia_slip_sign <= 0.0:
             return
         else:
-            s.limp_hold_nm = s.integ           # what the phase's PI had learned stays (without it: -507 N)
-        s.limp_hold_s = abs(s.slip_ref) / s.slip_rate + 5.0 * cal.shift.ease_time_s   # at most
-        s.limp_shaft_accel = self.signals.s.shaft_accel[shaft_of(s.target) - 1]
+            s.limp_hold_nm = p.integ           # what the phase's PI had learned stays (without it: -507 N)
+        p.limp_hold_s = abs(s.slip_ref) / s.slip_rate + 5.0 * cal.shift.ease_time_s   # at most
+        s.limp_shaft_accel = self.signals.s.shaft_accel[shaft_of(p.target) - 1]
 
     def _limp_inertia_step(self, inp: TcmInputs, gear: int, dt: float) -> None:
         """One cycle of the open-loop inertia phase (_limp_inertia_hold): the on-coming's torque
         is what takes the engine along the slip reference (eq. 3.1 with the reference's
         acceleration, no feedback), until the reference has crossed zero."""
-        s, cal = self.s, self.cal
+        s, p, cal = self.s, self.p, self.cal
         prev = s.slip_ref
         s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
-        s.limp_hold_s = max(s.limp_hold_s - dt, 0.0)
+        p.limp_hold_s = max(p.limp_hold_s - dt, 0.0)
         if prev * s.slip_ref <= 0.0:
-            s.limp_hold_s = 0.0                          # the reference is through: clamp from here
+            p.limp_hold_s = 0.0                          # the reference is through: clamp from here
         # the shaft's acceleration through the launch's final-approach filter: its ringing fed
         # straight into an open-loop force stepped it by 630 N
         s.limp_shaft_accel = laws.low_pass(s.limp_shaft_accel, self.signals.s.shaft_accel[shaft_of(gear) - 1], dt,
@@ -151,10 +145,17 @@ class Guards:
     def _hold_target(self) -> None:
         """A shift handed over to its target without slip control: the target is the gear, DRIVE
         clamps its clutch and opens the off-going."""
-        s = self.s
-        s.gear = s.target
-        s.kind = ShiftType.NONE
-        s.t_since_shift_s = 0.0
-        s.aborted_shifts += 1
+        p = self.p
+        p.gear = p.target
+        p.kind = ShiftType.NONE
+        p.t_since_shift_s = 0.0
+        p.aborted_shifts += 1
         self._enter(Phase.DRIVE)
 
+    def _abort(self) -> None:
+        p = self.p
+        p.aborted_shifts += 1
+        p.target = p.gear
+        p.kind = ShiftType.NONE
+        p.t_since_shift_s = 0.0
+        self._enter(Phase.DRIVE)

@@ -1,31 +1,76 @@
-"""The TCM's standstill and launch phases (thesis 4.1, 4.2), and the stall guard that hands a
-moving car back to them: creep, the launch's engine-speed control, its final approach to lock.
+"""Launch control: STANDSTILL and LAUNCH (thesis 4.1, 4.2) -- creep, the launch's engine-speed
+control and its final approach to lock, a re-engagement on a rolling car, the coast engagement
+(tcm.coast) -- and the stall guard that hands a moving car back to them.
 
-A part of :class:`tcm.controller.TcmController`, split out to be read on its own: the methods use
-the controller's state (``self.s``), calibration (``self.cal``) and helpers (``_slip``,
-``_set_force``, ``_enter``...), which live in controller.py.
+:class:`LaunchControl` owns :class:`LaunchState` (the references of the launch under way). The
+controller calls ``stall_guard`` every cycle in a drive mode (it may take over whatever the
+phase) and ``step_standstill`` or ``step_launch`` when that phase runs; shift control calls
+``reengage`` and ``restart_reference`` when it hands the car over to a launch. It writes the phase
+state and the actuator command (tcm.phase).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from dbc.enums import RefuseReason, ShiftType, TorqueRequestMode
 
 from . import laws
 from .inputs import TcmInputs
+from .adaptation import FrictionAdaptation
+from .calibration import Calibration
+from .coast import CoastEngagement
+from .driver import DriverIntent
+from .protection import Protection
 from .schedule import shaft_of
-from .state import Phase
+from .signals import SignalValidation
+from .state import ActuatorCommand, Phase, TcmState
+from .strategy import Strategy
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 
-class LaunchPhases:
-    """STANDSTILL and LAUNCH, and the stall guard (a mixin of TcmController)."""
+@dataclass
+class LaunchState:
+    w_ref: float = 0.0                 # the engine-speed reference [rad/s]
+    slip_ref: float = 0.0              # the final approach's (or coast engagement's) slip reference [rad/s]
+    launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
+    launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
+    closing: bool = False              # the launch's final approach has begun (eq. 4.2)
+    close_t_s: float = 0.0             # ... this long ago,
+    close_slip0: float = 0.0           # at this slip [rad/s]
+    close_rate0: float = 0.0           # falling at this rate [rad/s^2]
+    close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
+    launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
+    tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
+    tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
+    launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
+    rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
+    launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
+    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
+    launch_descent: float = 0.0        # ... with the engine above its shaft: the reference's descent rate then [rad/s^2]
+    launch_descent_s: float = 0.0      # ... which it has been ramping in to for this long [s]
 
-    def _standstill(self, inp: TcmInputs, dt: float) -> None:
+
+class LaunchControl(CoastEngagement):
+    """STANDSTILL and LAUNCH, the coast engagement, and the stall guard."""
+
+    def __init__(self, cal: Calibration, p: TcmState, cmd: ActuatorCommand, signals: SignalValidation,
+                 adaptation: FrictionAdaptation, protection: Protection, strategy: Strategy, driver: DriverIntent):
+        super().__init__(cal, p, cmd, signals, adaptation, protection, strategy, driver)
+        self.s = LaunchState()
+
+    def limp_begins(self, inp: TcmInputs) -> None:
+        """Limp-home begins in LAUNCH: the launch goes on if its slip is known (substitutes), else
+        the car waits in STANDSTILL."""
+        p = self.p
+        if not self.signals.slip_known(inp, p.gear):
+            self._enter(Phase.STANDSTILL)
+
+    def step_standstill(self, inp: TcmInputs, dt: float) -> None:
         """Gear selected, clutch open or creeping; launch when the pedal asks for it."""
-        s, cal = self.s, self.cal
-        g = s.gear = s.target = self.strategy.rolling_gear(inp, s.gear, s.reverse, self.cmd.force_n)
+        p, cal = self.p, self.cal
+        g = p.gear = p.target = self.strategy.rolling_gear(inp, p.gear, p.reverse, self.cmd.force_n)
         other = self.strategy.preselect_beside(g)       # rolling (a TCM restart, the stall guard) too
         self._set_force(other, 0.0)
         self._select(g)
@@ -38,7 +83,7 @@ class LaunchPhases:
             self.driver.refuse(RefuseReason.CLUTCH_OVER_TEMP, inp.t_s)
         if pedal and inp.engine_valid and inp.engine_running and not self.protection.s.overheated \
                 and (not self.protection.s.limp or self.signals.slip_known(inp, g)):
-            self._restart_launch_reference(inp, g)
+            self.restart_reference(inp, g)
             self._enter(Phase.LAUNCH)
             return
         if not pedal and self._coast_engage_wanted(inp, g):
@@ -48,18 +93,18 @@ class LaunchPhases:
         # the speed limit has a hysteresis (a car rolling at max_kmh made the creep force chatter on
         # and off, 0-180 N every 0.18 s), and a creep that ends by speed alone ramps out as gently
         # as it came in; braking or the pedal release it at once
-        slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if s.creeping else 0.0)
+        slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if p.creeping else 0.0)
         allowed = (not pedal and not inp.brake_pressed and slow
                    and not self.protection.s.limp and not self.protection.s.overheated and inp.engine_running)
         # start only while the shaft is well below the engine (never drag a locked engine below
         # idle), then hold the creep force, locked or not, until the driver brakes or accelerates
-        s.creeping = allowed and (s.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
-        target = self.adaptation.force_for_torque(g, cal.creep.torque_nm, 1.0) if s.creeping else 0.0
+        p.creeping = allowed and (p.creeping or self._slip(inp, g) > cal.creep.start_slip_rpm * RAD_S_PER_RPM)
+        target = self.adaptation.force_for_torque(g, cal.creep.torque_nm, 1.0) if p.creeping else 0.0
         by_speed = not slow and not pedal and not inp.brake_pressed
         self._set_force(g, laws.rate_limit(self._force(g), target, cal.creep.ramp_n_s,
                                            cal.creep.ramp_n_s if by_speed else cal.shift.release_rate_n_s, dt))
 
-    def _restart_launch_reference(self, inp: TcmInputs, gear: int) -> None:
+    def restart_reference(self, inp: TcmInputs, gear: int) -> None:
         """The launch's engine-speed reference starts at the engine, its acceleration at the shaft's
         (what a final approach begun at once would follow)."""
         s = self.s
@@ -113,10 +158,10 @@ class LaunchPhases:
         if want < max(inp.torque_demand_nm, 0.0):
             self.cmd.request = (TorqueRequestMode.LIMIT, want)
 
-    def _launch(self, inp: TcmInputs, dt: float) -> None:
-        s, cal = self.s, self.cal
-        g = s.gear
-        if s.coast_engage:
+    def step_launch(self, inp: TcmInputs, dt: float) -> None:
+        s, p, cal = self.s, self.p, self.cal
+        g = p.gear
+        if p.coast_engage:
             self._coast_engage_step(inp, dt)        # the pedal too: _coast_engage_step says why
             return
         if inp.app * 100.0 <= cal.launch.app_min_pct or not self.signals.slip_known(inp, g):
@@ -134,15 +179,15 @@ class LaunchPhases:
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
             # is brought down along the reference when the actuator is back, not by a wound-up PI
             # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
-            self._restart_launch_reference(inp, g)
-            s.integ = 0.0
+            self.restart_reference(inp, g)
+            p.integ = 0.0
         elif s.closing and inp.omega_in(shaft_of(g)) < cal.launch.close_abandon_shaft_rpm * RAD_S_PER_RPM:
             # the shaft slows under the final approach (the car braked; a stall guard's hand-over
             # that caught the driveline's ringing above close_min_shaft_rpm for a cycle): a lock now
             # drags the engine below idle (brake_to_rest: stalled from 830 rpm in 0.25 s). Back to
             # the launch's engine-speed control; the approach begins again once the shaft turns
-            self._restart_launch_reference(inp, g)
-            s.integ = 0.0
+            self.restart_reference(inp, g)
+            p.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
         warm = self.protection.warm()
@@ -169,10 +214,10 @@ class LaunchPhases:
         # ABS speed is a magnitude; the output shaft's sign says which way the car rolls
         v_signed = math.copysign(inp.v_vehicle_m_s, inp.omega_out_rad_s) if inp.omega_out_rad_s else inp.v_vehicle_m_s
         cap = laws.launch_torque_cap_nm(inp.omega_engine_rad_s, inp.torque_engine_nm, cal)
-        v_fwd = -v_signed if s.reverse else v_signed
+        v_fwd = -v_signed if p.reverse else v_signed
         s.launch_behind_m = max(0.0, s.launch_behind_m - v_fwd * dt)
-        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, s.reverse, dt, cal, cap, s.launch_behind_m)
-        floor = laws.launch_min_torque_nm(v_signed, s.reverse, cal, s.rollback_nm, cap)
+        s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, p.reverse, dt, cal, cap, s.launch_behind_m)
+        floor = laws.launch_min_torque_nm(v_signed, p.reverse, cal, s.rollback_nm, cap)
         # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
         # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
         close_slip = cal.launch.close_slip_rpm * RAD_S_PER_RPM
@@ -249,11 +294,11 @@ class LaunchPhases:
             accel_ref = s.launch_accel = (s.w_ref - w_ref_prev) / dt
         if closing:
             self._reengage_cut(inp, min(-accel_ref, s.launch_descent))   # the final approach: it fades
-        integ_prev = s.integ
+        integ_prev = p.integ
         err = inp.omega_engine_rad_s - s.w_ref
-        _, s.integ = laws.pi_step(err, s.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
+        _, p.integ = laws.pi_step(err, p.integ, 0.0, cal.launch.ki_nm_rad, dt, 150.0)
         torque = (inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * accel_ref
-                  + cal.launch.kp_nm_s_rad * err + s.integ)
+                  + cal.launch.kp_nm_s_rad * err + p.integ)
         if torque < floor:
             torque = floor
             if err < 0.0:
@@ -261,11 +306,11 @@ class LaunchPhases:
                 # (on a 12 % hill at 40 % pedal it reached -150 N m in the 1.6 s the engine lagged
                 # its reference, so the engine flared 300 rpm past its target before the clutch
                 # took it, and then the clutch took it at once: 33 -> 85 N m in 0.1 s, a lurch)
-                s.integ = integ_prev
+                p.integ = integ_prev
         force = self.adaptation.force_for_torque(g, torque, slip)
         if tip_out and force > self._force(g):
             force = self._force(g)                       # the clutch never clamps harder in a tip-out
-            s.integ = integ_prev
+            p.integ = integ_prev
         if s.tip_in and not closing:
             # a tip-in: eq. 4.1's reference speeds up towards the higher target and its feed-forward
             # J_e x a asked the clutch to let go for the engine to follow (30 -> 70 % at 1.5 s: 640
@@ -273,7 +318,7 @@ class LaunchPhases:
             # the engine's extra torque speeds it up, until the PI asks for more than that
             if force < self._force(g):
                 force = self._force(g)
-                s.integ = integ_prev
+                p.integ = integ_prev
             else:
                 s.tip_in = False
         if closing and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
@@ -281,10 +326,10 @@ class LaunchPhases:
         self._set_force(g, force)
         if self._locked(slip, dt) and closing:
             self._enter(Phase.FINISH)
-            s.target = g
-            s.kind = ShiftType.NONE
+            p.target = g
+            p.kind = ShiftType.NONE
 
-    def _reengage(self, inp: TcmInputs, g: int, ramp_other: bool = False) -> None:
+    def reengage(self, inp: TcmInputs, g: int, ramp_other: bool = False) -> None:
         """``g`` re-engaged on a rolling car under engine-speed control, as in a launch: the other
         clutch opens (at once, or with ``ramp_other`` at the release rate in LAUNCH: the stall
         guard's hand-over from a shift's torque phase, whose off-going still carries torque, dropped
@@ -292,16 +337,16 @@ class LaunchPhases:
         keeps its force, and g is the gear, no shift pending. Without the pedal, or with g's slip
         unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over and a shift given
         up for a clutch that does not follow: that one's command goes at once.)"""
-        s = self.s
+        p = self.p
         if not ramp_other:
             self.cmd.force_n[2 - shaft_of(g)] = 0.0
-        s.gear = s.target = g
-        s.kind = ShiftType.NONE
+        p.gear = p.target = g
+        p.kind = ShiftType.NONE
         # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
         # gear, which it moved in under the re-engaging clutch once the commands were back
         self._select(g)
         if inp.app * 100.0 > self.cal.launch.app_min_pct and self.signals.slip_known(inp, g):
-            self._restart_launch_reference(inp, g)
+            self.restart_reference(inp, g)
             self._enter(Phase.LAUNCH)
         else:
             self._enter(Phase.STANDSTILL)
@@ -309,21 +354,21 @@ class LaunchPhases:
     def _oncoming_below_idle(self, inp: TcmInputs) -> bool:
         """A shift whose on-coming clutch is to bring the engine to a shaft turning below
         launch.close_min_shaft_rpm: the lock would drag the engine under idle."""
-        s = self.s
-        if s.phase not in (Phase.TORQUE, Phase.INERTIA) or s.target == s.gear:
+        p = self.p
+        if p.phase not in (Phase.TORQUE, Phase.INERTIA) or p.target == p.gear:
             return False
-        if s.phase is Phase.INERTIA and s.controlling != s.target:
+        if p.phase is Phase.INERTIA and p.controlling != p.target:
             return False
-        return inp.omega_in(shaft_of(s.target)) < self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
+        return inp.omega_in(shaft_of(p.target)) < self.cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM
 
-    def _stall_guard(self, inp: TcmInputs) -> bool:
+    def stall_guard(self, inp: TcmInputs) -> bool:
         """Pedal off and the engine pulled toward idle (hard braking, coasting to a stop): open
         every clutch at once, whatever the phase, and wait in the gear that fits the speed. Pedal
         pressed at a crawl, with the engine pulled toward idle or a shift's on-coming about to pull
         it to a shaft below launch.close_min_shaft_rpm: the start gear slips under engine-speed
         control, as in a launch."""
-        s, cal = self.s, self.cal
-        if s.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not self.signals.s.plaus.engine_known:
+        p, cal = self.p, self.cal
+        if p.phase in (Phase.STANDSTILL, Phase.LAUNCH) or not self.signals.s.plaus.engine_known:
             return False
         # the pedal comes with the engine frame: without it (engine speed from the locked shaft)
         # the speed alone decides, else the last pedal seen would hold the clutch into a stall
@@ -339,15 +384,15 @@ class LaunchPhases:
             # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at
             # a stop: a power-on 2-1 locked C1 at 2443 N at 2 km/h against 60 % brake and stalled
             # the engine): the start gear's clutch slips under engine-speed control, as in a launch
-            g = self.strategy.start_gear(inp.app, inp, s.reverse)
+            g = self.strategy.start_gear(inp.app, inp, p.reverse)
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self.signals.slip_known(inp, g):
                 return False
-            self._reengage(inp, g, ramp_other=True)
+            self.reengage(inp, g, ramp_other=True)
             return True
         self.cmd.force_n = [0.0, 0.0]
-        s.gear = self.strategy.start_gear(0.0, inp, s.reverse)
-        s.target = s.gear
-        s.kind = ShiftType.NONE
+        p.gear = self.strategy.start_gear(0.0, inp, p.reverse)
+        p.target = p.gear
+        p.kind = ShiftType.NONE
         self._enter(Phase.STANDSTILL)
         return True

@@ -72,47 +72,25 @@ class ActuatorCommand:
 
 @dataclass
 class TcmState:
+    """The phase state, owned by the controller: where the TCM is in its phases. Launch and shift
+    control write it in their phase transitions (tcm.phase.enter_phase); the rest of the TCM reads
+    it."""
     phase: Phase = Phase.NEUTRAL
     gear: int = 0                      # gear whose clutch carries the torque (0: none)
     target: int = 0
     kind: ShiftType = ShiftType.NONE
+    controlling: int = 0               # gear whose clutch controls the inertia phase
+    reverse: bool = False
     t_phase_s: float = 0.0             # time spent in the current phase
     t_shift_s: float = 0.0             # time since the shift was decided
     t_since_shift_s: float = 1e9
-    shift_wanted: bool = False         # in DRIVE: the schedule wants another gear (the shift waits)
-    integ: float = 0.0
-    ramp: float = 0.0
-    w_ref: float = 0.0
-    slip_ref: float = 0.0
-    slip_rate: float = 0.0
-    inertia_slip_sign: float = 1.0     # the on-coming slip's sign as the inertia phase began
-    launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
-    launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
-    closing: bool = False              # the launch's final approach has begun (eq. 4.2)
-    close_t_s: float = 0.0             # ... this long ago,
-    close_slip0: float = 0.0           # at this slip [rad/s]
-    close_rate0: float = 0.0           # falling at this rate [rad/s^2]
-    close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
-    launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
-    tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
-    tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
-    launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
-    rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
-    launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
-    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
-    launch_descent: float = 0.0        # ... with the engine above its shaft: the reference's descent rate then [rad/s^2]
-    launch_descent_s: float = 0.0      # ... which it has been ramping in to for this long [s]
-    coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
-    lock_timer_s: float = 0.0
-    force_entry_n: float = 0.0
-    limp_hold_s: float = 0.0           # limp-home took a shift's target mid-way: its open-loop inertia phase, at most
-    limp_hold_nm: float = 0.0          # ... with the inertia phase's PI integral kept [N m]
-    limp_shaft_accel: float = 0.0      # ... and its on-coming shaft's acceleration, low-passed [rad/s^2]
-    controlling: int = 0               # gear whose clutch controls the inertia phase
-    kickdown_deepened: bool = False    # the shift's target was taken deeper in its flare (_deepen_kickdown)
+    integ: float = 0.0                 # the running phase's PI integral
+    lock_timer_s: float = 0.0          # the running phase's lock (or unlock) confirmation timer
     aborted_shifts: int = 0
-    reverse: bool = False
-    creeping: bool = False
+    # scoped to a phase: its entry ends them
+    creeping: bool = False             # STANDSTILL: the creep force is on
+    coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
+    limp_hold_s: float = 0.0           # DRIVE: limp-home took a shift's target mid-way: its open-loop inertia phase, at most
     #: the adaptation's state (tcm.adaptation), for the read-only views below only
     adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
 
@@ -125,4 +103,3 @@ class TcmState:
     def adapted_s(self) -> list[float]:
         """Read-only view for hil.runner.adaptation_of: the time each clutch learned from."""
         return self.adaptation.adapted_s
-

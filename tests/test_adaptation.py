@@ -155,7 +155,7 @@ def test_a_locked_clutch_is_never_clamped_for_more_friction_than_calibrated():
     forces = {}
     for r in (0.8, 1.0, 1.3):
         c = TcmController(load_calibration({"adaptation.initial_ratio_c1": str(r)}))
-        forces[r] = (c._clamp_target(inp, 1), c.adaptation.force_for_torque(1, 60.0, 1.0))
+        forces[r] = (c.shift._clamp_target(inp, 1), c.adaptation.force_for_torque(1, 60.0, 1.0))
     assert forces[1.3][0] == forces[1.0][0] and forces[0.8][0] == pytest.approx(forces[1.0][0] / 0.8)
     assert forces[1.3][1] == pytest.approx(forces[1.0][1] / 1.3)
 

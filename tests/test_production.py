@@ -754,15 +754,15 @@ def test_creep_does_not_chatter_at_its_speed_limit():
     step = CAL.creep.ramp_n_s * 0.01
     forces = []
     for k in range(60):
-        c._standstill(_creep_inputs(0.01 * k, CAL.creep.max_kmh + (0.05 if k % 6 < 3 else -0.05)), 0.01)
-        forces.append(c._force(1))
+        c.launch.step_standstill(_creep_inputs(0.01 * k, CAL.creep.max_kmh + (0.05 if k % 6 < 3 else -0.05)), 0.01)
+        forces.append(c.cmd.force_n[0])
     assert np.all(np.diff(forces) >= 0.0) and forces[-1] == pytest.approx(target), np.round(forces)
     for k in range(3):                                     # faster than the hysteresis: ramps out
-        c._standstill(_creep_inputs(0.6 + 0.01 * k, CAL.creep.max_kmh + CAL.creep.hysteresis_kmh + 0.5), 0.01)
-        assert c._force(1) == pytest.approx(target - (k + 1) * step)
-    before = c._force(1)
-    c._standstill(_creep_inputs(0.7, 5.0, brake=True), 0.01)
-    assert c._force(1) == pytest.approx(max(0.0, before - CAL.shift.release_rate_n_s * 0.01))   # braking: released
+        c.launch.step_standstill(_creep_inputs(0.6 + 0.01 * k, CAL.creep.max_kmh + CAL.creep.hysteresis_kmh + 0.5), 0.01)
+        assert c.cmd.force_n[0] == pytest.approx(target - (k + 1) * step)
+    before = c.cmd.force_n[0]
+    c.launch.step_standstill(_creep_inputs(0.7, 5.0, brake=True), 0.01)
+    assert c.cmd.force_n[0] == pytest.approx(max(0.0, before - CAL.shift.release_rate_n_s * 0.01))   # braking: released
 
 
 def test_reverse_lift_off_mid_launch_is_smooth(run):

@@ -32,8 +32,8 @@ def _closing_launch(shaft_rpm):
     at ``shaft_rpm`` and the engine 150 rpm above it."""
     c = TcmController()
     c.update(_inputs(0.0, 1200.0, 1100.0))           # a first cycle: the TCM is running, in D
-    s = c.s
-    s.phase, s.gear, s.target, s.reverse = Phase.LAUNCH, 1, 1, False
+    p, s = c.s, c.launch.s
+    p.phase, p.gear, p.target, p.reverse = Phase.LAUNCH, 1, 1, False
     s.closing, s.close_t_s, s.close_slip0, s.close_rate0, s.close_duration_s = True, 0.1, 100 * RPM, 0.0, 0.35
     s.w_ref = 1200.0 * RPM
     c.update(_inputs(0.01, shaft_rpm + 150.0, shaft_rpm))
@@ -48,9 +48,9 @@ def test_a_final_approach_is_given_up_when_its_shaft_slows_below_the_abandon_spe
     the engine-speed reference restarts from the engine; above it the approach goes on."""
     c = _closing_launch(shaft_rpm)
     assert c.s.phase is Phase.LAUNCH
-    assert c.s.closing is (not gives_up), (shaft_rpm, c.s.closing)
+    assert c.launch.s.closing is (not gives_up), (shaft_rpm, c.launch.s.closing)
     if gives_up:
-        assert c.s.w_ref >= (shaft_rpm + 150.0) * RPM - 1e-9    # from the engine, rising to its target
+        assert c.launch.s.w_ref >= (shaft_rpm + 150.0) * RPM - 1e-9    # from the engine, rising to its target
 
 
 # ---- hill starts the pedal cannot carry ---------------------------------------------------------
@@ -111,8 +111,8 @@ def _inertia_1_2(engine_rpm, shaft2_rpm, force_c2_n=1900.0):
                          vehicle_valid=True, lever_valid=True, shafts_valid=True, feedback_valid=True)
     c = TcmController()
     c.update(inputs(0.0, 0.0))                      # the same speeds a cycle before: no accelerations
-    s = c.s
-    s.phase, s.gear, s.target, s.kind, s.controlling = Phase.INERTIA, 1, 2, ShiftType.POWER_ON_UPSHIFT, 2
+    p, s = c.s, c.shift.s
+    p.phase, p.gear, p.target, p.kind, p.controlling = Phase.INERTIA, 1, 2, ShiftType.POWER_ON_UPSHIFT, 2
     c.cmd.force_n = [0.0, force_c2_n]
     s.slip_ref, s.slip_rate, s.inertia_slip_sign = 5.0 * RPM, 2000.0 * RPM, 1.0
     c.signals.s.shaft_accel, c.signals.s.engine_accel = [0.0, 0.0], 0.0
@@ -127,9 +127,9 @@ def test_an_upshift_clutch_at_or_past_its_lock_never_lets_go(past_rpm):
     within the lock band was the force kept: 44 rpm past it, a locked clutch was let go (1900 ->
     0 N) for 40 ms and locked again as the engine flared back up, a second shock."""
     c = _inertia_1_2(4600.0 - past_rpm, 4600.0)
-    assert c._force(2) >= 1900.0 - 1e-6, c._force(2)
+    assert c.cmd.force_n[1] >= 1900.0 - 1e-6, c.cmd.force_n[1]
     far = _inertia_1_2(5600.0, 4600.0)                 # far from the lock: the law's force, not held
-    assert far.s.phase is Phase.INERTIA and far._force(2) != pytest.approx(1900.0)
+    assert far.s.phase is Phase.INERTIA and far.cmd.force_n[1] != pytest.approx(1900.0)
 
 
 def test_a_launch_given_up_for_another_gear_is_its_own_event():
