@@ -75,19 +75,18 @@ class CoastEngagement(PhaseControl):
         if cal.intervention.enabled:
             # the pedal came mid-way: a clutch cannot hold back an engine below its shaft, so the
             # engine gets what its own acceleration along the path needs and no more (a cut, ramped
-            # out after the lock by _torque_cut). Handed to the launch's engine-speed control
-            # instead, the clutch let go at once (11.7 m/s^3) and the engine, flaring free at 30 %
-            # pedal, was caught at the shaft from 600 to 2900 N in 0.15 s (13.7 m/s^3). Pedal off:
-            # no cut (one left from a lift mid-way would ramp out only with the next pedal, at its
-            # pace, holding that pedal's torque back)
+            # out after the lock by Protection.torque_cut); handed to the launch's engine-speed
+            # control instead, the clutch would let go and then catch a free-flaring engine at the
+            # shaft. Pedal off: no cut (one left from a lift mid-way would ramp out only with the
+            # next pedal, at its pace, holding that pedal's torque back)
             demand = max(inp.torque_demand_nm, 0.0)
             self.cmd.cut = max(0.0, demand - cal.model.engine_inertia_kgm2 * max(accel_ref, 0.0))
         err = slip - s.slip_ref
         _, p.integ = laws.pi_step(err, p.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
         torque = laws.controlling_clutch_torque_nm(inp.torque_engine_nm, accel_ref, err, p.integ, cal)
         # at most coast_engage.torque_margin x what the path needs at its peak, the engine's drag
-        # with it: a frozen engine speed (the engine seemed not to rise) wound the PI up to 1195 N
-        # in the 0.2 s before the freeze was confirmed, the engine yanked up: -0.8 m/s^2, 33 m/s^3
+        # with it: a frozen engine speed (the engine seems not to rise) would wind the PI up before
+        # the freeze is confirmed, and the engine would be yanked up
         most = cal.coast_engage.torque_margin * (cal.coast_engage.inertia_torque_nm + max(-inp.torque_engine_nm, 0.0))
         force = min(self.adaptation.force_for_torque(g, max(torque, -most), slip), cal.shift.oncoming_force_limit_n)
         if slip > -cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:

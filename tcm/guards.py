@@ -9,6 +9,7 @@ from dbc.enums import ShiftType
 
 from . import laws
 from .inputs import TcmInputs
+from .launch import LaunchControl
 from .phase import PhaseControl
 from .schedule import shaft_of
 from .state import SHIFTING, Phase
@@ -16,6 +17,8 @@ from .state import SHIFTING, Phase
 
 class ShiftGuards(PhaseControl):
     """Limp-home and the actuator watch acting on a shift (shift control's)."""
+
+    launch: LaunchControl              # set by ShiftControl: a lost shift is re-engaged as a launch
 
     def limp_begins(self, inp: TcmInputs) -> None:
         """Limp-home begins in a shift (no slip control from now on). A shift whose on-coming
@@ -40,10 +43,9 @@ class ShiftGuards(PhaseControl):
         the shift is given up and DRIVE re-engages the gear once its clutch slips; from RELEASE on
         (the next gear preselected) the target gear is re-engaged under engine-speed control, as
         after a stall guard's hand-over -- except in a power-on downshift's flare, which goes on.
-        The shift went on blind before: the on-coming's slip controller wound up to its force
-        limit while the free engine ran into its fuel cut, and took the engine down from 6832 rpm
-        at once when the commands came back (1-2 at 80 % pedal, the clutch commands lost 2 s: the
-        shift took 2.46 s and jerked 76 m/s^3 low-passed)."""
+        A shift going on blind would wind the on-coming's slip controller up to its force limit
+        while the free engine runs into its fuel cut, and take the engine down at once when the
+        commands come back."""
         p = self.p
         if p.phase not in SHIFTING or p.target == p.gear:
             return False
@@ -52,9 +54,9 @@ class ShiftGuards(PhaseControl):
         synced = inp.sync(shaft_of(p.target)) == p.target
         if p.phase is Phase.INERTIA and p.controlling == p.gear and synced:
             # a power-on downshift's flare: the off-going letting go only flares the engine
-            # sooner towards the on-coming's speed, which the shift waits for anyway. Handed
-            # over here, the launch's final approach met an engine flaring through the shaft
-            # speed and clamped the on-coming at 5500 N (a 3-2 kickdown: 91 m/s^3)
+            # sooner towards the on-coming's speed, which the shift waits for anyway (handed over
+            # here, the launch's final approach would meet an engine flaring through the shaft
+            # speed and clamp the on-coming hard)
             return False
         carrying = self._carrying_gear()
         if not self.protection.not_following(carrying):
@@ -87,13 +89,11 @@ class ShiftGuards(PhaseControl):
 
     def _limp_overrevs_upshift(self) -> bool:
         """An upshift whose gear left already turns its shaft above limp.engine_speed_max_rpm:
-        held there (limp-home makes no shifts), the limp's own speed limit would take the car down
-        to it. Caught in the torque phase of a 1-2 at 80 % pedal, 1st was kept at 6160 rpm: the
-        engine ran at the fuel cut's 6800 and the car ended 26 km/h slower. Only for an engine
-        speed in doubt with its frame and the shafts' in order (the open-loop inertia phase needs
-        the engine's torque and the shafts' speeds): with the engine frame or the shaft frame lost
-        in the torque phase, going back to the gear left stayed the gentler way (42-46 against
-        56-62 m/s^3 low-passed, 10 kJ less)."""
+        held there (limp-home makes no shifts), the engine would run at its fuel cut and the limp's
+        own speed limit would take the car down to it. Only for an engine speed in doubt with its
+        frame and the shafts' in order (the open-loop inertia phase needs the engine's torque and
+        the shafts' speeds): with the engine frame or the shaft frame lost, going back to the gear
+        left is the gentler way."""
         p = self.p
         return p.target > p.gear and self.signals.guard_shaft_speed(p.gear) > self.cal.limp.engine_speed_max_rpm * laws.RAD_S_PER_RPM
 
@@ -103,10 +103,9 @@ class ShiftGuards(PhaseControl):
         trusted, _limp_inertia_step), along the slip reference the phase had, or, from a torque
         phase whose gear left over-revs, along a new one: the engine still turns with the
         off-going's shaft there, so the slip is the two shafts' difference, taken out over
-        limp.inertia_time_factor times the inertia phase's time for the pedal. Ramped at once to
-        the limp clamp instead, the on-coming yanked the engine down 900 rpm in a 1-2 at 40 %
-        pedal (230 N m, 79 m/s^3 low-passed); held at a constant force, it locked at full
-        deceleration (214 N m, 80 m/s^3)."""
+        limp.inertia_time_factor times the inertia phase's time for the pedal. (Ramped at once to
+        the limp clamp, or held at a constant force, the on-coming would yank the engine down and
+        lock at full deceleration.)"""
         s, p, cal = self.s, self.p, self.cal
         if not (inp.engine_valid and inp.shafts_valid):
             return               # the open loop needs the engine's torque and the shafts' speeds
@@ -120,7 +119,7 @@ class ShiftGuards(PhaseControl):
         elif p.phase is not Phase.INERTIA or s.slip_rate <= 0.0 or s.slip_ref * s.inertia_slip_sign <= 0.0:
             return
         else:
-            s.limp_hold_nm = p.integ           # what the phase's PI had learned stays (without it: -507 N)
+            s.limp_hold_nm = p.integ           # what the phase's PI had learned stays
         p.limp_hold_s = abs(s.slip_ref) / s.slip_rate + 5.0 * cal.shift.ease_time_s   # at most
         s.limp_shaft_accel = self.signals.s.shaft_accel[shaft_of(p.target) - 1]
 
@@ -135,7 +134,7 @@ class ShiftGuards(PhaseControl):
         if prev * s.slip_ref <= 0.0:
             p.limp_hold_s = 0.0                          # the reference is through: clamp from here
         # the shaft's acceleration through the launch's final-approach filter: its ringing fed
-        # straight into an open-loop force stepped it by 630 N
+        # straight into an open-loop force would step the force
         s.limp_shaft_accel = laws.low_pass(s.limp_shaft_accel, self.signals.s.shaft_accel[shaft_of(gear) - 1], dt,
                                            cal.launch.close_accel_filter_s)
         accel_ref = dslip + s.limp_shaft_accel
@@ -153,6 +152,7 @@ class ShiftGuards(PhaseControl):
         self._enter(Phase.DRIVE)
 
     def _abort(self) -> None:
+        """The shift is given up: back to DRIVE in the gear it left."""
         p = self.p
         p.aborted_shifts += 1
         p.target = p.gear

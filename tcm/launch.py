@@ -1,6 +1,8 @@
 """Launch control: STANDSTILL and LAUNCH (thesis 4.1, 4.2) -- creep, the launch's engine-speed
 control and its final approach to lock, a re-engagement on a rolling car, the coast engagement
-(tcm.coast) -- and the stall guard that hands a moving car back to them.
+(tcm.coast) -- and the stall guard that hands a moving car back to them. The launch closes the
+clutch's torque loop on the engine speed: the reference rises at ``a`` to an APP-dependent speed,
+holds, then follows the input shaft with a decaying slip.
 
 :class:`LaunchControl` owns :class:`LaunchState` (the references of the launch under way). The
 controller calls ``stall_guard`` every cycle in a drive mode (it may take over whatever the
@@ -16,11 +18,11 @@ from dataclasses import dataclass
 from dbc.enums import RefuseReason, ShiftType, TorqueRequestMode
 
 from . import laws
-from .inputs import TcmInputs
 from .adaptation import FrictionAdaptation
 from .calibration import Calibration
 from .coast import CoastEngagement
 from .driver import DriverIntent
+from .inputs import TcmInputs
 from .protection import Protection
 from .schedule import shaft_of
 from .signals import SignalValidation
@@ -89,10 +91,10 @@ class LaunchControl(CoastEngagement):
         if not pedal and self._coast_engage_wanted(inp, g):
             self._begin_coast_engage(inp, g)
             return
-        # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking pace
-        # the speed limit has a hysteresis (a car rolling at max_kmh made the creep force chatter on
-        # and off, 0-180 N every 0.18 s), and a creep that ends by speed alone ramps out as gently
-        # as it came in; braking or the pedal release it at once
+        # creep: brake released, pedal off, slow: a small clutch torque moves the car at walking
+        # pace. The speed limit has a hysteresis (a car rolling at max_kmh must not switch the creep
+        # force on and off), and a creep that ends by speed alone ramps out as gently as it came
+        # in; braking or the pedal release it at once
         slow = inp.v_vehicle_m_s * 3.6 < cal.creep.max_kmh + (cal.creep.hysteresis_kmh if p.creeping else 0.0)
         allowed = (not pedal and not inp.brake_pressed and slow
                    and not self.protection.s.limp and not self.protection.s.overheated and inp.engine_running)
@@ -125,9 +127,8 @@ class LaunchControl(CoastEngagement):
         """How fast a re-engagement brings a flared engine down onto its clutch's shaft [rad/s^2]:
         the slip over a power-on upshift's inertia time for the pedal (with intervention, its
         shorter one), as that phase takes the engine down, with the same torque cut
-        (:meth:`_reengage_cut`). At eq. 4.1's own rate (1530 rpm/s) a 2-3 at full pedal given up
-        for commands lost 0.5 s slipped 3rd 1.3 s down from 6700 rpm: 17 kJ more than the shift.
-        0 for a launch from rest, or with the engine at or below the shaft."""
+        (:meth:`_reengage_cut`); eq. 4.1's own rate would slip the clutch far longer from a high
+        engine speed. 0 for a launch from rest, or with the engine at or below the shaft."""
         s, cal = self.s, self.cal
         if not s.launch_on_shaft or not cal.intervention.enabled:
             return 0.0
@@ -137,7 +138,7 @@ class LaunchControl(CoastEngagement):
     def _reengage_allowed_nm(self, inp: TcmInputs) -> float:
         """The clutch torque a re-engagement may give the wheels now: the driver's demand, or the
         actuator watch's limit while it ramps back in after the clutch followed again (its
-        drivability ramp, _actuator_torque_limit)."""
+        drivability ramp, Protection.actuator_torque_limit)."""
         demand = max(inp.torque_demand_nm, 0.0)
         lim = self.protection.s.actuator_limit_nm
         return demand if lim is None else min(demand, lim)
@@ -146,11 +147,9 @@ class LaunchControl(CoastEngagement):
         """A re-engagement bringing a flared engine down (:meth:`_reengage_descent`) at ``decel``
         [rad/s^2]: the engine gives up the torque that decelerates its own inertia, J_e x decel, so
         the clutch carries what the wheels may have (:meth:`_reengage_allowed_nm`) and no more (as an
-        upshift's inertia phase does with its cut: no surge). A first cut taken from the driver's
-        demand (at most upshift_cut_fraction of it), with the reference descending whatever room it
-        had made, surged the car when 2nd was re-engaged at full pedal: the torque limit's ramp had
-        the engine near zero already, so the engine's inertia went to the wheels (4.7 -> 6.3 m/s^2,
-        24 -> 78 m/s^3 low-passed)."""
+        upshift's inertia phase does with its cut: no surge). The cut is taken from what the wheels
+        may have, not from the driver's demand: with the actuator watch's limit ramping back in,
+        the engine's torque is near zero already, and its inertia would go to the wheels."""
         s = self.s
         if s.launch_descent <= 0.0 or decel <= 0.0 or self.cmd.request[0] is not TorqueRequestMode.NONE:
             return
@@ -159,6 +158,9 @@ class LaunchControl(CoastEngagement):
             self.cmd.request = (TorqueRequestMode.LIMIT, want)
 
     def step_launch(self, inp: TcmInputs, dt: float) -> None:
+        """LAUNCH: the clutch's torque closed-loop on the engine speed (eq. 4.1's reference, then
+        eq. 4.2's final approach to lock), or the coast engagement; back to STANDSTILL without the
+        pedal or the slip."""
         s, p, cal = self.s, self.p, self.cal
         g = p.gear
         if p.coast_engage:
@@ -170,31 +172,30 @@ class LaunchControl(CoastEngagement):
         other = self.strategy.preselect_beside(g)
         if self._force(other) > 0.0:              # the stall guard's hand-over: the other clutch out
             self._ramp_force(other, 0.0, dt, cal.shift.release_rate_n_s)
-        # the free shaft holds the gear beside the launch's, never one that over-spins it: a
-        # re-engagement on a moving car (a shift given up, its clutch commands lost) left 1st in
-        # beside 2nd, and shaft 1 ran to 7516 rpm as the car drew away
+        # the free shaft holds the gear beside the launch's, never one that over-spins it (a
+        # re-engagement on a moving car may begin with a lower gear in beside it)
         self._select(other)
         if self.protection.not_following(g):
             # the clutch does not follow (commands lost, actuator without power): the engine flares
             # meanwhile. Restart the reference from it, as at a launch's start, so that the engine
             # is brought down along the reference when the actuator is back, not by a wound-up PI
-            # slamming the clutch shut (measured: +10.8 m/s^2 on a hill launch)
+            # slamming the clutch shut
             self.restart_reference(inp, g)
             p.integ = 0.0
         elif s.closing and inp.omega_in(shaft_of(g)) < cal.launch.close_abandon_shaft_rpm * RAD_S_PER_RPM:
             # the shaft slows under the final approach (the car braked; a stall guard's hand-over
             # that caught the driveline's ringing above close_min_shaft_rpm for a cycle): a lock now
-            # drags the engine below idle (brake_to_rest: stalled from 830 rpm in 0.25 s). Back to
-            # the launch's engine-speed control; the approach begins again once the shaft turns
+            # would drag the engine below idle and stall it. Back to the launch's engine-speed
+            # control; the approach begins again once the shaft turns
             self.restart_reference(inp, g)
             p.integ = 0.0
         slip = self._slip(inp, g)
         w_ref_prev = s.w_ref
         warm = self.protection.warm()
         app_eff = inp.app
-        # the thermal warning lowers the target speed; coming on mid-launch it does so gradually: a
-        # step took the reference down at eq. 4.1's rate at once, the feed-forward's J_e x a with it
-        # (hill_launches' 9th launch: +550 N in a cycle, 45 m/s^3)
+        # the thermal warning lowers the target speed; coming on mid-launch it does so gradually (a
+        # step would take the reference down at eq. 4.1's rate at once, the feed-forward's J_e x a
+        # with it: a jolt of clutch force)
         rate = cal.thermal.warning_factor_rate_per_s
         s.launch_factor = laws.rate_limit(s.launch_factor, cal.thermal.warning_launch_speed_factor if warm else 1.0,
                                           rate, rate, dt)
@@ -203,9 +204,8 @@ class LaunchControl(CoastEngagement):
         h = shaft_of(g)
         if s.launch_on_shaft:
             # a re-engagement on a moving car closes onto the turning shaft, or onto
-            # launch.reengage_shaft_rpm below it: never up at eq. 4.1's target for the pedal. (A
-            # switch at that speed was a cliff: a kickdown with the commands lost 2 s re-engaged
-            # 3rd at 1496 rpm, aimed at 3200 and slipped 2.7 s, 47 kJ, waiting for the car)
+            # launch.reengage_shaft_rpm below it: never up at eq. 4.1's target for the pedal, which
+            # would slip the clutch for seconds waiting for the car
             target = min(target, max(inp.omega_in(h), cal.launch.reengage_shaft_rpm * RAD_S_PER_RPM))
         # the shaft's mean acceleration, not the ringing of the driveline (which the clutch command
         # would feed back through the final approach's references)
@@ -218,24 +218,22 @@ class LaunchControl(CoastEngagement):
         s.launch_behind_m = max(0.0, s.launch_behind_m - v_fwd * dt)
         s.rollback_nm = laws.rollback_hold_step(s.rollback_nm, v_signed, p.reverse, dt, cal, cap, s.launch_behind_m)
         floor = laws.launch_min_torque_nm(v_signed, p.reverse, cal, s.rollback_nm, cap)
-        # the final approach only where a lock leaves the engine turning: a launch begun at a crawl
-        # with the engine pulled low (the stall guard's hand-over) closed its 250 rpm at once
+        # the final approach only where a lock leaves the engine turning (not on a shaft at a
+        # crawl, as after the stall guard's hand-over)
         close_slip = cal.launch.close_slip_rpm * RAD_S_PER_RPM
         if s.launch_descent > 0.0:
             # a flared engine coming down fast begins its final approach where the approach, over
-            # launch.reengage_close_s, can take that rate out: begun at close_slip_rpm it had 0.1 s,
-            # and the engine's torque, coming back as the cut went out, lagged the clutch's (a dip,
-            # 2.2 -> 1.3 -> 2.5 m/s^2 in 3rd, 10-18 m/s^3 more low-passed in 16 of 100 re-engagements)
+            # launch.reengage_close_s, can take that rate out (from close_slip_rpm it would be too
+            # short for the engine's torque, coming back as the cut goes out, to follow the clutch's)
             close_slip = max(close_slip, 0.5 * s.launch_descent * cal.launch.reengage_close_s)
         closing = s.closing or (slip <= close_slip
                                 and inp.omega_in(h) >= cal.launch.close_min_shaft_rpm * RAD_S_PER_RPM)
         if closing:
             # eq. 4.2, the final approach: the engine's acceleration reference goes from what it
             # was to the shaft's along a minimum-jerk slip path, and the speed reference integrates
-            # it, drawn towards shaft + slip reference only over close_track_s. A reference that
-            # followed the measured shaft speed cycle by cycle fed its ringing on the driveline
-            # (+-40 rpm near the lock) back to the clutch through the PI, and one cycle of loop
-            # delay made that loop ring up (the lock at 54.7 m/s^3)
+            # it, drawn towards shaft + slip reference only over close_track_s: a reference that
+            # followed the measured shaft speed cycle by cycle would feed the driveline's ringing
+            # back to the clutch through the PI, and with a cycle of loop delay the loop rings up
             if not s.closing:
                 s.closing, s.close_t_s = True, 0.0
                 s.close_slip0 = slip
@@ -249,15 +247,15 @@ class LaunchControl(CoastEngagement):
                                     dt, cal.launch.close_track_s)
         else:
             # eq. 4.1's rise no faster than the engine can follow with the clutch at its floor: a
-            # reference that ran ahead (the engine's torque still building as the pedal comes in,
-            # or too little of it at a low pedal) left the engine lagging and the PI then took it
-            # in a rush (Case 1's pull-away: 31.8 m/s^3, now 17.5, its launch heat 22.3 -> 18.5 kJ)
+            # reference running ahead (the engine's torque still building as the pedal comes in,
+            # or too little of it at a low pedal) leaves the engine lagging, and the PI then takes
+            # it in a rush
             accel_max = max(0.0, inp.torque_engine_nm - floor) / cal.model.engine_inertia_kgm2
             descent = 0.0
             if s.launch_descent > 0.0 and s.w_ref > target:
                 # the engine asked to give up J_e x the descent wanted (ramped in over the cut's ramp
                 # time); the reference falls as fast as the engine's torque has made room for under
-                # what the wheels may have, never slower than eq. 4.1 (the old way)
+                # what the wheels may have, never slower than eq. 4.1
                 s.launch_descent_s += dt
                 a = cal.launch.engine_accel_rad_s2
                 wanted = a + (s.launch_descent - a) * min(1.0, s.launch_descent_s / cal.intervention.cut_ramp_s)
@@ -268,13 +266,13 @@ class LaunchControl(CoastEngagement):
             if descent > 0.0:
                 # never more than launch.reengage_lead_rpm ahead of the engine: as fast as the clutch
                 # can take it (its actuator's rise, the engine's torque coming back), no faster, or
-                # the PI winds up (the set-point went to its 5500 N limit, the lock at 4.7 m/s^2)
+                # the PI winds up
                 s.w_ref = max(s.w_ref, inp.omega_engine_rad_s - cal.launch.reengage_lead_rpm * RAD_S_PER_RPM)
         # a tip-out: the pedal fell and eq. 4.1 brings the reference down to the lower target. The
         # engine comes down by its own falling torque; the reference follows it (not ahead of it,
-        # which the PI and the feed-forward would answer by clamping the clutch harder: the car
-        # surged as the driver lifted off, +1.6 m/s^2 in 40 ms in the reverse launch). Not after a
-        # restart: a flared engine is brought down along the reference, by the clutch.
+        # which the PI and the feed-forward would answer by clamping the clutch harder: a surge as
+        # the driver lifts off). Not after a restart: a flared engine is brought down along the
+        # reference, by the clutch.
         if inp.app < s.launch_app:
             s.tip_out = True
             s.tip_in = False
@@ -303,9 +301,8 @@ class LaunchControl(CoastEngagement):
             torque = floor
             if err < 0.0:
                 # the floor holds the clutch, not the PI: its integral must not wind up below it
-                # (on a 12 % hill at 40 % pedal it reached -150 N m in the 1.6 s the engine lagged
-                # its reference, so the engine flared 300 rpm past its target before the clutch
-                # took it, and then the clutch took it at once: 33 -> 85 N m in 0.1 s, a lurch)
+                # (on a hill, with the engine lagging its reference, it would let the engine flare
+                # past its target, and then the clutch would take it at once: a lurch)
                 p.integ = integ_prev
         force = self.adaptation.force_for_torque(g, torque, slip)
         if tip_out and force > self._force(g):
@@ -313,9 +310,9 @@ class LaunchControl(CoastEngagement):
             p.integ = integ_prev
         if s.tip_in and not closing:
             # a tip-in: eq. 4.1's reference speeds up towards the higher target and its feed-forward
-            # J_e x a asked the clutch to let go for the engine to follow (30 -> 70 % at 1.5 s: 640
-            # -> 245 N, the car slowed before it surged, 45 m/s^3). The clutch keeps what it has:
-            # the engine's extra torque speeds it up, until the PI asks for more than that
+            # J_e x a would ask the clutch to let go for the engine to follow (the car would slow
+            # before it surges). The clutch keeps what it has: the engine's extra torque speeds it
+            # up, until the PI asks for more than that
             if force < self._force(g):
                 force = self._force(g)
                 p.integ = integ_prev
@@ -332,18 +329,17 @@ class LaunchControl(CoastEngagement):
     def reengage(self, inp: TcmInputs, g: int, ramp_other: bool = False) -> None:
         """``g`` re-engaged on a rolling car under engine-speed control, as in a launch: the other
         clutch opens (at once, or with ``ramp_other`` at the release rate in LAUNCH: the stall
-        guard's hand-over from a shift's torque phase, whose off-going still carries torque, dropped
-        it from 505 N to 0 in a cycle, 36.7 m/s^3 low-passed at the end of brake_to_rest's 2-1), g's
-        keeps its force, and g is the gear, no shift pending. Without the pedal, or with g's slip
-        unknown, the car waits in STANDSTILL instead. (The stall guard's hand-over and a shift given
-        up for a clutch that does not follow: that one's command goes at once.)"""
+        guard's hand-over, where the other clutch may still carry torque from a shift's torque
+        phase; a shift given up for a clutch that does not follow drops it at once), g's keeps its
+        force, and g is the gear, no shift pending. Without the pedal, or with g's slip unknown,
+        the car waits in STANDSTILL instead."""
         p = self.p
         if not ramp_other:
             self.cmd.force_n[2 - shaft_of(g)] = 0.0
         p.gear = p.target = g
         p.kind = ShiftType.NONE
-        # g's own synchronizer held in g: a deepened kickdown given up had asked it for the deeper
-        # gear, which it moved in under the re-engaging clutch once the commands were back
+        # g's own synchronizer held in g: a deepened kickdown given up may have asked it for the
+        # deeper gear, which must not move in under the re-engaging clutch
         self._select(g)
         if inp.app * 100.0 > self.cal.launch.app_min_pct and self.signals.slip_known(inp, g):
             self.restart_reference(inp, g)
@@ -374,16 +370,14 @@ class LaunchControl(CoastEngagement):
         # the speed alone decides, else the last pedal seen would hold the clutch into a stall
         pedal = inp.engine_valid and inp.app * 100.0 > cal.launch.app_min_pct
         # with the pedal, a shift's on-coming about to lock onto a shaft below idle is not waited
-        # for: both feet in brake_to_rest, its 2-1 went on into an inertia phase that clamped C1
-        # from 324 to 1124 N against the engine (918 -> 828 rpm), let go to 70 N in 40 ms once the
-        # engine was down: 57 m/s^3 low-passed at 4 km/h
+        # for (its inertia phase would clamp against the engine, then let go once it is down)
         if inp.omega_engine_rad_s >= cal.launch.disengage_engine_rpm * RAD_S_PER_RPM \
                 and not (pedal and self._oncoming_below_idle(inp)):
             return False
         if pedal:
             # pedal pressed, the engine pulled below the disengage speed at a crawl (both feet at
-            # a stop: a power-on 2-1 locked C1 at 2443 N at 2 km/h against 60 % brake and stalled
-            # the engine): the start gear's clutch slips under engine-speed control, as in a launch
+            # a stop: a shift's lock would stall the engine): the start gear's clutch slips under
+            # engine-speed control, as in a launch
             g = self.strategy.start_gear(inp.app, inp, p.reverse)
             if inp.v_vehicle_m_s * 3.6 >= cal.creep.max_kmh or inp.sync(shaft_of(g)) != g \
                     or not self.signals.slip_known(inp, g):

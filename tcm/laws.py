@@ -90,8 +90,7 @@ def launch_speed_reference(w_ref: float, target: float, dt_s: float, cal: Calibr
     at ``a`` to ``target``, the APP-dependent constant speed (:func:`launch_target_speed_rad_s`),
     and holds it. The last ``target_approach_s`` of
     the way it eases in exponentially: a reference whose acceleration stops dead at the target
-    steps the feed-forward's J_e dw/dt (32 N m at full pedal), and the clutch torque with it
-    (48 m/s^3 at the wheels when the corner fell within 0.3 s of the lock). A rise is also no
+    would step the feed-forward's J_e dw/dt, and the clutch torque with it. A rise is also no
     faster than ``accel_max_rad_s2``: what the engine can do (its torque less the clutch's floor,
     over J_e); a fall at least as fast as ``descent_rad_s2`` (a flared engine brought down onto its
     shaft in a re-engagement)."""
@@ -157,12 +156,10 @@ def final_approach_reference(t_s: float, slip0_rad_s: float, rate0_rad_s2: float
 def launch_torque_cap_nm(omega_engine_rad_s: float, torque_engine_nm: float, cal: Calibration) -> float:
     """The most the launch floor's roll-back integral may make the clutch take: the engine's
     torque, plus lug_gain_nm_s_rad per rad/s the engine turns above lug_engine_rpm (less, below
-    it). Taking more than the engine gives pulls it down, towards a stall (a limp-home launch in
-    2nd on a 15 % climb dragged it to 580 rpm), so the floor's pull ends at lug_engine_rpm; above
-    it the engine may be asked for more than it gives now, which its idle governor answers as the
-    speed droops. Capped at the engine's torque itself, the floor never asked for it: with 25 %
-    pedal on a 15 % climb (27 N m, ~40 needed) the car rolled back at 0.9 km/h for as long as the
-    pedal stayed, the engine at idle giving just what the floor took, 80 N m of governor unused."""
+    it). Taking more than the engine gives pulls it down, towards a stall, so the floor's pull
+    ends at lug_engine_rpm; above it the engine may be asked for more than it gives now, which its
+    idle governor answers as the speed droops (capped at the engine's torque itself, a light pedal
+    on a steep climb would let the car roll back with the governor's reserve unused)."""
     c = cal.launch
     return torque_engine_nm + c.lug_gain_nm_s_rad * (omega_engine_rad_s - c.lug_engine_rpm * RAD_S_PER_RPM)
 
@@ -179,7 +176,7 @@ def launch_min_torque_nm(v_vehicle_m_s: float, reverse: bool, cal: Calibration, 
     rolling against the selected direction (a hill start): proportional to the roll-back speed, and
     ``rollback_nm``, its integral (:func:`rollback_hold_step`), which raises the floor only up to
     ``torque_cap_nm`` (:func:`launch_torque_cap_nm`: no stall). Above ``hold_kmh`` it fades
-    out over ``hold_fade_kmh`` (a step there made the clutch chatter); nothing once it moves off."""
+    out over ``hold_fade_kmh`` (a step there would make the clutch chatter); nothing once it moves off."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     over_kmh = v_fwd * 3.6 - cal.launch.hold_kmh
     fade = cal.launch.hold_fade_kmh
@@ -200,17 +197,16 @@ def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, 
     slope's) does not hold the engine down, nor vanish in a step at hold_kmh.
 
     It grows no further than :func:`launch_min_torque_nm` lets it act: up to ``torque_cap_nm``
-    above the proportional floor. Without that bound it wound up while the engine could not give
-    the slope's torque (25 % pedal on a 15 % climb: 27 N m against ~40), and the idle governor's
-    boost as the engine was dragged down to idle let it clamp the clutch at once, 94 N m: the car
-    surged to 2 km/h, the floor faded, it rolled back, and the launch hunted so, every 2.7 s, for
-    as long as the pedal stayed.
+    above the proportional floor: unbounded, it would wind up while the engine cannot give the
+    slope's torque, and the idle governor's boost as the engine is dragged down to idle would let
+    it clamp the clutch at once (the car surges, the floor fades, it rolls back: the launch
+    hunts).
 
     The speed deadband holds only until the car is ``behind_m`` (how far it rolled back since the
-    launch began) rollback_deadband_m or more behind: from there every backward speed counts. With
-    the deadband alone the hold settled just inside it, the car drifting back at 0.19 km/h for as
-    long as the pedal stayed (0.7 m in 13 s on a 20 % climb at 30 % pedal); the twitch it is there
-    for moves the car a few millimetres."""
+    launch began) rollback_deadband_m or more behind: from there every backward speed counts (with
+    the deadband alone the hold would settle just inside it, the car drifting back slowly for as
+    long as the pedal stays); the twitch the deadband is there for moves the car a few
+    millimetres."""
     v_fwd = -v_vehicle_m_s if reverse else v_vehicle_m_s
     db = cal.launch.rollback_deadband_kmh / 3.6
     if behind_m >= cal.launch.rollback_deadband_m and v_fwd < 0.0:
@@ -228,10 +224,9 @@ def rollback_hold_step(rollback_nm: float, v_vehicle_m_s: float, reverse: bool, 
 def slip_reference_step(slip_ref: float, rate: float, dt_s: float, cal: Calibration) -> tuple[float, float]:
     """Inertia-phase slip trajectory, one step: a ramp toward zero at `rate` [rad/s^2], eased below
     ease_slip_rpm into an exponential approach that crosses zero (improved strategy, fig. 5.6).
-    The step in which the ramp reaches ease_slip_rpm goes on eased for the rest of the step (it
-    used to stop there: the deceleration reference, and the on-coming command with it, dipped for
-    a cycle; the worst one-cycle dip of an inertia phase per built-in scenario was 410-1596 N,
-    now 134-542 N). Works for positive slip (upshifts: engine pulled down) and negative
+    The step in which the ramp reaches ease_slip_rpm goes on eased for the rest of the step (so
+    the deceleration reference, and the on-coming command with it, do not dip for a cycle).
+    Works for positive slip (upshifts: engine pulled down) and negative
     slip (power-off downshifts: engine dragged up). Returns (new slip_ref, d slip_ref / dt).
     """
     ease = cal.shift.ease_slip_rpm * RAD_S_PER_RPM

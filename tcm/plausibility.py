@@ -23,17 +23,15 @@ clutches' (each its actual force x the slipping k-factor x its learned friction,
 A value that stays bit-identical from one new sample to the next while that acceleration should
 have moved the engine by more than ``plausibility.frozen_engine_move_rpm`` is frozen (a stuck
 sensor, a sender repeating its last value; samples whose acceleration is within the model's error,
-``frozen_engine_min_accel_rad_s2``, move nothing: a launch held on a climb at a light pedal, the
-engine at the idle governor's 800 rpm for 20 s, summed a 1.6 rad/s^2 residual to the 300 rpm and
-went into limp-home): in a shift no other check can see it, since no clutch
-is locked, and the shift's slip control then acts on a speed that does not move (a 1-2 at 80 %
-pedal: the on-coming clamped to its limit, a 6.5 m/s^2 lock and 1.5 s of shuffle, shaft 1 at 8300
-rpm). It never passes: a changing value proves nothing, and a passing check would clear the engine
-of ``engine_vs_input``'s blame.
+``frozen_engine_min_accel_rad_s2``, move nothing, so a model residual held for long, as in a
+launch held at idle on a climb, does not sum to a freeze): in a shift no other check can see it,
+since no clutch is locked, and the shift's slip control would act on a speed that does not move,
+clamping the on-coming to its limit. It never passes: a changing value proves nothing, and a
+passing check would clear the engine of ``engine_vs_input``'s blame.
 
 ``engine_idle`` lets a failed engine sensor heal at rest: ``engine_vs_input`` needs a locked clutch,
-and without a plausible engine speed no launch can be controlled, so an engine speed that froze for
-0.3 s in a braked 3-2 stranded the car for good. Idling with both clutches open, the engine turns
+and without a plausible engine speed no launch can be controlled, so an engine speed that froze
+for a moment with the car coming to rest would strand it for good. Idling with both clutches open, the engine turns
 at the ECM's idle set-point; a reading in ``plausibility.idle_min_rpm``..``idle_max_rpm`` there
 passes (one outside proves nothing: the governor may still be bringing it down).
 
@@ -240,9 +238,8 @@ def _engine_accel_slipping(inp: TcmInputs, friction_ratio: tuple[float, float], 
     """The engine's acceleration [rad/s^2] if every clutch that carries force slips (its torque then
     follows from its force), None if one may be locked (the engine then turns with its shaft). A
     clutch whose static capacity is below the engine's torque cannot be locked, whatever the
-    speeds say: the engine overpowers it (a power-on downshift's flare, where the frozen value
-    sat within the tolerance of the off-going's shaft for a second and the flare went on to
-    4400 rpm unseen)."""
+    speeds say: the engine overpowers it (in a power-on downshift's flare a frozen value may sit
+    within the tolerance of the off-going's shaft while the engine flares on)."""
     p, c = cal.plausibility, cal.clutch
     w_e, t_e = inp.omega_engine_rad_s, inp.torque_engine_nm
     torque = t_e
@@ -265,10 +262,9 @@ def blame(checks: list[Check], known_bad: frozenset[str]) -> tuple[str | None, f
 
     A passing check clears its sensors of the blame only where it is tighter than the failing
     checks' residuals: it bounds its sensors' error by its tolerance, so a sensor it passed can
-    explain a residual no larger than that. The ABS check (8 %, 6 km/h) still passed an output
-    speed frozen in a braked 4-3 while the shaft checks (3 %, 100 rpm) failed on it: clearing the
-    output on it, the monitor blamed both healthy input shafts, one after the other, and limp-home
-    then held 2nd down to rest and into the next launch (6 s of slip, +19 kJ)."""
+    explain a residual no larger than that: the loose ABS check may still pass a frozen output
+    speed that the tighter shaft checks fail on, and clearing the output on it would blame the
+    healthy input shafts instead."""
     cleared = frozenset().union(*(c.sensors for c in checks if c.ok))
     implicated = frozenset().union(*(c.sensors for c in checks if not c.ok))
     failing = [c for c in checks if not c.ok and not (c.sensors & known_bad)]

@@ -1,9 +1,9 @@
 """The TCM's road-load estimate (calibration [roadload]) and the upshift it holds back on a climb.
 
 On a climb a light pedal's upshift loses the pull the lower gear had: the car slows to the down
-line and shifts back, and again (10 % at 30 % pedal: 1-2, 2-1 every 4 s, 8 shifts in 35 s; 45 %
-on 10 %: 2-3, 3-2, 2-3). A production TCM estimates the road load beyond the flat road's from the
-car's longitudinal balance and keeps the gear an upshift would not pull in.
+line and shifts back, and again, hunting between two gears. A production TCM estimates the road
+load beyond the flat road's from the car's longitudinal balance and keeps the gear an upshift
+would not pull in.
 
 The balance, with the gear's clutch locked (eq. 3.1 and 3.45-3.52 lumped onto the car):
 
@@ -73,8 +73,8 @@ def road_load_step(st: RoadLoadState, v_m_s: float, force_n: float, mass_kg: flo
     if st.window_s <= 0.0:
         # a new window starts its filters where they agree with the estimate so far (0 before the
         # first); with the speed's filter started at the speed itself (no acceleration) the
-        # low-passed m a lags the force by m a e^(-t / filter_s): a 7 % climb read after settle_s
-        # at 4 m/s^2 in 1st on the flat
+        # low-passed m a would lag the force by m a e^(-t / filter_s), a hard acceleration on the
+        # flat read as a climb
         st.f_lp_n = force_n
         st.v_lp_m_s = v_m_s - (force_n - st.extra_n) * rl.filter_s / mass_kg
     st.v_lp_m_s = low_pass(st.v_lp_m_s, v_m_s, dt, rl.filter_s)

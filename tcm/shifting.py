@@ -2,6 +2,16 @@
 phases of a shift -- PRESELECT, RELEASE, TORQUE, INERTIA, FINISH -- for power-on and power-off up-
 and downshifts (thesis chapter 4.3-4.4, fig. 5.6), skip downshifts and a kickdown taken deeper.
 
+- Power-on upshift: RELEASE the off-going clutch until it slips positively; TORQUE phase: the
+  on-coming takes the engine torque while a slip controller keeps the off-going slip positive (no
+  negative off-going torque), then the off-going opens; INERTIA phase: the on-coming pulls the
+  engine down along a slip ramp with limited force, eased before lock (fig. 5.6).
+- Power-on downshift: INERTIA phase first (the off-going lets the engine flare to the on-coming
+  shaft speed plus a small overshoot), then TORQUE phase (handover), then the on-coming closes.
+- Power-off up/downshifts: the clutches cross over without slip control, then the on-coming
+  clutch brings the engine to its shaft speed (pulls it down, or drags it up).
+- Preselection per table 4.1; synchronizers are commanded only on the shaft whose clutch is open.
+
 :class:`ShiftControl` owns :class:`ShiftState` (the references of the shift under way). The
 controller calls ``actuator_lost`` every cycle in a drive mode, ``limp_begins`` when limp-home
 begins in a shift, and the ``step_*`` of the phase that runs. A clutch that slips in DRIVE is
@@ -87,8 +97,8 @@ class ShiftControl(ShiftGuards):
             return
         if self.protection.not_following(g) or self.protection.s.actuator_limit_nm is not None:
             # no shift decisions either while the gear's clutch does not follow, or the engine
-            # torque it took away is coming back: a kickdown asked for with the clutch commands
-            # lost began a 2-1 every few cycles, each given up at once (_shift_actuator_lost)
+            # torque it took away is coming back: a shift begun then would be given up at once
+            # (actuator_lost), and begun again a few cycles later
             return
         if p.t_since_shift_s < cal.schedule.min_time_in_gear_s:
             return
@@ -144,10 +154,9 @@ class ShiftControl(ShiftGuards):
             return
         slip_off = self._slip(inp, p.gear)
         # the floor keeps 60 % of what the clutch carries: the engine's torque less what speeds
-        # up its own inertia. Of the engine's torque alone it held the clutch locked where the
-        # engine accelerates fast (80 % pedal down a 10 % slope in 1st: 134 N m given, 98 carried,
-        # and static friction holding a third more than slipping): the release waited 0.42 s, the
-        # engine ran into its fuel cut at 6800 rpm, and the 1-2 took 0.95 s with a 6.6 m/s^2 surge
+        # up its own inertia (a floor from the engine's torque alone would hold the clutch locked
+        # where the engine accelerates fast, static friction holding more than slipping, and the
+        # engine would run into its fuel cut while the release waits)
         carried = inp.torque_engine_nm - cal.model.engine_inertia_kgm2 * max(self.signals.s.engine_accel, 0.0)
         floor = 0.6 * self.adaptation.force_for_torque(p.gear, carried, 1.0)
         self._set_force(p.gear, max(floor, self._force(p.gear) - cal.shift.release_rate_n_s * dt))
@@ -174,16 +183,13 @@ class ShiftControl(ShiftGuards):
                                          dt, 60.0)
             # feed-forward: the rest of the engine torque, faded with the ramp once more, so the
             # off-going gives its torque up faster than the on-coming takes it and the engine
-            # stays ahead of the off-going's shaft (60-105 rpm in case1's 1-2; with the rest alone,
-            # t_e - t_on, static friction held the off-going locked through most of the torque
-            # phase: case1's 1-2 jerk 36 -> 44 m/s^3). Correction: more force when the slip runs
-            # above its target, less when below. Two bounds, each from a chatter seen in every
-            # power-on upshift (set-points 1051 -> 2010 -> 1859 -> 1363 -> 0 -> 0 -> 631 N in
-            # case1's 1-2): the force never goes back above the one the clutch broke loose at (the
-            # feed-forward's k-factor asked for twice that, which re-locked it), and it is a forward
-            # torque's force whatever the slip reads (the off-going slips forwards by design; a
-            # slip read backwards, -0.3 rpm, is the input shaft ringing after the break-away, and
-            # with the slip's sign it opened the clutch for two ticks)
+            # stays ahead of the off-going's shaft (with the rest alone, t_e - t_on, static
+            # friction would hold the off-going locked through most of the torque phase).
+            # Correction: more force when the slip runs above its target, less when below. Two
+            # bounds against chatter: the force never goes back above the one the clutch broke
+            # loose at (the feed-forward's k-factor would ask for more, which re-locks it), and it
+            # is a forward torque's force whatever the slip reads (the off-going slips forwards by
+            # design; a slip read backwards is the input shaft ringing after the break-away)
             t_off = (t_e - t_on) * (1.0 - s.ramp) + corr * (1.0 - s.ramp)
             f_off = min(self.adaptation.force_for_torque(p.gear, t_off, 1.0), s.force_entry_n)
             self._set_force(p.gear, f_off if s.ramp < 1.0 else 0.0)
@@ -259,17 +265,15 @@ class ShiftControl(ShiftGuards):
             prev = s.slip_ref
             # the flare no faster than takes at most shift.downshift_drive_drop_max_nm of the
             # driver's torque (as it is now: the pedal may still be coming in) off the wheels; the
-            # blip above it is all for the flare. The whole of the engine's torque flaring it
-            # emptied the drive: a 2-1 kickdown at 100 % took the car from +4 to -0.9 m/s^2 in
-            # 0.1 s (76 m/s^3 low-passed), then back up as the on-coming came in
+            # blip above it is all for the flare (the whole of the engine's torque flaring it would
+            # empty the drive until the on-coming comes in)
             kept = max(min(inp.torque_demand_nm, t_e) - cal.shift.downshift_drive_drop_max_nm, 0.0)
             spare = max(t_e - kept, 0.0) / cal.model.engine_inertia_kgm2
             h_off = shaft_of(p.gear) - 1
             # the on-coming shaft's acceleration: measured, or for a deepened target the off-going
             # shaft's through the two ratios (both turn with the wheels), after its synchronizer
-            # too: the estimate of a shaft brought 1500 rpm up in 80 ms ran at 2000 rad/s^2 for a
-            # while, the reference with it, and the off-going let the engine go, then held it
-            # flat for 0.15 s
+            # too: the estimate of a shaft the synchronizer has just brought up runs far high for a
+            # while, and the reference with it
             shaft_accel = self.signals.s.shaft_accel[h_on] if synced and not s.kickdown_deepened else \
                 self.signals.s.shaft_accel[h_off] * cal.gearbox.overall_ratio[p.target - 1] / cal.gearbox.overall_ratio[p.gear - 1]
             rate = min(s.slip_rate, max(spare - shaft_accel, 0.0))
@@ -279,8 +283,8 @@ class ShiftControl(ShiftGuards):
             _, p.integ = laws.pi_step(err, p.integ, 0.0, cal.shift.slip_ki_nm_rad, dt, 40.0)
             if not synced and slip_on >= 0.5 * goal:
                 # the engine at the deeper gear's speed, its synchronizer not there yet: held there by
-                # a torque limit, not blipped past it (its clutch commands lost, the off-going could
-                # not hold it: the engine ran into its fuel cut while the shift waited)
+                # a torque limit, not blipped past it (with its clutch commands lost the off-going
+                # could not hold it, and the engine would run into its fuel cut while the shift waits)
                 w_max_rpm = (self.signals.guard_shaft_speed(p.target) + goal) / RAD_S_PER_RPM
                 self.cmd.request = (TorqueRequestMode.LIMIT, laws.speed_limit_torque_nm(inp.omega_engine_rad_s, cal, w_max_rpm))
             elif cal.intervention.enabled:    # blip: the engine flares faster, the off-going slips less
@@ -300,9 +304,10 @@ class ShiftControl(ShiftGuards):
         s.slip_ref, dslip = laws.slip_reference_step(s.slip_ref, s.slip_rate, dt, cal)
         accel_ref = dslip + self.signals.s.shaft_accel[h_on]
         if (cal.intervention.enabled or self.protection.warm()) and p.kind is ShiftType.POWER_ON_UPSHIFT:
-            # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up exactly the torque that decelerates its own
-            # inertia, so the on-coming clutch keeps carrying the driver's torque: no hump in the
-            # inertia phase, no dip at lock; ramped in here, ramped out after lock in _torque_cut()
+            # torque cut (Goetz 2005), also forced on when the clutch is hot: the engine gives up
+            # exactly the torque that decelerates its own inertia, so the on-coming clutch keeps
+            # carrying the driver's torque: no hump in the inertia phase, no dip at lock; ramped in
+            # here, ramped out after lock by Protection.torque_cut
             demand = max(inp.torque_demand_nm, 0.0)
             want = min(cal.model.engine_inertia_kgm2 * max(-accel_ref, 0.0), cal.intervention.upshift_cut_fraction * demand)
             step = cal.intervention.upshift_cut_fraction * demand * dt / cal.intervention.cut_ramp_s
@@ -315,9 +320,8 @@ class ShiftControl(ShiftGuards):
         f_on = min(self.adaptation.force_for_torque(p.target, t_on, slip_on), cal.shift.oncoming_force_limit_n)
         if slip_on * s.inertia_slip_sign < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
             # at lock, or past it (the engine overshot the shaft, or the shaft's ringing reads so):
-            # never let go again. Within the lock band only, a reading 44 rpm past it gave a slip
-            # of the other sign, hence no force: the locked clutch let go for 40 ms and locked
-            # again as the engine flared back up (the downhill 1-2 above)
+            # never let go again (past the lock the slip has the other sign, for which the torque
+            # law gives no force: the locked clutch would let go and lock again)
             f_on = max(f_on, self._force(p.target))
         self._set_force(p.target, f_on)
         self._set_force(p.gear, 0.0)
@@ -328,7 +332,7 @@ class ShiftControl(ShiftGuards):
 
     def _deepen_kickdown(self, inp: TcmInputs) -> None:
         """A power-on downshift whose pedal was still coming in as it began (a kickdown: the schedule
-        wanted the next gear at 57 % on the pedal's way to 100 %) takes the deeper target the
+        wanted the next gear partway on the pedal's way down) takes the deeper target the
         schedule wants now (Strategy.downshift_target) while the engine flares in its first
         shift.skip_retarget_s, the on-coming still open: the free shaft's synchronizer moves it in
         meanwhile, the flare's reference moves by the slip the new target adds, and its rate is
@@ -351,7 +355,7 @@ class ShiftControl(ShiftGuards):
 
     def step_finish(self, inp: TcmInputs, dt: float) -> None:
         """On-coming locked: raise it to the clamp force at the actuator's pace, then drive on.
-        A torque cut stays until the clamp is there (released in _torque_cut afterwards)."""
+        A torque cut stays until the clamp is there (released by Protection.torque_cut afterwards)."""
         p, cal = self.p, self.cal
         if p.gear != p.target:
             self._set_force(p.gear, 0.0)

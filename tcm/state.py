@@ -1,5 +1,6 @@
-"""What the TCM holds between cycles (:class:`TcmState`), what it sends (:class:`TcmOutputs`),
-and its phases (:class:`Phase`), shared by the controller and its phase modules."""
+"""The TCM's phases (:class:`Phase`), what the controller owns and its components share -- the
+phase state (:class:`TcmState`) and the actuator command (:class:`ActuatorCommand`) -- and what
+it sends (:class:`TcmOutputs`). Each component's own state is in its module."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,7 +8,6 @@ from enum import Enum, auto
 from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
-
 
 if TYPE_CHECKING:
     from .adaptation import AdaptationState
