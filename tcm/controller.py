@@ -1,75 +1,80 @@
-"""TCM state machine: inputs -> shift schedule, preselection, launch and clutch control -> outputs.
+"""The TCM's cycle: validated inputs -> driver intent -> strategy -> launch or shift control ->
+protection -> outputs. ``TcmController(cal).update(inputs) -> TcmOutputs``, no I/O.
 
-Phases are an Enum; each phase's clutch law is a small function in `tcm.laws`. The controller holds
-no I/O: ``update(inputs) -> TcmOutputs``.
+Components, each owning its state (``.s``, a small dataclass) and called with what it needs:
 
-Strategies (thesis chapter 4):
-- Launch (4.1, 4.2): C1 torque closed-loop on engine speed; the reference rises at `a` to an
-  APP-dependent speed, holds, then follows the input shaft with a decaying slip.
-- Power-on upshift: RELEASE the off-going clutch until it slips positively; TORQUE phase: the
-  on-coming takes the engine torque while a slip controller keeps the off-going slip positive (no
-  negative off-going torque), then the off-going opens; INERTIA phase: the on-coming pulls the
-  engine down along a slip ramp with limited force, eased before lock (fig. 5.6).
-- Power-on downshift: INERTIA phase first (the off-going lets the engine flare to the on-coming
-  shaft speed plus a small overshoot), then TORQUE phase (handover), then the on-coming closes.
-- Power-off up/downshifts: the clutches cross over without slip control, then the on-coming
-  clutch brings the engine to its shaft speed (pulls it down, or drags it up).
-- Preselection per table 4.1; synchronizers are commanded only on the shaft whose clutch is open.
+- ``signals`` (tcm.signals.SignalValidation): plausibility, substitutes, sample ages, shaft
+  accelerations; returns the validated inputs the rest of the cycle uses.
+- ``adaptation`` (tcm.adaptation.FrictionAdaptation): the clutches' learned friction.
+- ``strategy`` (tcm.strategy.Strategy) with its ``road`` load estimate (tcm.roadload): schedule,
+  preselection, target gear.
+- ``protection`` (tcm.protection.Protection): heat, limp-home, actuator watch, torque limits.
+- ``driver`` (tcm.driver.DriverIntent): lever, mode, tips, refusals.
+- ``launch`` (tcm.launch.LaunchControl, with tcm.coast): STANDSTILL, LAUNCH, the stall guard.
+- ``shift`` (tcm.shifting.ShiftControl, with tcm.guards): DRIVE and a shift's phases.
 
-Layout: this module runs the cycle and holds the helpers; the phases' handlers are in
-`tcm.launch` (STANDSTILL, LAUNCH, the stall guard), `tcm.coast` (the coast engagement, run as
-LAUNCH) and `tcm.shifting` (DRIVE and a shift's phases, skip downshifts), the friction adaptation in `tcm.adaptation`, the torque cut, limp-home, thermal
-protection and actuator watch in `tcm.guards`; `tcm.state` has the phases, the state and the
-outputs.
+What they share is owned here and passed explicitly: the phase state ``s``
+(tcm.state.TcmState: phase, gear, target, timers), written by launch and shift control in their
+phase transitions and by this controller when the drive mode changes; and the actuator command
+``cmd`` (tcm.state.ActuatorCommand: clutch forces, synchronizer targets, torque request, torque
+cut). Each cycle ``cmd.request`` is cleared, the one phase that runs (or the stall guard, or a
+shift's actuator guard, which pre-empt it) writes the forces, synchronizers and maybe a request,
+and protection's limits (``limit_torque``) come last; ``cmd`` as it stands then is sent. The
+running phase is chosen by an explicit table over :class:`~tcm.state.Phase`
+(``self._phase_step``). Control laws are small pure functions in tcm.laws; calibration is data
+(tcm.calibration).
 """
 from __future__ import annotations
 
-from dbc.enums import Gear, Lever, DriveMode, RefuseReason, ShiftType, TorqueRequestMode
+from dbc.enums import Gear, DriveMode, ShiftType, TorqueRequestMode
 
-from . import laws, plausibility, substitutes
-from .calibration import Calibration, load_calibration
-from .coast import CoastEngagement
-from .driver import FORWARD, lever_mode, tip_edges, tip_target
-from .guards import Guards
-from .inputs import TcmInputs
+from . import laws
 from .adaptation import FrictionAdaptation
-from .launch import LaunchPhases
-from .roadload import RoadLoad, equivalent_mass_kg
-from .schedule import preselect_while_driving, shaft_of, start_gear
-from .shifting import ShiftPhases
-from .state import BUS_PHASE, SHIFTING, Phase, TcmOutputs, TcmState
-
-DRIVING = (*FORWARD, DriveMode.R)
+from .calibration import Calibration, load_calibration
+from .driver import DRIVING, FORWARD, DriverIntent
+from .inputs import TcmInputs
+from .launch import LaunchControl
+from .phase import enter_phase
+from .protection import Protection
+from .schedule import shaft_of
+from .shifting import ShiftControl
+from .signals import SignalValidation
+from .state import BUS_PHASE, SHIFTING, ActuatorCommand, Phase, TcmOutputs, TcmState
+from .strategy import Strategy
 
 __all__ = ["BUS_PHASE", "SHIFTING", "Phase", "TcmController", "TcmOutputs", "TcmState"]
 
 RAD_S_PER_RPM = laws.RAD_S_PER_RPM
 
 
-def _sample_time(rx_s: float | None, valid: bool, t_s: float) -> float:
-    """When the speed sample in use was taken: its frame's receive time; a lost or substituted
-    speed (or inputs without receive times) counts as sampled this cycle."""
-    return rx_s if valid and rx_s is not None else t_s
-
-
-def _sample_gap(t_sample_s: float, t_last_s: float | None, dt: float) -> float:
-    """Time from the last sample to a new one (the cycle time for the first)."""
-    return dt if t_last_s is None else max(t_sample_s - t_last_s, 1e-4)
-
-
-class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptation, Guards, RoadLoad):
-    """The TCM's cycle (:meth:`update`), its signal handling and helpers; the phases of
-    standstill and launch are in tcm/launch.py, those of driving and shifting in tcm/shifting.py,
-    the friction adaptation in tcm/adaptation.py, the guards (torque cut, limp-home, heat,
-    actuator watch) in tcm/guards.py."""
+class TcmController:
+    """The TCM's cycle (:meth:`update`): the components, the phase state and the actuator command
+    they share, and the arbitration between them."""
 
     def __init__(self, cal: Calibration | None = None):
-        self.cal = cal or load_calibration()
-        self.s = TcmState()
-        self.s.friction_ratio = [self.cal.adaptation.initial_ratio_c1, self.cal.adaptation.initial_ratio_c2]
-        self.s.ratio_in_use = list(self.s.friction_ratio)
-        self._gear_locked: int | None = None       # the gear _plausibility found locked this cycle
-        self._road_mass_kg = [equivalent_mass_kg(r, self.cal) for r in self.cal.gearbox.overall_ratio]
+        cal = self.cal = cal or load_calibration()
+        self.adaptation = FrictionAdaptation(cal)
+        self.signals = SignalValidation(cal, self.adaptation)
+        self.driver = DriverIntent(cal, self.signals)
+        self.protection = Protection(cal)
+        self.strategy = Strategy(cal, self.signals, self.driver, self.protection)
+        self.s = TcmState(adaptation=self.adaptation.s)
+        self.cmd = ActuatorCommand()
+        parts = (cal, self.s, self.cmd, self.signals, self.adaptation, self.protection, self.strategy, self.driver)
+        self.launch = LaunchControl(*parts)
+        self.shift = ShiftControl(*parts, launch=self.launch)
+        #: what runs in each phase, given a drive mode (P and N run ``_neutral`` outright)
+        self._phase_step = {
+            Phase.NEUTRAL: self._neutral,
+            Phase.STANDSTILL: self.launch.step_standstill,
+            Phase.LAUNCH: self.launch.step_launch,
+            Phase.DRIVE: self.shift.step_drive,
+            Phase.PRESELECT: self.shift.step_preselect,
+            Phase.RELEASE: self.shift.step_release,
+            Phase.TORQUE: self.shift.step_torque,
+            Phase.INERTIA: self.shift.step_inertia,
+            Phase.FINISH: self.shift.step_finish,
+        }
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -77,188 +82,61 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
 
     # ------------------------------------------------------------------------------------------
     def update(self, inp: TcmInputs) -> TcmOutputs:
-        s, cal = self.s, self.cal
+        s, cal, cmd = self.s, self.cal, self.cmd
         dt = 0.01 if self._t_last is None else max(inp.t_s - self._t_last, 1e-4)
         self._t_last = inp.t_s
         s.t_phase_s += dt
         s.t_shift_s += dt
         s.t_since_shift_s += dt
-        inp = self._plausibility(inp, dt)
-        self._estimate_shaft_accel(inp, dt)
-        inp = self._age_compensated(inp)
-        self._adapt_friction(inp, dt)
-        self._estimate_road_load(inp, self._gear_locked, dt)
-        self._watch_actuators(inp, dt)
-        self._thermal(inp, dt)
-        self._limp(inp, dt)
-        s.request = (TorqueRequestMode.NONE, 0.0)
-
+        # validated inputs, and what is estimated from them
+        inp = self.signals.update(inp, dt, s.phase, s.gear, cmd.request)
+        sig = self.signals.s
+        plaus = sig.plaus
+        prot = self.protection
+        self.adaptation.update(inp, s.phase, prot.s.limp, plaus, dt)
+        self.strategy.road.update(inp, sig.gear_locked, s.phase, s.gear, s.reverse, prot.s.limp, dt)
+        # protection's judgement of the actuators, the heat and whether slip control is possible
+        prot.watch_actuators(inp, cmd.force_n, dt)
+        prot.thermal(inp, cmd.force_n, self.adaptation.s.friction_ratio, plaus, dt)
+        degraded_changed, limp_begins = prot.update_limp(inp, self.signals.engine_speed_ok(inp), plaus, dt)
+        if degraded_changed and s.phase is Phase.STANDSTILL and not s.reverse:
+            s.gear = self.strategy.start_gear(0.0, inp, s.reverse)     # waiting to launch: limp's gear, or back
+        if limp_begins:
+            if s.phase is Phase.LAUNCH:
+                self.launch.limp_begins(inp)
+            elif s.phase in SHIFTING:
+                self.shift.limp_begins(inp)
+        cmd.request = (TorqueRequestMode.NONE, 0.0)
+        # the driver's intent
         v_fwd = inp.omega_out_rad_s * cal.vehicle.output_radius_m_per_rad if inp.shafts_valid \
             else inp.v_vehicle_m_s
-        lever = inp.lever if self._lever_held(inp, v_fwd) else Lever.N
-        mode, refused = lever_mode(lever, s.driver.mode, v_fwd, cal)
-        self._refuse(refused, inp.t_s)
+        mode, step = self.driver.update(inp, v_fwd)
         if self._fresh and inp.engine_valid and inp.shafts_valid and inp.feedback_valid and inp.lever_valid:
             self._fresh = False
             if mode in FORWARD:
                 self._resume(inp)
-        step = tip_edges(s.driver, inp.tip_up, inp.tip_down)
+        # the phase that runs
         if mode not in DRIVING:
             if s.phase is not Phase.NEUTRAL:
-                self._enter(Phase.NEUTRAL)
+                enter_phase(s, Phase.NEUTRAL, self.adaptation)
                 s.gear = 0
             self._neutral(inp, dt)
         else:
             reverse = mode == DriveMode.R
             if s.phase is Phase.NEUTRAL or reverse != s.reverse:
                 s.reverse = reverse
-                s.gear = Gear.REVERSE if reverse else self._start_gear(inp.app, inp)
+                s.gear = Gear.REVERSE if reverse else self.strategy.start_gear(inp.app, inp, s.reverse)
                 s.target = s.gear
-                s.force_n = [min(s.force_n[0], 0.0), min(s.force_n[1], 0.0)]
-                self._enter(Phase.STANDSTILL)
+                cmd.force_n = [min(cmd.force_n[0], 0.0), min(cmd.force_n[1], 0.0)]
+                enter_phase(s, Phase.STANDSTILL, self.adaptation)
             if step and not reverse and 1 <= s.gear <= 6:
-                self._tip(inp, mode, step)
-            if not self._stall_guard(inp) and not self._shift_actuator_lost(inp):
-                handler = getattr(self, "_" + s.phase.name.lower())
-                handler(inp, dt)
-        s.driver.mode = mode
-        self._torque_cut(inp, dt)
-        self._limp_speed_limit(inp, dt)
-        self._neutral_speed_limit(inp)
-        self._actuator_torque_limit(inp, dt)
+                self.driver.tip(inp, mode, step, s.gear)
+            if not self.launch.stall_guard(inp) and not self.shift.actuator_lost(inp):
+                self._phase_step[s.phase](inp, dt)
+        self.driver.take_mode(mode)
+        # protection's torque limits on the request the phase left
+        prot.limit_torque(inp, s.phase, s.gear, cmd, plaus, dt)
         return self._outputs(inp, mode)
-
-    # ---- driver, signals, heat ---------------------------------------------------------------
-
-    def _lever_held(self, inp: TcmInputs, v_fwd_m_s: float) -> bool:
-        """Whether the lever position the TCM acts on is the last valid one (``inp.lever``), else N.
-        A lost GSM_Lever keeps it for driver.lever_hold_s (a short gap must not throw the car into
-        neutral); past that a drive mode is kept while the car moves faster than
-        driver.lever_lost_rest_kmh (losing the drive at speed, with no way for the driver to select
-        it again, is the greater hazard: it went to N at 100 km/h, +15 kJ to re-engage), N once it
-        is at rest (no creep nobody can cancel). TCM_Status.FaultLever reports the loss throughout."""
-        s, cal = self.s, self.cal
-        if inp.lever_valid:
-            s.lever_valid_t_s = inp.t_s
-            return True
-        if inp.t_s - s.lever_valid_t_s <= cal.driver.lever_hold_s:
-            return True
-        return s.driver.mode in DRIVING and abs(v_fwd_m_s) * 3.6 > cal.driver.lever_lost_rest_kmh
-
-    def _clutch_holds(self, inp: TcmInputs) -> bool:
-        """The gear's clutch, kept clamped in this phase, holds the engine torque with margin by
-        its actual force (plausibility.clutch_holds): it cannot slip."""
-        s = self.s
-        if s.phase not in (Phase.DRIVE, Phase.PRESELECT) or not 1 <= s.gear <= 7 or not inp.feedback_valid:
-            return False
-        force = inp.force(shaft_of(s.gear))
-        return plausibility.clutch_holds(force, self._locked_torque_nm(inp, s.gear), self.cal,
-                                         self._static_ratio(s.gear))
-
-    def _locked_gear(self, inp: TcmInputs, dt: float = 0.0) -> int | None:
-        """The gear whose clutch is surely locked now: in a phase where the TCM keeps it clamped,
-        its actual force has held the engine torque with margin for plausibility.lock_settle_s
-        (the driven plate rings on its damper for a while after a lock), else None. ``dt`` > 0
-        advances the hold timer (once per cycle)."""
-        s = self.s
-        holds = self._clutch_holds(inp)
-        if dt > 0.0:
-            s.held_s = s.held_s + dt if holds else 0.0
-        return s.gear if holds and s.held_s >= self.cal.plausibility.lock_settle_s - 1e-9 else None
-
-    def _plausibility(self, inp: TcmInputs, dt: float) -> TcmInputs:
-        """Check the speed sensors against each other, then replace every failed or lost speed
-        by its substitute (tcm.plausibility): lost or implausible ABS speed from the output shaft,
-        an input shaft from output x ratio, the engine from the locked input shaft. The engine's
-        torque signal against the driver demand of the same frame; failed, the demand stands in."""
-        s = self.s
-        locked = self._gear_locked = self._locked_gear(inp, dt)
-        plausibility.monitor_step(s.plaus, inp, locked, dt, self.cal, (self._ratio(1), self._ratio(2)))
-        # the request of the cycle before (this cycle's is decided later)
-        s.request_free_s = 0.0 if s.request[0] is not TorqueRequestMode.NONE else s.request_free_s + dt
-        plausibility.torque_step(s.plaus, inp, s.request_free_s, dt, self.cal)
-        sub = substitutes.substitute_speeds(s.plaus, inp, locked, self.cal)
-        if s.plaus.torque.failed:
-            # the demand, as the TCM's own request of the cycle before shapes it (a torque cut in
-            # the inertia phase, a blip): what the engine is asked to give
-            mode, value = s.request
-            t_sub = inp.torque_demand_nm
-            if mode is TorqueRequestMode.LIMIT:
-                t_sub = min(t_sub, value)
-            elif mode is TorqueRequestMode.RAISE:
-                t_sub = max(t_sub, value)
-            sub["torque_engine_nm"] = t_sub
-        if sub:
-            inp = inp._replace(**sub)
-        s.guard_out_rad_s = substitutes.guard_output_speed_rad_s(s.plaus, inp, self.cal)
-        return inp
-
-    def _engine_speed_ok(self, inp: TcmInputs) -> bool:
-        return inp.engine_valid and not self.s.plaus.failed("engine")
-
-    def _slip_known(self, inp: TcmInputs, gear: int) -> bool:
-        """The slip of ``gear``'s clutch is known: the engine speed is measured and plausible, and
-        the gear's input shaft is measured or follows from the output speed through the engaged
-        gear (the ABS speed when the shaft-speed frame is lost). Then a launch can be controlled,
-        in limp-home too."""
-        if not self._engine_speed_ok(inp) or not 1 <= gear <= 7:
-            return False
-        h = shaft_of(gear)
-        if inp.shafts_valid and not self.s.plaus.failed(f"input{h}"):
-            return True
-        return self.s.plaus.output_known and inp.feedback_valid and inp.sync(h) == gear
-
-    def _overrevs(self, gear: int) -> bool:
-        """Over-rev guard: the engine would run above downshift_max_engine_rpm in ``gear``."""
-        w = substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
-        return w > self.cal.gearbox.downshift_max_engine_rpm * RAD_S_PER_RPM
-
-    def _guard_shaft_speed(self, gear: int) -> float:
-        """Input-shaft speed of ``gear`` from the guard's output speed (highest plausible)."""
-        return substitutes.engine_speed_in_gear_rad_s(self.s.guard_out_rad_s, gear, self.cal)
-
-    def _preselect_beside(self, gear: int) -> int:
-        """Gear for the free shaft with ``gear`` engaged (table 4.1), never one that would spin
-        that shaft past preselect_max_shaft_rpm at the guard's output speed."""
-        return preselect_while_driving(gear, self.cal, self._guard_shaft_speed(gear))
-
-    def _schedule_table(self):
-        """The shift schedule the driver's mode selects (S: the sport table, else D's)."""
-        return self.cal.schedule_sport if self.s.driver.mode == DriveMode.S else self.cal.schedule
-
-    def _start_gear(self, app: float, inp: TcmInputs) -> int:
-        """Gear to engage while rolling: by the schedule, but never one that over-revs."""
-        g = start_gear(self.cal, app, inp.v_vehicle_m_s)
-        if self.s.degraded and not self.s.reverse:
-            g = max(g, self.cal.limp.launch_gear)    # limp-home holds the gear it starts in
-        while g < 6 and self._overrevs(g):
-            g += 1
-        return g
-
-    def _refuse(self, reason: RefuseReason, t_s: float) -> None:
-        d = self.s.driver
-        if reason is not RefuseReason.NONE:
-            d.refused = reason
-            d.refused_shown_until_s = t_s + 0.5
-        elif t_s > d.refused_shown_until_s:
-            d.refused = RefuseReason.NONE
-
-    def _tip(self, inp: TcmInputs, mode: DriveMode, step: int) -> None:
-        s, cal = self.s, self.cal
-        if mode != DriveMode.M:
-            s.driver.manual_until_s = inp.t_s + cal.driver.manual_timeout_s
-        base = s.manual_target or s.gear
-        # engine speed in the base gear from the shaft the current gear turns (not the engine, which
-        # may be slipping): what the engine will run at after the shift
-        w_base = max(inp.omega_in(shaft_of(s.gear)) * cal.gearbox.overall_ratio[base - 1] / cal.gearbox.overall_ratio[s.gear - 1],
-                     self._guard_shaft_speed(base))
-        target, reason = tip_target(base, step, w_base, cal)
-        self._refuse(reason, inp.t_s)
-        if reason is RefuseReason.NONE and target != s.gear:
-            s.manual_target = target
-
-    def _manual(self, inp: TcmInputs) -> bool:
-        return self.s.driver.mode == DriveMode.M or inp.t_s < self.s.driver.manual_until_s
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
@@ -274,128 +152,28 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
                     and abs(slip) < cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
                 s.gear = s.target = g
                 s.reverse = False
-                s.force_n[h - 1] = force
-                s.sync = [inp.sync_p1, inp.sync_p2]
-                self._enter(Phase.DRIVE)
+                self.cmd.force_n[h - 1] = force
+                self.cmd.sync = [inp.sync_p1, inp.sync_p2]
+                enter_phase(s, Phase.DRIVE, self.adaptation)
                 return
 
-    # ---- helpers -----------------------------------------------------------------------------
-    def _enter(self, phase: Phase) -> None:
-        self.s.phase = phase
-        # what the adaptation learned counts from the next phase on: a k-factor that moved under
-        # the launch's or a shift's closed loop would move its force for the same torque mid-way
-        self.s.ratio_in_use = list(self.s.friction_ratio)
-        self.s.t_phase_s = 0.0
-        self.s.integ = 0.0
-        self.s.lock_timer_s = 0.0
-        self.s.creeping = False
-        self.s.coast_engage = False          # set again by _begin_coast_engage after its _enter
-        if phase is not Phase.DRIVE:
-            self.s.limp_hold_s = 0.0       # limp's open-loop inertia phase (_limp_inertia_hold) is DRIVE's
-
-    def _estimate_shaft_accel(self, inp: TcmInputs, dt: float) -> None:
-        """Filtered derivatives of the engine and input-shaft speeds, over the samples as they
-        came: a frame that was not renewed this cycle (late, jittered on the bus) is no new sample,
-        and the next one counts over the time since the last (a stale repeat read as zero
-        acceleration, then a double step, used to jolt the launch control near lock-up). A
-        substituted or lost speed counts as sampled every cycle."""
-        s = self.s
-        f = self.cal.model.shaft_accel_filter_s
-        t_e = _sample_time(inp.engine_rx_s, inp.engine_valid, inp.t_s)
-        if t_e != s.engine_sample_t_s:
-            gap = _sample_gap(t_e, s.engine_sample_t_s, dt)
-            s.engine_sample_t_s, s.engine_new_at_s = t_e, inp.t_s
-            s.engine_accel = laws.filtered_derivative(s.engine_accel, inp.omega_engine_rad_s,
-                                                      s.engine_speed_prev, gap, f)
-            s.engine_speed_prev = inp.omega_engine_rad_s
-        t_sh = _sample_time(inp.shafts_rx_s, inp.shafts_valid, inp.t_s)
-        if t_sh != s.shaft_sample_t_s:
-            gap = _sample_gap(t_sh, s.shaft_sample_t_s, dt)
-            s.shaft_sample_t_s, s.shaft_new_at_s = t_sh, inp.t_s
-            for h in (0, 1):
-                w = inp.omega_in(h + 1)
-                s.shaft_accel[h] = laws.filtered_derivative(s.shaft_accel[h], w, s.shaft_speed_prev[h], gap, f)
-                s.shaft_speed_prev[h] = w
-
-    def _age_compensated(self, inp: TcmInputs) -> TcmInputs:
-        """The engine and input-shaft speeds of a frame that was not renewed this cycle (late,
-        jittered on the bus) brought forward by their filtered acceleration x the cycles it
-        missed, at most model.max_sample_age_s: the two speeds whose difference is the slip then
-        belong to the same instant, whichever frame came late. A frame renewed every cycle is
-        used as it is, whatever the phase of its sender (as in lockstep)."""
-        s, cap = self.s, self.cal.model.max_sample_age_s
-        age_e = inp.t_s - s.engine_new_at_s if inp.engine_valid else 0.0
-        age_sh = inp.t_s - s.shaft_new_at_s if inp.shafts_valid else 0.0
-        if age_e <= 0.0 and age_sh <= 0.0:
-            return inp
-        kw = {}
-        if age_e > 0.0:
-            kw["omega_engine_rad_s"] = inp.omega_engine_rad_s + s.engine_accel * min(age_e, cap)
-        if age_sh > 0.0:
-            kw["omega_in1_rad_s"] = inp.omega_in1_rad_s + s.shaft_accel[0] * min(age_sh, cap)
-            kw["omega_in2_rad_s"] = inp.omega_in2_rad_s + s.shaft_accel[1] * min(age_sh, cap)
-        return inp._replace(**kw)
-
-    def _slip(self, inp: TcmInputs, gear: int) -> float:
-        return inp.omega_engine_rad_s - inp.omega_in(shaft_of(gear))
-
-    def _locked(self, slip: float, dt: float) -> bool:
-        s = self.s
-        if abs(slip) < self.cal.clutch.lock_slip_rpm * RAD_S_PER_RPM:
-            s.lock_timer_s += dt
-        else:
-            s.lock_timer_s = 0.0
-        return s.lock_timer_s >= self.cal.clutch.lock_confirm_s
-
-    def _set_force(self, gear: int, force: float) -> None:
-        self.s.force_n[shaft_of(gear) - 1] = min(max(force, 0.0), self.cal.clutch.clamp_force_max_n)
-
-    def _force(self, gear: int) -> float:
-        return self.s.force_n[shaft_of(gear) - 1]
-
-    def _select(self, gear: int) -> None:
-        self.s.sync[shaft_of(gear) - 1] = gear
-
-    def _clamp_target(self, inp: TcmInputs, gear: int) -> float:
-        return laws.clamp_force_n(max(self._locked_torque_nm(inp, gear), inp.torque_demand_nm), self.cal,
-                                  self._static_ratio(gear))
-
-    def _locked_torque_nm(self, inp: TcmInputs, gear: int) -> float:
-        """The torque ``gear``'s clutch carries locked: the engine's, less what accelerates the
-        engine with the car (J_e x the car's acceleration through the gear), the larger in
-        magnitude of that and the engine's own. Braking hard in a low gear the engine's inertia is
-        most of it: 80 % brake on a 15 % climb in 1st at 2800 rpm, ~330 rad/s^2 on the 0.22 kg m^2
-        (roadload.input_inertia_kgm2: engine, driven plate, primary shaft), 73 N m against the
-        engine's -20, and the clutch at its 600 N minimum (47 N m) slipped 340 rpm. The
-        car's acceleration (ABS), not the shaft's: the driveline's shuffle after a shift is no
-        load to clamp against."""
-        t_e = inp.torque_engine_nm
-        if not (1 <= gear <= 6 and inp.vehicle_valid):
-            return abs(t_e)
-        cal = self.cal
-        alpha = inp.accel_vehicle_m_s2 * cal.gearbox.overall_ratio[gear - 1] / cal.roadload.tyre_radius_m
-        return max(abs(t_e), abs(t_e - cal.roadload.input_inertia_kgm2 * alpha))
-
-    def _ramp_force(self, gear: int, target: float, dt: float, rate_down: float | None = None) -> None:
-        rate = self.cal.clutch.clamp_ramp_n_s
-        self._set_force(gear, laws.rate_limit(self._force(gear), target, rate, rate_down or rate, dt))
-
-    # ---- phases ------------------------------------------------------------------------------
+    # ---- the phase the controller runs itself ---------------------------------------------------
     def _neutral(self, inp: TcmInputs, dt: float) -> None:
-        s = self.s
+        """P or N: both clutches open at the release rate; then the gear that fits the speed and
+        its neighbour are selected, ready for D (1st and 2nd at rest)."""
+        cmd = self.cmd
         rate = self.cal.shift.release_rate_n_s
         for h in (0, 1):
-            s.force_n[h] = laws.rate_limit(s.force_n[h], 0.0, rate, rate, dt)
-        if max(s.force_n) == 0.0:
-            # ready for D: the gear that fits the speed and its neighbour (1st and 2nd at rest)
-            g = self._start_gear(0.0, inp)
-            other = self._preselect_beside(g)
-            s.sync[shaft_of(g) - 1] = g
-            s.sync[shaft_of(other) - 1] = other
+            cmd.force_n[h] = laws.rate_limit(cmd.force_n[h], 0.0, rate, rate, dt)
+        if max(cmd.force_n) == 0.0:
+            g = self.strategy.start_gear(0.0, inp, self.s.reverse)
+            other = self.strategy.preselect_beside(g)
+            cmd.sync[shaft_of(g) - 1] = g
+            cmd.sync[shaft_of(other) - 1] = other
 
     # ---- outputs -----------------------------------------------------------------------------
     def _outputs(self, inp: TcmInputs, mode: DriveMode) -> TcmOutputs:
-        s, cal = self.s, self.cal
+        s, cal, cmd, prot = self.s, self.cal, self.cmd, self.protection.s
         shifting = s.phase in SHIFTING and s.target != s.gear
         if s.phase is Phase.NEUTRAL:
             cur = Gear.PARK if mode == DriveMode.P else Gear.NEUTRAL
@@ -403,31 +181,30 @@ class TcmController(LaunchPhases, CoastEngagement, ShiftPhases, FrictionAdaptati
         else:
             cur = Gear(s.gear)
             tgt = Gear(s.target) if shifting else cur
-        hot = max(s.temp_c)
-        bad = s.plaus.failed_set()
+        hot = max(prot.temp_c)
+        bad = self.signals.s.plaus.failed_set()
         # nothing waits for a gear in DRIVE with no shift wanted, nor in STANDSTILL rolling with the
-        # pedal off (a coast engagement waits, unhurried): there a gear changed at the full force as
-        # the rolling gear stepped down gave -0.83 m/s^2 for a few cycles at 53 km/h
+        # pedal off (a coast engagement waits, unhurried): the synchronizers move gently there
         rolling = s.phase is Phase.STANDSTILL and inp.v_vehicle_m_s * 3.6 > cal.creep.max_kmh \
             and inp.app * 100.0 <= cal.launch.app_min_pct
-        fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not s.shift_wanted) or rolling, cal)
+        fork_n = laws.sync_fork_force_n((s.phase is Phase.DRIVE and not self.shift.s.shift_wanted) or rolling, cal)
         return TcmOutputs(
-            force_c1_n=s.force_n[0], force_c2_n=s.force_n[1], sync_p1=s.sync[0], sync_p2=s.sync[1],
+            force_c1_n=cmd.force_n[0], force_c2_n=cmd.force_n[1], sync_p1=cmd.sync[0], sync_p2=cmd.sync[1],
             sync_force_p1_n=fork_n, sync_force_p2_n=fork_n,
-            torque_request_mode=s.request[0], torque_request_nm=s.request[1],
+            torque_request_mode=cmd.request[0], torque_request_nm=cmd.request[1],
             current_gear=cur, target_gear=tgt, shift_active=shifting,
             shift_phase=BUS_PHASE[s.phase], shift_type=s.kind if shifting else ShiftType.NONE,
-            drive_mode=DriveMode.LIMP_HOME if s.limp else mode,
+            drive_mode=DriveMode.LIMP_HOME if prot.limp else mode,
             # a flag means the data is unusable: its message lost (E2E or timeout) or, for the
             # speeds, the value implausible (tcm.plausibility)
             faults={"FaultEngineData": not inp.engine_valid or bool(bad & {"engine", "engine_torque"}),
                     "FaultVehicleSpeed": not inp.vehicle_valid or "vehicle" in bad,
                     "FaultShaftSpeeds": not inp.shafts_valid or bool(bad & {"input1", "input2", "output"}),
                     "FaultActuatorFeedback": not inp.feedback_valid,
-                    "FaultLever": not inp.lever_valid, "LimpHome": s.limp,
+                    "FaultLever": not inp.lever_valid, "LimpHome": prot.limp,
                     "FaultClutchTempWarning": hot > cal.thermal.warning_c,
-                    "FaultClutchTempCritical": s.overheated},
-            refused=s.driver.refused,
-            clutch_temp_est_c=(s.temp_c[0], s.temp_c[1]),
+                    "FaultClutchTempCritical": prot.overheated},
+            refused=self.driver.s.refused,
+            clutch_temp_est_c=(prot.temp_c[0], prot.temp_c[1]),
             implausible=tuple(sorted(bad)),
         )

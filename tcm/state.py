@@ -1,15 +1,16 @@
-"""What the TCM holds between cycles (:class:`TcmState`), what it sends (:class:`TcmOutputs`),
-and its phases (:class:`Phase`), shared by the controller and its phase modules."""
+"""The TCM's phases (:class:`Phase`), what the controller owns and its components share -- the
+phase state (:class:`TcmState`) and the actuator command (:class:`ActuatorCommand`) -- and what
+it sends (:class:`TcmOutputs`). Each component's own state is in its module."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import Enum, auto
+from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
 
-from . import plausibility
-from .driver import DriverState
+if TYPE_CHECKING:
+    from .adaptation import AdaptationState
 
 
 class Phase(Enum):
@@ -55,113 +56,50 @@ class TcmOutputs:
 
 
 @dataclass
-class AdaptWindow:
-    """A clutch's open friction-adaptation window (TcmController._adapt_friction): the slip's sign,
-    how long it has run, the engine speed at its start and at its last cycle, the engine torque and
-    the actual force at that cycle, and their integrals over the window."""
-    sign: float
-    omega_start_rad_s: float
-    omega_last_rad_s: float
-    torque_last_nm: float
-    force_last_n: float
-    duration_s: float = 0.0
-    torque_int_nm_s: float = 0.0
-    force_int_n_s: float = 0.0
-
-    def add(self, omega_rad_s: float, torque_nm: float, force_n: float, dt_s: float) -> None:
-        """One more cycle (trapezoids between this cycle's samples and the last's)."""
-        self.duration_s += dt_s
-        self.torque_int_nm_s += 0.5 * (self.torque_last_nm + torque_nm) * dt_s
-        self.force_int_n_s += 0.5 * (self.force_last_n + force_n) * dt_s
-        self.omega_last_rad_s, self.torque_last_nm, self.force_last_n = omega_rad_s, torque_nm, force_n
-
-
-@dataclass
-class RoadLoadState:
-    """The road-load estimate (tcm/roadload.py): the balance's low-passed speed and force in the
-    current window, how long the window has lasted, and the estimate."""
-    v_lp_m_s: float = 0.0
-    f_lp_n: float = 0.0
-    window_s: float = 0.0
-    extra_n: float = 0.0               # road load beyond the flat road's (a climb: m g sin theta) [N]
-    known: bool = False                # a window has settled since the start
+class ActuatorCommand:
+    """What the TCM commands, the one thing its components share: owned by the controller, built
+    up anew each cycle in the pipeline's order and sent as it stands at the cycle's end. The clutch
+    forces and synchronizer targets are written by the phase that runs (launch or shift control)
+    and by the stall guard and limp-home's reactions; the engine torque request is cleared at the
+    cycle's start, may be set by the phase, and protection's limits come last in a fixed order;
+    the upshift's torque cut is set by an inertia phase or a coast engagement and ramped out by
+    protection."""
+    force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # C1 and C2 [N]
+    sync: list[int] = field(default_factory=lambda: [1, 2])            # P1 and P2: gear codes
+    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
+    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
 
 
 @dataclass
 class TcmState:
+    """The phase state, owned by the controller: where the TCM is in its phases. Launch and shift
+    control write it in their phase transitions (tcm.phase.enter_phase); the rest of the TCM reads
+    it."""
     phase: Phase = Phase.NEUTRAL
     gear: int = 0                      # gear whose clutch carries the torque (0: none)
     target: int = 0
     kind: ShiftType = ShiftType.NONE
+    controlling: int = 0               # gear whose clutch controls the inertia phase
+    reverse: bool = False
     t_phase_s: float = 0.0             # time spent in the current phase
     t_shift_s: float = 0.0             # time since the shift was decided
     t_since_shift_s: float = 1e9
-    shift_wanted: bool = False         # in DRIVE: the schedule wants another gear (the shift waits)
-    force_n: list[float] = field(default_factory=lambda: [0.0, 0.0])   # commanded, C1 and C2
-    sync: list[int] = field(default_factory=lambda: [1, 2])            # commanded, P1 and P2
-    integ: float = 0.0
-    ramp: float = 0.0
-    w_ref: float = 0.0
-    slip_ref: float = 0.0
-    slip_rate: float = 0.0
-    inertia_slip_sign: float = 1.0     # the on-coming slip's sign as the inertia phase began
-    launch_accel: float = 0.0          # engine acceleration reference of the launch [rad/s^2]
-    launch_shaft_accel: float = 0.0    # the launch clutch's shaft acceleration, low-passed [rad/s^2]
-    closing: bool = False              # the launch's final approach has begun (eq. 4.2)
-    close_t_s: float = 0.0             # ... this long ago,
-    close_slip0: float = 0.0           # at this slip [rad/s]
-    close_rate0: float = 0.0           # falling at this rate [rad/s^2]
-    close_duration_s: float = 0.0      # and is to bring it to launch.close_near_rpm in this time
-    launch_app: float = 0.0            # the pedal (0..1) the launch saw the cycle before
-    tip_out: bool = False              # the pedal fell in this launch and the reference is above its target
-    tip_in: bool = False               # the pedal rose with the reference at its target, the PI not caught up yet
-    launch_factor: float = 1.0         # launch target speed factor now (thermal warning: towards its factor)
-    rollback_nm: float = 0.0           # the launch's roll-back correction, integral part [N m]
-    launch_behind_m: float = 0.0       # how far the car is behind where the launch began (>= 0) [m]
-    launch_on_shaft: bool = False      # a re-engagement: the clutch's shaft turned above launch.close_min_shaft_rpm
-    launch_descent: float = 0.0        # ... with the engine above its shaft: the reference's descent rate then [rad/s^2]
-    launch_descent_s: float = 0.0      # ... which it has been ramping in to for this long [s]
-    coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
-    lock_timer_s: float = 0.0
-    force_entry_n: float = 0.0
-    limp_hold_s: float = 0.0           # limp-home took a shift's target mid-way: its open-loop inertia phase, at most
-    limp_hold_nm: float = 0.0          # ... with the inertia phase's PI integral kept [N m]
-    limp_shaft_accel: float = 0.0      # ... and its on-coming shaft's acceleration, low-passed [rad/s^2]
-    shaft_speed_prev: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    shaft_accel: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    engine_speed_prev: float = 0.0
-    engine_accel: float = 0.0
-    engine_sample_t_s: float | None = None      # receive time of the samples the derivatives last
-    shaft_sample_t_s: float | None = None       #   used (a frame not renewed is no new sample)
-    engine_new_at_s: float = 0.0                # the cycle that first used the sample in use
-    shaft_new_at_s: float = 0.0
-    controlling: int = 0               # gear whose clutch controls the inertia phase
-    kickdown_deepened: bool = False    # the shift's target was taken deeper in its flare (_deepen_kickdown)
+    integ: float = 0.0                 # the running phase's PI integral
+    lock_timer_s: float = 0.0          # the running phase's lock (or unlock) confirmation timer
     aborted_shifts: int = 0
-    driver: DriverState = field(default_factory=DriverState)
-    reverse: bool = False
-    manual_target: int = 0             # gear a tip asked for (0: none pending)
-    limp: bool = False
-    degraded: bool = False             # a cause of limp-home is present now (limp stays for recover_s after)
-    engine_valid_s: float = 0.0
-    temp_c: list[float] = field(default_factory=lambda: [math.nan, math.nan])
-    overheated: bool = False
-    request: tuple[TorqueRequestMode, float] = (TorqueRequestMode.NONE, 0.0)
-    request_free_s: float = 1e9        # time since the TCM last sent a torque request
-    cut: float = 0.0                   # torque cut in force [N m] (ramped in and out)
-    lever_valid_t_s: float = -1e9
-    creeping: bool = False
-    plaus: plausibility.PlausibilityState = field(default_factory=plausibility.PlausibilityState)
-    guard_out_rad_s: float = 0.0       # output speed for the over-speed guards (highest plausible)
-    held_s: float = 0.0                # time the gear's clutch has held the engine torque without a break
-    limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
-    actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
-    actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
-    actuator_expect_n: list[float] = field(default_factory=lambda: [0.0, 0.0])  # what a healthy one reaches
-    friction_ratio: list[float] = field(default_factory=lambda: [1.0, 1.0])  # per clutch: learned k / calibrated k
-    ratio_in_use: list[float] = field(default_factory=lambda: [1.0, 1.0])    # ... as the control uses it (taken
-                                                                              # at each phase's entry)
-    adapted_s: list[float] = field(default_factory=lambda: [0.0, 0.0])  # per clutch: time the adaptation has run
-    adapt_window: list[AdaptWindow | None] = field(default_factory=lambda: [None, None])  # per clutch: open window
-    road: RoadLoadState = field(default_factory=RoadLoadState)   # the road-load estimate
+    # scoped to a phase: its entry ends them
+    creeping: bool = False             # STANDSTILL: the creep force is on
+    coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
+    limp_hold_s: float = 0.0           # DRIVE: limp-home took a shift's target mid-way: its open-loop inertia phase, at most
+    #: the adaptation's state (tcm.adaptation), for the read-only views below only
+    adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
 
+    @property
+    def friction_ratio(self) -> list[float]:
+        """Read-only view for hil.runner.adaptation_of: the adaptation's learned ratios."""
+        return self.adaptation.friction_ratio
+
+    @property
+    def adapted_s(self) -> list[float]:
+        """Read-only view for hil.runner.adaptation_of: the time each clutch learned from."""
+        return self.adaptation.adapted_s

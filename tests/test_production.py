@@ -606,19 +606,19 @@ def test_actuator_watch_judges_a_step_by_the_rate_the_actuator_can_rise_at():
     """A command step to 4000 N: a healthy actuator rises at 20000 N/s and its feedback comes two
     cycles late, so it is far below the step for 0.2 s -- not lost. One whose feedback stays at
     0 N is lost within actuator_lost_s of the expected force passing the margin."""
-    from tcm.controller import TcmController
     from tcm.inputs import TcmInputs
+    from tcm.protection import Protection
     rate = CAL.clutch.actuator_rise_rate_n_s
 
     def run(feedback):
-        c = TcmController(CAL)
+        p = Protection(CAL)
         lost_at = None
         for k in range(40):
             t = 0.01 * k
-            c.s.force_n = [4000.0, 0.0]                        # the step, from t = 0
+            force_cmd = [4000.0, 0.0]                           # the step, from t = 0
             inp = TcmInputs(t_s=t, force_c1_n=feedback(t), feedback_valid=True)
-            c._watch_actuators(inp, 0.01)
-            if lost_at is None and c._not_following_h(0):
+            p.watch_actuators(inp, force_cmd, 0.01)
+            if lost_at is None and p.not_following_h(0):
                 lost_at = t
         return lost_at
 
@@ -754,15 +754,15 @@ def test_creep_does_not_chatter_at_its_speed_limit():
     step = CAL.creep.ramp_n_s * 0.01
     forces = []
     for k in range(60):
-        c._standstill(_creep_inputs(0.01 * k, CAL.creep.max_kmh + (0.05 if k % 6 < 3 else -0.05)), 0.01)
-        forces.append(c._force(1))
+        c.launch.step_standstill(_creep_inputs(0.01 * k, CAL.creep.max_kmh + (0.05 if k % 6 < 3 else -0.05)), 0.01)
+        forces.append(c.cmd.force_n[0])
     assert np.all(np.diff(forces) >= 0.0) and forces[-1] == pytest.approx(target), np.round(forces)
     for k in range(3):                                     # faster than the hysteresis: ramps out
-        c._standstill(_creep_inputs(0.6 + 0.01 * k, CAL.creep.max_kmh + CAL.creep.hysteresis_kmh + 0.5), 0.01)
-        assert c._force(1) == pytest.approx(target - (k + 1) * step)
-    before = c._force(1)
-    c._standstill(_creep_inputs(0.7, 5.0, brake=True), 0.01)
-    assert c._force(1) == pytest.approx(max(0.0, before - CAL.shift.release_rate_n_s * 0.01))   # braking: released
+        c.launch.step_standstill(_creep_inputs(0.6 + 0.01 * k, CAL.creep.max_kmh + CAL.creep.hysteresis_kmh + 0.5), 0.01)
+        assert c.cmd.force_n[0] == pytest.approx(target - (k + 1) * step)
+    before = c.cmd.force_n[0]
+    c.launch.step_standstill(_creep_inputs(0.7, 5.0, brake=True), 0.01)
+    assert c.cmd.force_n[0] == pytest.approx(max(0.0, before - CAL.shift.release_rate_n_s * 0.01))   # braking: released
 
 
 def test_reverse_lift_off_mid_launch_is_smooth(run):

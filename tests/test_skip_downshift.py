@@ -81,12 +81,12 @@ def test_the_flare_follows_its_reference_through_the_synchronizer(kickdown):
 def _controller_at(gear: int, v_kmh: float, cal) -> tuple[TcmController, TcmInputs]:
     c = TcmController(cal)
     c.s.gear = c.s.target = gear
-    c.s.guard_out_rad_s = v_kmh / 3.6 / cal.vehicle.output_radius_m_per_rad
+    c.signals.s.guard_out_rad_s = v_kmh / 3.6 / cal.vehicle.output_radius_m_per_rad
     return c, TcmInputs(t_s=0.0, v_vehicle_m_s=v_kmh / 3.6)
 
 
 def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_over_revving():
-    """_downshift_target over 2nd-6th x 10-200 km/h x pedals: the next lower gear, or one on the
+    """Strategy.downshift_target over 2nd-6th x 10-200 km/h x pedals: the next lower gear, or one on the
     other shaft at least three gears down that the schedule's down lines reach and that does not
     over-rev; the cases a driver meets: 6-3 at 64 km/h and 5-2 at 40 km/h at full pedal, 6-5 at
     85 km/h (4th wanted, on 6th's shaft), one step at a light pedal or with the skip off."""
@@ -97,20 +97,20 @@ def test_the_target_is_on_the_other_shaft_never_deeper_than_the_schedule_never_o
             for app in (0.1, 0.3, 0.6, 1.0):
                 c, inp = _controller_at(gear, float(v), cal)
                 inp = inp._replace(app=app)
-                target = c._downshift_target(inp, gear)
+                target = c.strategy.downshift_target(inp, gear, c.s.reverse)
                 low = gear - 1
                 while low > 1 and desired_gear(cal, low, app, v / 3.6) < low:
                     low -= 1
                 if target != gear - 1:
                     skips += 1
                     assert target <= gear - 3 and shaft_of(target) != shaft_of(gear), (gear, v, app, target)
-                    assert target >= low and not c._overrevs(target), (gear, v, app, target)
+                    assert target >= low and not c.signals.overrevs(target), (gear, v, app, target)
     assert skips > 10
 
     def target(gear, v_kmh, app, **over):
         k = load_calibration(over) if over else cal
         c, inp = _controller_at(gear, v_kmh, k)
-        return c._downshift_target(inp._replace(app=app), gear)
+        return c.strategy.downshift_target(inp._replace(app=app), gear, c.s.reverse)
     assert target(6, 64.0, 1.0) == 3
     assert target(5, 40.0, 1.0) == 2
     assert target(6, 85.0, 1.0) == 5
