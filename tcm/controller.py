@@ -58,7 +58,7 @@ class TcmController:
         self.driver = DriverIntent(cal, self.signals)
         self.protection = Protection(cal)
         self.strategy = Strategy(cal, self.signals, self.driver, self.protection)
-        self.s = TcmState(adaptation=self.adaptation.s)
+        self.s = TcmState()
         self.cmd = ActuatorCommand()
         parts = (cal, self.s, self.cmd, self.signals, self.adaptation, self.protection, self.strategy, self.driver)
         self.launch = LaunchControl(*parts)

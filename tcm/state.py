@@ -5,12 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum, auto
-from typing import TYPE_CHECKING
 
 from dbc.enums import Gear, DriveMode, RefuseReason, ShiftPhase, ShiftType, TorqueRequestMode
-
-if TYPE_CHECKING:
-    from .adaptation import AdaptationState
 
 
 class Phase(Enum):
@@ -91,15 +87,3 @@ class TcmState:
     creeping: bool = False             # STANDSTILL: the creep force is on
     coast_engage: bool = False         # LAUNCH is a coast engagement: pedal off, the engine pulled up to its shaft
     limp_hold_s: float = 0.0           # DRIVE: limp-home took a shift's target mid-way: its open-loop inertia phase, at most
-    #: the adaptation's state (tcm.adaptation), for the read-only views below only
-    adaptation: AdaptationState | None = field(default=None, repr=False, compare=False)
-
-    @property
-    def friction_ratio(self) -> list[float]:
-        """Read-only view for hil.runner.adaptation_of: the adaptation's learned ratios."""
-        return self.adaptation.friction_ratio
-
-    @property
-    def adapted_s(self) -> list[float]:
-        """Read-only view for hil.runner.adaptation_of: the time each clutch learned from."""
-        return self.adaptation.adapted_s

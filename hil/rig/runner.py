@@ -92,7 +92,7 @@ class RunResult:
 def adaptation_of(controller) -> dict[str, Any]:
     """Our TCM controller's friction adaptation, per clutch: ``ratio`` (learned k-factor over the
     calibrated one) and ``learned_s`` (the slip it learned from)."""
-    s = controller.s
+    s = controller.adaptation.s
     return {f"c{h + 1}": {"ratio": round(s.friction_ratio[h], 4), "learned_s": round(s.adapted_s[h], 2)}
             for h in (0, 1)}
 
