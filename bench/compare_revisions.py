@@ -34,11 +34,11 @@ WORKTREE = "WORKTREE"
 #: summary.json keys that measure the machine, not the drive
 WALL_KEYS = ("wall_s", "realtime_factor")
 BENCH_SNIPPET = """
-import time, sys
-try:                                   # the layout after hil/ became subpackages, and before
+import os, sys, time
+if os.path.exists(os.path.join(sys.argv[1], "hil", "rig", "runner.py")):   # hil/ by subsystem
     from hil.rig import runner
     from hil.rig.scenario import load_scenario
-except ImportError:
+else:                                  # the flat hil/ before it
     from hil import runner
     from hil.scenario import load_scenario
 from plant.params import load_params
