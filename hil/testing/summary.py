@@ -108,7 +108,8 @@ def run_summary(result, plant_params) -> dict[str, Any]:
             "fault_injection": "what the injector did to the frames, per fault, with the begin/end times",
             "tcm_adaptation": "our TCM's learned friction per clutch (ratio of its k-factor to the calibrated "
                               "one, learned_s of slip it learned from; tcm.adaptation.initial_ratio_c1/c2 "
-                              "start a drive from it); null when the TCM ran in another process",
+                              "start a drive from it; our TCM in a child process reports it at its end); null for "
+                              "an external TCM",
             "frames.errors": "frames of the DBC's messages the receivers rejected; unknown ids counted apart",
         },
     }
