@@ -20,8 +20,8 @@ phase transitions and by this controller when the drive mode changes; and the ac
 cut). Each cycle ``cmd.request`` is cleared, the one phase that runs (or the stall guard, or a
 shift's actuator guard, which pre-empt it) writes the forces, synchronizers and maybe a request,
 and protection's limits (``limit_torque``) come last; ``cmd`` as it stands then is sent. The
-running phase is chosen by an explicit table over :class:`~tcm.state.Phase`
-(``self._phase_step``). Control laws are small pure functions in tcm.laws; calibration is data
+running phase is chosen by an explicit match over :class:`~tcm.state.Phase`
+(``_step_phase``). Control laws are small pure functions in tcm.laws; calibration is data
 (tcm.calibration).
 """
 from __future__ import annotations
@@ -63,18 +63,6 @@ class TcmController:
         parts = (cal, self.s, self.cmd, self.signals, self.adaptation, self.protection, self.strategy, self.driver)
         self.launch = LaunchControl(*parts)
         self.shift = ShiftControl(*parts, launch=self.launch)
-        #: what runs in each phase, given a drive mode (P and N run ``_neutral`` outright)
-        self._phase_step = {
-            Phase.NEUTRAL: self._neutral,
-            Phase.STANDSTILL: self.launch.step_standstill,
-            Phase.LAUNCH: self.launch.step_launch,
-            Phase.DRIVE: self.shift.step_drive,
-            Phase.PRESELECT: self.shift.step_preselect,
-            Phase.RELEASE: self.shift.step_release,
-            Phase.TORQUE: self.shift.step_torque,
-            Phase.INERTIA: self.shift.step_inertia,
-            Phase.FINISH: self.shift.step_finish,
-        }
         self._t_last: float | None = None
         #: until the first cycle with every input valid: a TCM (re)started on a moving car may
         #: take over a clutch that is locked (:meth:`_resume`)
@@ -132,11 +120,36 @@ class TcmController:
             if step and not reverse and 1 <= s.gear <= 6:
                 self.driver.tip(inp, mode, step, s.gear)
             if not self.launch.stall_guard(inp) and not self.shift.actuator_lost(inp):
-                self._phase_step[s.phase](inp, dt)
+                self._step_phase(inp, dt)
         self.driver.take_mode(mode)
         # protection's torque limits on the request the phase left
         prot.limit_torque(inp, s.phase, s.gear, cmd, plaus, dt)
         return self._outputs(inp, mode)
+
+    def _step_phase(self, inp: TcmInputs, dt: float) -> None:
+        """The running phase's step: which component runs in which phase. A match, not a table of
+        bound methods: a table of the controller's own would be a reference cycle, which a run must
+        not leave behind (the lockstep runner freezes the heap; tests/test_runner_heap.py)."""
+        launch, shift = self.launch, self.shift
+        match self.s.phase:
+            case Phase.DRIVE:
+                shift.step_drive(inp, dt)
+            case Phase.PRESELECT:
+                shift.step_preselect(inp, dt)
+            case Phase.RELEASE:
+                shift.step_release(inp, dt)
+            case Phase.TORQUE:
+                shift.step_torque(inp, dt)
+            case Phase.INERTIA:
+                shift.step_inertia(inp, dt)
+            case Phase.FINISH:
+                shift.step_finish(inp, dt)
+            case Phase.STANDSTILL:
+                launch.step_standstill(inp, dt)
+            case Phase.LAUNCH:
+                launch.step_launch(inp, dt)
+            case Phase.NEUTRAL:
+                self._neutral(inp, dt)
 
     def _resume(self, inp: TcmInputs) -> None:
         """Warm start: a TCM (re)started on a moving car (a watchdog reset) whose actuator
