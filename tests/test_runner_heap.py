@@ -69,6 +69,8 @@ def test_a_heap_someone_else_froze_is_left_as_it_is():
     try:
         n = gc.get_freeze_count()
         run_lockstep(parse_scenario(SHORT_WITH_FAULTS))
-        assert gc.get_freeze_count() >= n           # not unfrozen by the run
+        # not unfrozen by the run (that would empty it); a few frozen objects may die meanwhile
+        # (freed by another thread: pytest-xdist's execnet channel), which leaves them too
+        assert gc.get_freeze_count() >= 0.99 * n
     finally:
         gc.unfreeze()
