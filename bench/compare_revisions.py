@@ -11,7 +11,7 @@ replay-tcm reference drives of ``tests/data/reference/`` (their ``.toml`` run as
 against the stored ``.log.gz``). Exit 0 when everything is identical, 1 otherwise (the first
 differing line of each file is printed).
 
-``--bench N``: afterwards, the Case 1 lockstep (``hil.runner.run_lockstep``) N times per revision,
+``--bench N``: afterwards, the Case 1 lockstep (``hil.rig.runner.run_lockstep``) N times per revision,
 the two interleaved in one run, each a fresh process with numba's cache warm; prints the best and
 median wall time of each and their ratio (the machine is shared: read the ratio, not the seconds).
 """

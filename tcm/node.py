@@ -59,7 +59,7 @@ class TcmNode:
     def step(self, now_s: float, frames: Iterable[can.Message] = (),
              rx_times_s: Sequence[float] | None = None) -> list[can.Message]:
         """Feed ``frames``, then run the control when it is due. ``rx_times_s``: each frame's
-        arrival on this node's clock (the real-time rig, :func:`hil.realtime.arrival_times`);
+        arrival on this node's clock (the real-time rig, :func:`hil.rig.rt_clock.arrival_times`);
         without it a frame counts as arrived at ``now_s`` (lockstep)."""
         if rx_times_s is None:
             for f in frames:
