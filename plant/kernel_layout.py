@@ -32,12 +32,15 @@ CACHE_STAMP = "kernel_sources.sha256"
 
 
 def _kernel_cache_dirs() -> list[Path]:
-    """Where numba keeps this package's cache entries: ``__pycache__`` beside the sources, and
-    under ``NUMBA_CACHE_DIR`` where that is set (numba mirrors the source path below it)."""
-    dirs = [_HERE / "__pycache__"]
-    root = os.environ.get("NUMBA_CACHE_DIR")
-    if root:
-        dirs += [d for d in Path(root).rglob("*") if d.is_dir() and d.name in ("plant", _HERE.name)]
+    """Where numba may keep this package's cache entries: ``__pycache__`` beside the sources; where
+    that is not writable, the user-wide cache; under ``NUMBA_CACHE_DIR`` where that is set. The
+    last two name the folder as numba's locators do (``get_suitable_cache_subpath``: the source
+    folder's name and the SHA-1 of its absolute path)."""
+    sub = f"{_HERE.name}_{hashlib.sha1(str(_HERE).encode()).hexdigest()}"
+    user = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
+    dirs = [_HERE / "__pycache__", user / sub]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        dirs.append(Path(os.environ["NUMBA_CACHE_DIR"]) / sub)
     return dirs
 
 
