@@ -12,12 +12,16 @@ it begins once the running ones end. In one process (no xdist, or ``-n 0``) noth
 """
 from __future__ import annotations
 
-import fcntl
 import os
 import tempfile
 from pathlib import Path
 
 import pytest
+
+try:
+    import fcntl
+except ImportError:                 # not a POSIX system: nothing is locked
+    fcntl = None
 
 MARKER = "realtime"
 
@@ -40,7 +44,7 @@ def _realtime(item: pytest.Item) -> bool:
 def _lock_dir(config: pytest.Config) -> Path | None:
     """The run's lock folder on an xdist worker (one per test run: the controller's run id)."""
     worker = getattr(config, "workerinput", None)
-    if worker is None:
+    if worker is None or fcntl is None:
         return None
     d = Path(tempfile.gettempdir()) / f"dct-hil-tests-{worker['testrunuid']}"
     d.mkdir(exist_ok=True)
