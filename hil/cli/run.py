@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import threading
 from pathlib import Path
 
-from hil.rig.options import split_overrides
+from hil.rig.options import UsageError, split_overrides
 from hil.rig.runner import run_lockstep, write_can_log, write_trace_csv
 from hil.rig.scenario import load_scenario
 from hil.testing.metrics import (
@@ -48,10 +50,7 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network \
             or args.lead_ms is not None:
-        from hil.rig.realtime import (
-            run_from_args,  # wall-clock paced, on a python-can bus
-        )
-        result = run_from_args(args, scenario, params, cal)
+        result = _run_realtime(args, scenario, params, cal)      # wall-clock paced, on a python-can bus
     else:
         result = run_lockstep(scenario, params, cal)
     summary = run_summary(result, params)
@@ -80,3 +79,36 @@ def cmd_run(args) -> int:
         print(format_realtime(summary["realtime"]))
     print(f"results in {out}/ (summary.json, trace.csv, can.log)")
     return 0
+
+
+def _run_realtime(args, scenario, params, cal):
+    """The real-time branch of :func:`cmd_run`: checks the options, runs, returns the result (with
+    ``.realtime``). The real-time modules are imported here: a lockstep run does not load them."""
+    from hil.rig.buses import BusError, bus_settings
+    from hil.rig.realtime import run_realtime
+    from hil.rig.rt_clock import lead_s_from_ms
+    from hil.rig.rt_options import RealtimeError, RtOptions
+    from hil.rig.signals import StopSignals
+    if not getattr(args, "realtime", False):
+        raise UsageError("--interface, --channel, --bitrate, --tcm-command, --lead-ms and --allow-network need "
+                         "--realtime (the lockstep run uses its own virtual bus)")
+    try:
+        lead_s = None if args.lead_ms is None else lead_s_from_ms(args.lead_ms)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    try:
+        cfg = bus_settings(args.interface or ("virtual" if not os.environ.get("CAN_INTERFACE") else None),
+                           args.channel, args.bitrate, allow_network=bool(args.allow_network))
+    except BusError as e:
+        raise UsageError(str(e)) from None
+    if cfg["interface"] == "virtual" and args.tcm_command:
+        raise UsageError("--tcm-command needs an interface that crosses processes (udp_multicast, socketcan)")
+    tcm = args.tcm_command if args.tcm_command else "auto"
+    tcm_sets = [s for s in (args.set or []) if s.strip().startswith("tcm.")]
+    stop = threading.Event()
+    try:
+        with StopSignals(stop):
+            return run_realtime(scenario, params, cal, cfg, tcm=tcm, tcm_sets=tcm_sets,
+                                opts=RtOptions.from_env(lead_s=lead_s), stop=stop)
+    except (BusError, RealtimeError) as e:
+        raise UsageError(str(e)) from None

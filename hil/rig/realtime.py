@@ -49,7 +49,7 @@ from tcm.node import TcmNode
 
 from hil.rig.buses import BusError, NodeBus, bus_settings, describe
 from hil.rig.rt_clock import (ARRIVAL_SANE_S, GcPacer, Ticker, _clock, _Cpu, arrival_times, clock_pair,
-                       lead_s_from_ms, realtime_setup)
+                       realtime_setup)
 from hil.rig.rt_stats import (DESCHED_BREAKS_S, LATE_FRAME_S, TickLog, TxLog, analyse_arrivals, error_stats,
                        shift_agreement)
 from hil.rig.runner import TICK_S, adaptation_of
@@ -59,7 +59,7 @@ from hil.rig.rt_run import RealtimeRun
 
 # (pacing lives in hil.rig.rt_clock, the statistics in hil.rig.rt_stats; their public names are here too)
 __all__ = ["RtOptions", "Ticker", "RealtimeResult", "RealtimeError", "run_realtime", "serve_tcm",
-           "realtime_setup", "analyse_arrivals", "error_stats", "format_realtime", "run_from_args",
+           "realtime_setup", "analyse_arrivals", "error_stats", "format_realtime",
            "shift_agreement", "GcPacer", "arrival_times", "ARRIVAL_SANE_S", "TickLog", "TxLog",
            "DESCHED_BREAKS_S", "LATE_FRAME_S"]
 
@@ -232,30 +232,3 @@ def format_realtime(rt: dict[str, Any]) -> str:
 # ---------------------------------------------------------------------------------------------
 # the command line: `dct-hil run SCENARIO --realtime ...`
 # ---------------------------------------------------------------------------------------------
-def run_from_args(args, scenario: Scenario, params: ParamSet, cal: Calibration) -> RealtimeResult:
-    """cmd_run's real-time branch: checks the options, runs, returns the result (with .realtime)."""
-    from hil.rig.options import UsageError
-    if not getattr(args, "realtime", False):
-        raise UsageError("--interface, --channel, --bitrate, --tcm-command, --lead-ms and --allow-network need "
-                         "--realtime (the lockstep run uses its own virtual bus)")
-    try:
-        lead_s = None if args.lead_ms is None else lead_s_from_ms(args.lead_ms)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    try:
-        cfg = bus_settings(args.interface or ("virtual" if not os.environ.get("CAN_INTERFACE") else None),
-                           args.channel, args.bitrate, allow_network=bool(args.allow_network))
-    except BusError as e:
-        raise UsageError(str(e)) from None
-    if cfg["interface"] == "virtual" and args.tcm_command:
-        raise UsageError("--tcm-command needs an interface that crosses processes (udp_multicast, socketcan)")
-    tcm = args.tcm_command if args.tcm_command else "auto"
-    tcm_sets = [s for s in (args.set or []) if s.strip().startswith("tcm.")]
-    stop = threading.Event()
-    from hil.rig.signals import StopSignals
-    try:
-        with StopSignals(stop):
-            return run_realtime(scenario, params, cal, cfg, tcm=tcm, tcm_sets=tcm_sets,
-                                opts=RtOptions.from_env(lead_s=lead_s), stop=stop)
-    except (BusError, RealtimeError) as e:
-        raise UsageError(str(e)) from None
