@@ -33,6 +33,7 @@ from .codec import (
 from .crc import crc8_sae_j1850, data_id_bytes, frame_crc, with_alive_counter
 from .database import (
     DBC_FILE,
+    VIRTUAL_TIME_MESSAGES,
     cycle_time_s,
     e2e_signal_names,
     load_database,
@@ -60,4 +61,5 @@ __all__ = [
     "messages_received_by",
     "with_alive_counter",
     "messages_sent_by",
+    "VIRTUAL_TIME_MESSAGES",
 ]

@@ -29,7 +29,12 @@ __all__ = [
     "messages_received_by",
     "e2e_signal_names",
     "initial_raw",
+    "VIRTUAL_TIME_MESSAGES",
 ]
+
+#: the messages of virtual time only (one per tick, no cycle time); never on the bus in lockstep or
+#: real time
+VIRTUAL_TIME_MESSAGES = ("HIL_SimClock", "TCM_SimAck")
 
 #: File name of the contract inside the ``dbc`` package.
 DBC_RESOURCE = "dct_hscan.dbc"

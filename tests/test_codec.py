@@ -42,6 +42,8 @@ MESSAGES = [m.name for m in DB.messages]
 MSG_BY_ID = {m.frame_id: m for m in DB.messages}
 KNOWN_IDS = sorted(MSG_BY_ID)
 TCM_RX = messages_received_by("TCM")
+#: what the TCM receives on a timer (HIL_SimClock comes once per tick of virtual time, no cycle)
+TCM_RX_CYCLIC = [n for n in TCM_RX if DB.get_message_by_name(n).cycle_time]
 
 
 # -- helpers ------------------------------------------------------------------
@@ -383,12 +385,12 @@ def test_cycle_times():
 
 
 def test_node_message_sets():
-    assert set(messages_sent_by("TCM")) == {"TCM_ClutchCmd", "TCM_TorqueRequest", "TCM_Status"}
+    assert set(messages_sent_by("TCM")) == {"TCM_ClutchCmd", "TCM_TorqueRequest", "TCM_Status", "TCM_SimAck"}
     assert set(messages_received_by("TCM")) == {
         "HIL_ActuatorFeedback", "HIL_ShaftSpeeds", "ECM_EngineData",
-        "ABS_VehicleData", "GSM_Lever", "ECM_EngineTemp",
+        "ABS_VehicleData", "GSM_Lever", "ECM_EngineTemp", "HIL_SimClock",
     }
-    assert set(messages_received_by("HIL_IO")) == {"TCM_ClutchCmd", "TCM_Status"}
+    assert set(messages_received_by("HIL_IO")) == {"TCM_ClutchCmd", "TCM_Status", "TCM_SimAck"}
 
 
 # -- Receiver: good and bad frames ---------------------------------------------------
@@ -788,7 +790,7 @@ def test_malformed_inputs(link):
     assert rx.feed(as_list, 0.01) == ABS
 
 
-@pytest.mark.parametrize("name", TCM_RX)
+@pytest.mark.parametrize("name", TCM_RX_CYCLIC)
 def test_timeout_boundary(name):
     enc = Encoder()
     rx = Receiver(messages=TCM_RX)
@@ -1031,7 +1033,8 @@ class ReferenceModel:
 
     def __init__(self, msg, timeout_cycles=3):
         self.msg = msg
-        self.timeout_s = timeout_cycles * msg.cycle_time / 1000.0
+        # an event message (no cycle time: HIL_SimClock, TCM_SimAck) never times out
+        self.timeout_s = timeout_cycles * msg.cycle_time / 1000.0 if msg.cycle_time else math.inf
         self.last_counter = None
         self.last_rx_s = None
         self.valid = False

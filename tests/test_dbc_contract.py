@@ -18,6 +18,8 @@ from dbc.database import initial_raw
 
 NODES = {"ECM", "ABS", "GSM", "TCM", "HIL_IO"}
 SLOW_MESSAGES = {"ECM_EngineTemp"}  # not control-relevant
+#: sent once per tick of virtual time only, never on a timer: no cycle time
+EVENT_MESSAGES = {"HIL_SimClock", "TCM_SimAck"}
 CONTROL_CYCLE_MS = 10
 
 DB = load_database()
@@ -60,7 +62,7 @@ def test_load_database_is_cached_and_strict():
     assert [(m.name, m.frame_id) for m in other.messages] == [
         (m.name, m.frame_id) for m in DB.messages
     ]
-    assert len(DB.messages) == 9
+    assert len(DB.messages) == 11       # 9 of the powertrain, HIL_SimClock and TCM_SimAck of virtual time
 
 
 def test_canmatrix_loads_without_errors():
@@ -79,8 +81,8 @@ def test_same_messages_in_cantools_and_canmatrix():
         assert bool(frame.arbitration_id.extended) == msg.is_extended_frame, msg.name
         assert frame.size == msg.length, msg.name
         assert sorted(frame.transmitters) == sorted(msg.senders), msg.name
-        assert int(frame.cycle_time) == msg.cycle_time, msg.name
-        assert int(frame.attributes["GenMsgCycleTime"]) == msg.cycle_time, msg.name
+        assert int(frame.cycle_time) == (msg.cycle_time or 0), msg.name
+        assert int(frame.attributes.get("GenMsgCycleTime", 0)) == (msg.cycle_time or 0), msg.name
 
 
 @pytest.mark.parametrize("name", MESSAGES)
@@ -124,7 +126,10 @@ def test_message_frame_format(name):
     assert not msg.is_fd
     assert not msg.is_multiplexed()
     assert len(msg.senders) == 1 and msg.senders[0] in NODES
-    assert msg.cycle_time is not None and msg.cycle_time > 0
+    if name in EVENT_MESSAGES:
+        assert msg.cycle_time is None and msg.send_type == "Event"
+    else:
+        assert msg.cycle_time is not None and msg.cycle_time > 0
     assert msg.receivers, "nobody receives it"
     assert msg.receivers <= NODES
     assert msg.senders[0] not in msg.receivers
@@ -249,7 +254,9 @@ def test_baudrate_and_bus_attributes():
 @pytest.mark.parametrize("name", MESSAGES)
 def test_cycle_times(name):
     msg = DB.get_message_by_name(name)
-    if name in SLOW_MESSAGES:
+    if name in EVENT_MESSAGES:
+        assert msg.cycle_time is None
+    elif name in SLOW_MESSAGES:
         assert msg.cycle_time > CONTROL_CYCLE_MS
     else:
         assert msg.cycle_time == CONTROL_CYCLE_MS
@@ -257,6 +264,14 @@ def test_cycle_times(name):
 
 def test_all_slow_messages_exist():
     assert SLOW_MESSAGES <= set(MESSAGES)
+    assert EVENT_MESSAGES <= set(MESSAGES)
+
+
+def test_virtual_time_ids_are_above_the_plants_and_below_diagnostics():
+    """HIL_SimClock loses arbitration to every frame of its tick; both stay out of 0x700-0x7FF."""
+    clock, ack = (DB.get_message_by_name(n).frame_id for n in ("HIL_SimClock", "TCM_SimAck"))
+    others = [m.frame_id for m in DB.messages if m.name not in EVENT_MESSAGES]
+    assert max(others) < clock < ack < 0x700
 
 
 def test_database_comment_names_the_checksum():
@@ -299,4 +314,5 @@ def test_counter_and_crc_fill_bits_0_to_11():
 
 def test_cycle_time_is_finite_and_ms():
     for msg in DB.messages:
-        assert isinstance(msg.cycle_time, int) and math.isfinite(msg.cycle_time)
+        if msg.name not in EVENT_MESSAGES:
+            assert isinstance(msg.cycle_time, int) and math.isfinite(msg.cycle_time)

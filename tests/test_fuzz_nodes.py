@@ -56,7 +56,7 @@ DB = load_database()
 MESSAGES = {m.name: m for m in DB.messages}
 BY_ID = {m.frame_id: m for m in DB.messages}
 KNOWN_IDS = sorted(BY_ID)
-UNKNOWN_IDS = sorted({i + d for i in KNOWN_IDS for d in (-2, -1, 1, 2, 0x400)} - set(KNOWN_IDS))
+UNKNOWN_IDS = sorted({(i + d) & 0x7FF for i in KNOWN_IDS for d in (-2, -1, 1, 2, 0x400)} - set(KNOWN_IDS))
 TICK_S = 0.01
 LEVERS = [lv for lv in Lever if lv != Lever.INVALID]
 PARAMS = load_params()

@@ -24,7 +24,7 @@ import cantools
 import numpy as np
 import pytest
 
-from dbc import frame_crc, load_database
+from dbc import VIRTUAL_TIME_MESSAGES, frame_crc, load_database
 from hil.cli import main
 from hil.logs.decode import decode_frames, decode_log, resolve_signals
 from hil.logs.io import FLAG_EXT, FLAG_RTR, LogError, frame_bits, message_bits, read_frames, write_frames
@@ -94,7 +94,7 @@ def test_decode_is_bit_exact_with_cantools(ref):
     fr = ref.frames
     res = decode_frames(fr)
     assert res.n_rejected == 0 and res.n_valid == len(fr) == res.n_decoded
-    assert set(res.messages) == {m.name for m in db.messages}
+    assert set(res.messages) == {m.name for m in db.messages} - set(VIRTUAL_TIME_MESSAGES)
     checked = 0
     for name, dm in res.messages.items():
         msg = db.get_message_by_name(name)

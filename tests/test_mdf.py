@@ -10,7 +10,7 @@ import pytest
 asammdf = pytest.importorskip("asammdf")
 from asammdf import MDF  # noqa: E402
 
-from dbc import load_database  # noqa: E402
+from dbc import VIRTUAL_TIME_MESSAGES, load_database  # noqa: E402
 from hil.cli import main  # noqa: E402
 from hil.logs.decode import decode_log  # noqa: E402
 from hil.logs.mdf import decoded_log_to_mdf, read_trace_csv, unit_for, write_mdf  # noqa: E402
@@ -89,7 +89,7 @@ def test_cli_run_dir_from_csv(run_dir, tmp_path, capsys):
     db = load_database()
     with MDF(out) as mdf:
         names = [g.channel_group.acq_name for g in mdf.groups]
-        assert names[0] == "trace" and set(names[1:]) == {m.name for m in db.messages}
+        assert names[0] == "trace" and set(names[1:]) == {m.name for m in db.messages} - set(VIRTUAL_TIME_MESSAGES)
         chans = _channels(mdf, 0)
         for name, sig in chans.items():                          # the CSV's values exactly
             np.testing.assert_array_equal(sig.samples, from_csv[name], err_msg=name)
@@ -105,11 +105,12 @@ def test_decoded_log_channels_are_dbc_signals(run_dir, tmp_path):
     db = load_database()
     table = decode_log(d / "can.log")
     res = table.result
-    expect = {m.name: [s for s in m.signals if not s.name.endswith(("_CRC", "_Counter"))] for m in db.messages}
-    assert info["messages"] == [m.name for m in db.messages]
+    on_bus = [m for m in db.messages if m.name not in VIRTUAL_TIME_MESSAGES]     # a lockstep drive's log
+    expect = {m.name: [s for s in m.signals if not s.name.endswith(("_CRC", "_Counter"))] for m in on_bus}
+    assert info["messages"] == [m.name for m in on_bus]
     assert info["channels"] == sum(len(v) for v in expect.values())
     with MDF(out) as mdf:
-        assert len(mdf.groups) == len(db.messages)
+        assert len(mdf.groups) == len(on_bus)
         for gi, grp in enumerate(mdf.groups):
             msg = grp.channel_group.acq_name
             dm = res.messages[msg]
