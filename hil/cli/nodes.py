@@ -1,4 +1,4 @@
-"""``dct-hil plant`` and ``dct-hil tcm``: one node each, in real time, on a python-can bus.
+"""``dct-hil plant`` and ``dct-hil tcm``: one node each, in real or virtual time, on a python-can bus.
 
     dct-hil tcm   --interface socketcan --channel vcan0
     dct-hil plant --interface socketcan --channel vcan0 --scenario case1 --out runs/case1-rt
@@ -12,6 +12,11 @@ until ``--duration`` or Ctrl-C. ``tcm`` runs our TCM until ``--duration``, Ctrl-
 Both report on stderr when the other side appears, goes and comes back, and a status line with
 their real-time health every ``--status-interval`` seconds; ``--stats-out FILE`` writes their
 counters as JSON at the end.
+
+``--virtual-time``: instead of the wall clock, both run off ``HIL_SimClock``: the plant grants each
+10 ms tick and waits for the TCM's ``TCM_SimAck`` (``--tcm-timeout``, default 2 s of wall time,
+before it reports the TCM absent and goes on without waiting); timestamps are simulated time and a
+deterministic TCM gives the same bytes every run (``hil.rig.virtual_time`` states the rule).
 
 ``--interface``/``--channel``/``--bitrate`` not given come from python-can's configuration
 (``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``~/.canrc``). ``udp_multicast`` is refused
@@ -55,6 +60,9 @@ def _bus_options(p: argparse.ArgumentParser) -> None:
                         "burns the cores)")
     p.add_argument("--quiet", "-q", action="store_true", help="events only, no status lines")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--virtual-time", action="store_true",
+                   help="run off HIL_SimClock instead of the wall clock (the rule: hil.rig.virtual_time, the DBC's "
+                        "comments on HIL_SimClock and TCM_SimAck)")
 
 
 def add_subparser(subparsers) -> None:
@@ -66,7 +74,10 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--out", help="output directory with --scenario (default runs/SCENARIO)")
     p.add_argument("--no-wait", action="store_true", help="start the scenario at once, TCM or not")
     p.add_argument("--wait-timeout", type=float, metavar="S",
-                   help="give up when no TCM is heard within S seconds (default: wait for ever)")
+                   help="give up when no TCM is heard within S seconds (default: wait for ever; virtual time: 120 s)")
+    p.add_argument("--tcm-timeout", type=float, metavar="S",
+                   help="with --virtual-time: a TCM that does not acknowledge a tick within S s of wall time is "
+                        "reported and marked absent (default 2)")
     p.set_defaults(func=cmd_plant)
     t = subparsers.add_parser("tcm", help="run only our TCM, in real time, on a CAN bus",
                               description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -111,6 +122,8 @@ def cmd_tcm(args) -> int:
         raise UsageError("dct-hil tcm takes only tcm.* overrides")
     cal = load_calibration(tcm_over)
     cfg = _cfg(args)
+    if args.virtual_time:
+        return _tcm_virtual(args, cfg, cal)
     opts = _opts(args, "DCT_HIL_TCM_CPU")
     stop = threading.Event()
     try:
@@ -126,6 +139,68 @@ def cmd_tcm(args) -> int:
           f"cpu {stats['cpu_pct']} %", file=sys.stderr)
     print(format_adaptation(stats["tcm_adaptation"]), file=sys.stderr)
     return 0
+
+
+def _tcm_virtual(args, cfg, cal) -> int:
+    from hil.rig.options import UsageError
+    from hil.rig.signals import StopSignals
+    from hil.rig.virtual_time import serve_tcm_virtual
+    from hil.testing.summary import format_adaptation
+    if cfg["interface"] == "virtual":
+        raise UsageError("--virtual-time: the TCM is a process of its own, on a bus that crosses processes "
+                         "(udp_multicast, socketcan)")
+    stop = threading.Event()
+    try:
+        with StopSignals(stop):
+            stats = serve_tcm_virtual(cfg, cal, duration_s=args.duration, stop=stop,
+                                      out=None if args.quiet else sys.stderr)
+    except BusError as e:
+        raise UsageError(str(e)) from None
+    if args.stats_out:
+        _write_json(args.stats_out, stats)
+    print(f"tcm: virtual time, {stats['ticks']} ticks (last {stats['last_tick']}), {stats['frames_sent']} frames sent, "
+          f"{stats['frames_received']} received, {stats['errors_total']} rejected, "
+          f"{stats['clock_repeats_ignored']} clock repeats ignored", file=sys.stderr)
+    print(format_adaptation(stats["tcm_adaptation"]), file=sys.stderr)
+    return 0
+
+
+def _plant_virtual(args, params, scenario, cfg) -> int:
+    from hil.rig.options import UsageError
+    from hil.rig.signals import StopSignals
+    from hil.rig.virtual_time import VirtualTimeError
+    from hil.rig.vt_run import VtOptions, format_virtual_time, run_virtual_time
+    if args.no_wait:
+        raise UsageError("--no-wait: in virtual time the plant waits for the TCM's first acknowledgement")
+    opts = VtOptions(out=sys.stderr)
+    if args.tcm_timeout is not None:
+        opts.tcm_timeout_s = _positive(args.tcm_timeout, "--tcm-timeout")
+    if args.wait_timeout is not None:
+        opts.wait_tcm_s = _positive(args.wait_timeout, "--wait-timeout")
+    stop = threading.Event()
+    try:
+        with StopSignals(stop):
+            result = run_virtual_time(scenario, params, cfg, tcm=None, opts=opts, stop=stop, duration_s=args.duration)
+    except (BusError, VirtualTimeError) as e:
+        raise UsageError(str(e)) from None
+    vt = result.virtual_time
+    if args.stats_out:
+        _write_json(args.stats_out, {"node": "plant", "frames_sent": result.frames_sent,
+                                     "frames_received": result.frames_received, "errors_total": result.frame_errors,
+                                     "plant_events": [vars(e) for e in result.plant.events], "virtual_time": vt})
+    if scenario is not None:
+        from hil.cli.run import write_outputs
+        write_outputs(result, params, Path(args.out) if args.out else Path("runs") / scenario.name)
+    else:
+        print(format_virtual_time(vt))
+    return 0
+
+
+def _positive(v: float, name: str) -> float:
+    from hil.rig.options import UsageError
+    if not v > 0:
+        raise UsageError(f"{name} {v:g}: give a positive number of seconds")
+    return v
 
 
 def cmd_plant(args) -> int:
@@ -144,6 +219,10 @@ def cmd_plant(args) -> int:
     if scenario is None and (args.out or args.no_wait):
         raise UsageError("--out and --no-wait go with --scenario")
     cfg = _cfg(args)
+    if args.virtual_time:
+        return _plant_virtual(args, params, scenario, cfg)
+    if args.tcm_timeout is not None:
+        raise UsageError("--tcm-timeout goes with --virtual-time")
     opts = _opts(args, "DCT_HIL_PLANT_CPU")
     opts.wait_tcm_s = args.wait_timeout
     if scenario is not None and args.duration is not None:

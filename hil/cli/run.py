@@ -37,6 +37,12 @@ def add_subparser(sub) -> argparse.ArgumentParser:
                         "hil.rig.rt_clock.LEAD_S)")
     r.add_argument("--allow-network", action="store_true",
                    help="with --realtime: allow udp_multicast on a group not routed via loopback")
+    r.add_argument("--virtual-time", action="store_true",
+                   help="the TCM as a process (ours, or --tcm-command) in lockstep with the plant over the bus of "
+                        "--interface/--channel: each tick granted by HIL_SimClock, completed by TCM_SimAck")
+    r.add_argument("--tcm-timeout", type=float, metavar="S",
+                   help="with --virtual-time: a TCM that does not acknowledge a tick within S s of wall time is "
+                        "reported and marked absent (default 2)")
     r.set_defaults(func=cmd_run)
     return r
 
@@ -47,15 +53,27 @@ def cmd_run(args) -> int:
     cal = load_calibration(tcm_over)
     scenario = load_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
-    out.mkdir(parents=True, exist_ok=True)
-    if args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network \
+    if args.virtual_time:
+        result = _run_virtual_time(args, scenario, params)      # a TCM process, tick by tick over the bus
+    elif args.tcm_timeout is not None:
+        raise UsageError("--tcm-timeout goes with --virtual-time")
+    elif args.realtime or args.interface or args.channel or args.bitrate or args.tcm_command or args.allow_network \
             or args.lead_ms is not None:
         result = _run_realtime(args, scenario, params, cal)      # wall-clock paced, on a python-can bus
     else:
         result = run_lockstep(scenario, params, cal)
+    return write_outputs(result, params, out)
+
+
+def write_outputs(result, params, out: Path) -> int:
+    """summary.json, trace.csv and can.log of a drive in ``out``, and its figures on the console."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = result.scenario
     summary = run_summary(result, params)
     if getattr(result, "realtime", None):
         summary["realtime"] = result.realtime
+    if getattr(result, "virtual_time", None):
+        summary["virtual_time"] = result.virtual_time
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     write_trace_csv(result.trace, out / "trace.csv")
     write_can_log(result.log, out / "can.log")
@@ -77,6 +95,9 @@ def cmd_run(args) -> int:
     if "realtime" in summary:
         from hil.rig.realtime import format_realtime
         print(format_realtime(summary["realtime"]))
+    if "virtual_time" in summary:
+        from hil.rig.vt_run import format_virtual_time
+        print(format_virtual_time(summary["virtual_time"]))
     print(f"results in {out}/ (summary.json, trace.csv, can.log)")
     return 0
 
@@ -111,4 +132,37 @@ def _run_realtime(args, scenario, params, cal):
             return run_realtime(scenario, params, cal, cfg, tcm=tcm, tcm_sets=tcm_sets,
                                 opts=RtOptions.from_env(lead_s=lead_s), stop=stop)
     except (BusError, RealtimeError) as e:
+        raise UsageError(str(e)) from None
+
+
+def _run_virtual_time(args, scenario, params):
+    """The virtual-time branch of :func:`cmd_run`: our TCM (``dct-hil tcm --virtual-time``) or
+    ``--tcm-command`` as a process, on ``--interface``/``--channel``."""
+    from hil.rig.buses import BusError, bus_settings
+    from hil.rig.signals import StopSignals
+    from hil.rig.virtual_time import VirtualTimeError
+    from hil.rig.vt_run import VtOptions, run_virtual_time
+    if args.realtime or args.lead_ms is not None:
+        raise UsageError("--virtual-time and --realtime/--lead-ms exclude each other")
+    try:
+        cfg = bus_settings(args.interface, args.channel, args.bitrate, allow_network=bool(args.allow_network))
+    except BusError as e:
+        raise UsageError(str(e)) from None
+    if cfg["interface"] == "virtual":
+        raise UsageError("--virtual-time runs the TCM as a process: give an interface that crosses processes "
+                         "(-i udp_multicast in a private network namespace, -i socketcan -c vcan0)")
+    opts = VtOptions()
+    if args.tcm_timeout is not None:
+        if not args.tcm_timeout > 0:
+            raise UsageError(f"--tcm-timeout {args.tcm_timeout:g}: give a positive number of seconds")
+        opts.tcm_timeout_s = args.tcm_timeout
+    tcm_sets = [s for s in (args.set or []) if s.strip().startswith("tcm.")]
+    if args.tcm_command and tcm_sets:
+        raise UsageError("--set tcm.* calibrates our TCM, not the one of --tcm-command")
+    stop = threading.Event()
+    try:
+        with StopSignals(stop):
+            return run_virtual_time(scenario, params, cfg, tcm=args.tcm_command or "process", tcm_sets=tcm_sets,
+                                    opts=opts, stop=stop)
+    except (BusError, VirtualTimeError) as e:
         raise UsageError(str(e)) from None

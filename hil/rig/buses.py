@@ -28,6 +28,7 @@ import os
 import re
 import shutil
 import subprocess
+import time
 import uuid
 from typing import Any
 
@@ -201,6 +202,28 @@ class NodeBus:
             out.append(m)
         self.received += len(out)
         return out
+
+    def recv(self, timeout_s: float) -> can.Message | None:
+        """The next frame another node sent, waiting at most ``timeout_s``; None when none came
+        (virtual time: the rig waits for the TCM's acknowledgement, the TCM for the clock)."""
+        recv, tag = self.bus.recv, self.tag
+        end = time.monotonic() + timeout_s
+        while True:
+            left = end - time.monotonic()
+            try:
+                m = recv(max(0.0, left))
+            except (can.CanError, OSError, ValueError):
+                self.recv_errors += 1
+                m = None
+                if left > 0:
+                    continue
+            if m is None:
+                return None
+            if tag is not None and m.channel == tag:
+                self.own_dropped += 1
+                continue
+            self.received += 1
+            return m
 
     def counters(self) -> dict[str, Any]:
         return {"sent": self.sent, "send_errors": self.send_errors, "first_send_error": self.first_send_error,

@@ -99,12 +99,13 @@ def adaptation_of(controller) -> dict[str, Any]:
 
 def tcm_adaptation(result) -> dict[str, Any] | None:
     """What our TCM's friction adaptation learned in the drive (:func:`adaptation_of`): from the
-    TCM in this process, or as our TCM in a child process reported it at its end (real time);
+    TCM in this process, or as our TCM in a child process reported it at its end (real or virtual time);
     None for an external TCM, whose state is its own."""
     controller = getattr(result.tcm, "controller", None)
     if controller is not None:
         return adaptation_of(controller)
-    return (getattr(result, "realtime", None) or {}).get("tcm_adaptation")
+    return ((getattr(result, "realtime", None) or getattr(result, "virtual_time", None) or {})
+            .get("tcm_adaptation"))
 
 
 def initial_status(scenario: Scenario) -> dict[str, Any]:
