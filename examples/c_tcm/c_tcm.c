@@ -9,6 +9,7 @@
  * and opens both clutches (LimpHome = 1) when a frame it needs is lost.
  * Time: its own 10 ms timer (timerfd) until it hears HIL_SimClock with SimClockMode = 1; from then
  * on one cycle per new SimTick, followed by TCM_SimAck (virtual time, see the DBC's comments).
+ * In real time it sends nothing until it hears the plant (a frame of the plant's).
  * It exits 0 once the plant, heard at least once, has been silent for 2 s (or on SIGINT/SIGTERM).
  *
  * Build: cc -std=c99 -O2 -Wall -Wextra -o c_tcm c_tcm.c
@@ -346,8 +347,12 @@ void tcm_step(struct tcm *t, double dt)
 
     if (t->state == ST_WAIT && !critical)
         enter(t, ST_NEUTRAL, PH_NONE);
-    else if (t->state != ST_WAIT && t->state != ST_LIMP && critical)
+    else if (t->state != ST_WAIT && t->state != ST_LIMP && critical) {
+        fprintf(stderr, "c_tcm: %8.2f s  lost:%s%s%s%s\n", t->t_s, lost[RX_ENGINE] ? " ECM_EngineData" : "",
+                lost[RX_LEVER] ? " GSM_Lever" : "", lost[RX_SHAFTS] ? " HIL_ShaftSpeeds" : "",
+                lost[RX_ACT_FB] ? " HIL_ActuatorFeedback" : "");
         enter(t, ST_LIMP, PH_NONE);
+    }
     else if (t->state == ST_LIMP && t->ok_cycles >= 50)            /* inputs back for 0.5 s */
         enter(t, ST_NEUTRAL, PH_NONE);
     if (t->state != ST_NEUTRAL && t->state != ST_WAIT && t->state != ST_LIMP && !drive)
@@ -614,9 +619,13 @@ int main(int argc, char **argv)
                     if (!rx_check(&t.rx[RX_CLOCK], fr.can_id, fr.data, fr.can_dlc))
                         clock_e2e_errors++;            /* reported, never a reason to skip a tick */
                     if (fr.can_dlc == 8 && unpack_sim_clock(fr.data, &clk)) {
-                        if (clk.mode == 1 && !virtual_time) {
+                        if (clk.mode == 1 && !virtual_time) {    /* simulated time 0: start afresh */
                             virtual_time = 1;
                             set_timer(tfd, 0);
+                            struct rx clock_rx = t.rx[RX_CLOCK];
+                            memset(&t, 0, sizeof t);
+                            memset(tx_counter, 0, sizeof tx_counter);
+                            t.rx[RX_CLOCK] = clock_rx;
                             fprintf(stderr, "c_tcm: virtual time from SimTick %lu\n", (unsigned long)clk.tick);
                         } else if (clk.mode == 0 && virtual_time) {
                             virtual_time = 0;
@@ -639,7 +648,7 @@ int main(int argc, char **argv)
         }
         if (!virtual_time && (pf[1].revents & POLLIN)) {
             uint64_t expired = 0;
-            if (read(tfd, &expired, sizeof expired) == (ssize_t)sizeof expired && expired > 0) {
+            if (read(tfd, &expired, sizeof expired) == (ssize_t)sizeof expired && expired > 0 && heard) {
                 tcm_step(&t, (double)expired * CYCLE_S);       /* late: the missed cycles age the inputs */
                 send_cycle(sock, &t);
                 cycles++;
