@@ -350,7 +350,9 @@ def _virtual_run(build, scenario: Path, out: Path) -> tuple[dict, float]:
     assert build["exe_run"].returncode == 0, build["exe_run"].stderr
     t0 = time.monotonic()
     r = subprocess.run([PY, "-m", "hil", "run", str(scenario), "--virtual-time", "--interface", "socketcan",
-                        "--channel", IFACE, "--tcm-command", f"{build['exe']} {IFACE}", "--out", str(out)],
+                        "--channel", IFACE, "--tcm-command", f"{build['exe']} {IFACE}", "--out", str(out),
+                        # a UML guest under load can stall a process for seconds: never go on without the TCM
+                        "--tcm-timeout", "30"],
                        capture_output=True, text=True, timeout=600, cwd=ROOT, env=_env())
     wall = time.monotonic() - t0
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
