@@ -216,15 +216,21 @@ class VirtualTimeRun:
             if not self.present or not acked:
                 self.absent_ticks += 1
             return
-        end = time.perf_counter() + self.opts.tcm_timeout_s
+        started = time.perf_counter()
+        end = started + self.opts.tcm_timeout_s
         heard = set()
         if self._child_gone():
             end = time.perf_counter() + 0.05
         while True:
             left = end - time.perf_counter()
-            m = self.bus.recv(left) if left > 0 else None
+            # in slices: a TCM process that exits while the rig waits is noticed within 0.1 s
+            m = self.bus.recv(min(left, 0.1)) if left > 0 else None
             if m is None:
-                break
+                if left <= 0:
+                    break
+                if self._child_gone():
+                    end = min(end, time.perf_counter() + 0.05)
+                continue
             heard.add(m.arbitration_id)
             if self._take(m, n, t_s):
                 return
@@ -233,7 +239,7 @@ class VirtualTimeRun:
         missing = ["TCM_SimAck"] + [name for fid, name in sorted(self.tcm_cyclic.items()) if fid not in heard]
         gone = self._child_gone()
         self.missed.append({"tick": n, "t_s": round(t_s, 3), "missing": missing,
-                            "waited_s": round(self.opts.tcm_timeout_s - max(left, 0.0), 3),
+                            "waited_s": round(time.perf_counter() - started, 3),
                             "tcm_process_exited": gone})
         self.present = False
         self.absent_ticks += 1
