@@ -263,27 +263,52 @@ def test_rig_calibration_override_changes_the_drive():
     assert len(rig.drives) == 2
 
 
-@pytest.mark.realtime
+def _suite_in_netns(tmp_path, *args, timeout=300):
+    return _in_netns([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--pyargs", "hil.suite",
+                      "--hil-interface", "udp_multicast", "--hil-channel", GROUP, f"--rootdir={tmp_path}", *args],
+                     timeout=timeout)
+
+
 @pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
-def test_published_suite_against_an_external_tcm_in_real_time(tmp_path):
-    """The suite run as a TCM engineer runs it against theirs: our TCM as an external command,
-    real time on udp_multicast inside a private network namespace (two of its tests)."""
-    cmd = f"{sys.executable} -m hil tcm --status-interval 0"
-    for attempt in range(2):
-        r = _in_netns([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "hil.suite",
-                       "-k", "full_load or lost_engine", "--tcm-command", cmd, "--hil-interface", "udp_multicast",
-                       "--hil-channel", GROUP, f"--junitxml={tmp_path / f'j{attempt}.xml'}", f"--rootdir={tmp_path}"],
-                      timeout=300)
-        # a failure of a drive during which the machine held the rig off the CPU (the plugin says
-        # so in its report; our TCM, external here, says so in its own output) is no verdict on
-        # the TCM: once more, then skip; any other failure fails
-        stalls = [ln.strip() for ln in (r.stdout + r.stderr).splitlines() if RT_LOST in ln or "descheduled:" in ln]
-        if r.returncode == 0 or not stalls:
-            break
-    else:
-        pytest.skip("the machine held the rig off the CPU in both runs of the suite: " + stalls[0][:300])
+def test_published_suite_against_an_external_tcm_in_virtual_time(tmp_path):
+    """The suite run as a TCM engineer runs it against theirs: our TCM as an external command, in
+    virtual time (the default with --tcm-command) on udp_multicast inside a private network
+    namespace (two of its tests). Virtual time: no retry for a loaded machine is needed."""
+    cmd = f"{sys.executable} -m hil tcm --virtual-time -q"
+    r = _suite_in_netns(tmp_path, "-k", "full_load or lost_engine", "--tcm-command", cmd)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "2 passed" in r.stdout
+    assert f"dct-hil rig: virtual time, external TCM {cmd!r} on udp_multicast {GROUP}" in r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(NETNS_SKIP is not None, reason=NETNS_SKIP or "")
+def test_whole_published_suite_against_an_external_tcm_in_virtual_time(tmp_path):
+    """All of it (python -m pytest -m slow): our TCM as an external process passes what it passes
+    in lockstep; the tests that need our TCM itself are skipped with their reason, not failed."""
+    cmd = f"{sys.executable} -m hil tcm --virtual-time -q"
+    r = _suite_in_netns(tmp_path, "-rs", "--tcm-command", cmd, timeout=1200)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    assert " failed" not in r.stdout
+
+
+def test_rig_modes_and_the_report_header(pytester):
+    pytester.makepyfile("""
+        def test_mode(rig):
+            assert rig.mode == "virtual time, our TCM as a process on udp_multicast 239.74.163.9"
+            assert rig.in_virtual_time
+    """)
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-virtual-time", "--hil-interface", "udp_multicast",
+                             "--hil-channel", "239.74.163.9")
+    res.assert_outcomes(passed=1)
+    res.stdout.fnmatch_lines(["dct-hil rig: virtual time, our TCM as a process on udp_multicast 239.74.163.9"])
+    assert Rig(tcm_command="./c_tcm vcan0", interface="socketcan", channel="vcan0").mode == \
+        "virtual time, external TCM './c_tcm vcan0' on socketcan vcan0"
+    assert Rig(tcm_command="x", realtime=True, interface="socketcan", channel="vcan0").mode.startswith("real time")
+    with pytest.raises(ValueError, match="real time or in virtual time"):
+        Rig(realtime=True, virtual_time=True)
+    res = pytester.runpytest("-p", "no:cacheprovider", "--hil-virtual-time", "--hil-realtime")
+    assert res.ret != 0
 
 
 def test_profile_interpolation_agrees_with_numpy_including_steps():

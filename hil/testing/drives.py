@@ -193,27 +193,43 @@ class LiveDrive:
 
 @dataclass
 class Rig:
-    """The plant and a TCM: ours in lockstep (default), or on a bus in real time.
+    """The plant and a TCM: ours in lockstep (default), or a TCM process on a bus in virtual or
+    real time.
 
     ``tcm_command``: an external TCM (argv string or list), started for each drive on ``interface``
-    / ``channel`` (a bus that crosses processes); ``realtime``: run ours in real time too.
-    ``params`` / ``calibration``: overrides (``{"vehicle.mass_kg": "1600"}``)."""
+    / ``channel`` (a bus that crosses processes), in virtual time unless ``realtime``;
+    ``virtual_time``: ours as a process in virtual time; ``realtime``: ours (or the external TCM)
+    in real time. ``params`` / ``calibration``: overrides (``{"vehicle.mass_kg": "1600"}``)."""
 
     tcm_command: str | Sequence[str] | None = None
     interface: str | None = None
     channel: str | None = None
     bitrate: int | None = None
     realtime: bool = False
+    virtual_time: bool = False
     allow_network: bool = False
     params: dict[str, str] = field(default_factory=dict)
     calibration: dict[str, str] = field(default_factory=dict)
     drives: list[Drive] = field(default_factory=list)
 
+    def __post_init__(self) -> None:
+        if self.realtime and self.virtual_time:
+            raise ValueError("a rig runs in real time or in virtual time, not both")
+
+    @property
+    def in_virtual_time(self) -> bool:
+        """A TCM process in virtual time: asked for, or an external TCM not asked to run in real time."""
+        return self.virtual_time or (bool(self.tcm_command) and not self.realtime)
+
     @property
     def mode(self) -> str:
+        where = f"on {self.interface or 'the configured interface'}" + (f" {self.channel}" if self.channel else "")
+        clock = "virtual time" if self.in_virtual_time else "real time"
         if self.tcm_command:
             cmd = self.tcm_command if isinstance(self.tcm_command, str) else shlex.join(self.tcm_command)
-            return f"real time, external TCM {cmd!r} on {self.interface} {self.channel}"
+            return f"{clock}, external TCM {cmd!r} {where}"
+        if self.virtual_time:
+            return f"virtual time, our TCM as a process {where}"
         if self.realtime:
             return f"real time, our TCM on {self.interface or 'virtual'}"
         return "lockstep, our TCM"
@@ -222,9 +238,9 @@ class Rig:
         """A live drive (see :class:`LiveDrive`) from ``scenario``'s start (lever, grade, faults);
         ours in lockstep only: an external TCM runs in real time, give it the whole drive with
         :meth:`run`. ``max_s``: the drive ends there whatever the waits say."""
-        if self.tcm_command or self.realtime:
-            raise ValueError("live drives step the TCM with the plant (lockstep, our TCM); an external or "
-                             "real-time TCM gets the whole drive as a scenario: rig.run(scenario)")
+        if self.tcm_command or self.realtime or self.virtual_time:
+            raise ValueError("live drives step the TCM with the plant (lockstep, our TCM); a TCM process "
+                             "gets the whole drive as a scenario: rig.run(scenario)")
         builder = scenario or ScenarioBuilder("live")
         params, cal, sets = self._setup(calibration)
         builder.duration_s = max_s
@@ -260,7 +276,14 @@ class Rig:
         else:
             scn = load_scenario(str(scenario))
         params, cal, sets = self._setup(calibration, plant)
-        if self.tcm_command or self.realtime:
+        if self.in_virtual_time:
+            from hil.rig.buses import bus_settings
+            from hil.rig.vt_run import VtOptions, run_virtual_time
+            cfg = bus_settings(self.interface, self.channel, self.bitrate, allow_network=self.allow_network)
+            tcm = self.tcm_command if self.tcm_command else "process"
+            result = run_virtual_time(scn, params, cfg, tcm=tcm, opts=VtOptions(),
+                                      tcm_sets=[x for x in sets if x.startswith("tcm.")])
+        elif self.tcm_command or self.realtime:
             from hil.rig.buses import bus_settings
             from hil.rig.realtime import RtOptions, run_realtime
             cfg = bus_settings(self.interface or ("virtual" if not self.tcm_command else None), self.channel,
@@ -275,6 +298,8 @@ class Rig:
         summary = run_summary(result, params)
         if getattr(result, "realtime", None):
             summary["realtime"] = result.realtime
+        if getattr(result, "virtual_time", None):
+            summary["virtual_time"] = result.virtual_time
         drive = Drive(scn, builder, result, summary, self.mode, sets)
         self.drives.append(drive)
         return drive

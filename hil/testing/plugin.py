@@ -3,9 +3,11 @@
 Fixtures:
 
 * ``rig`` -- a :class:`hil.testing.drives.Rig`: the plant and a TCM. Ours in lockstep by default;
-  ``--tcm-command CMD`` starts yours for each drive on ``--hil-interface``/``--hil-channel`` in
-  real time (lockstep needs a TCM that can be stepped; an external process cannot);
-  ``--hil-realtime`` runs ours in real time too.
+  ``--tcm-command CMD`` starts yours for each drive on ``--hil-interface``/``--hil-channel``, in
+  virtual time (each 10 ms tick granted by HIL_SimClock, completed by its TCM_SimAck: repeatable,
+  whatever the machine's load) or, with ``--hil-realtime``, paced by the wall clock;
+  ``--hil-virtual-time`` / ``--hil-realtime`` without ``--tcm-command`` run ours as a process in
+  that mode. The mode is said in the report's header.
 * ``scenario`` -- a fresh :class:`hil.testing.drives.ScenarioBuilder` named after the test.
 * ``shift_limits`` -- the :class:`hil.testing.drives.ShiftLimits` from ``--hil-limits`` (a TOML file) or
   the defaults of this plugin.
@@ -46,7 +48,11 @@ def pytest_addoption(parser):
                 "(udp_multicast inside a private network namespace, socketcan)")
     g.addoption("--hil-channel", default=None, help="channel for real-time drives (vcan0, a multicast group)")
     g.addoption("--hil-bitrate", type=int, default=None)
-    g.addoption("--hil-realtime", action="store_true", help="run our TCM in real time as well")
+    g.addoption("--hil-realtime", action="store_true",
+                help="real time: the TCM of --tcm-command (or ours, as a process) paced by the wall clock")
+    g.addoption("--hil-virtual-time", action="store_true",
+                help="virtual time (the default with --tcm-command): the TCM process runs tick by tick off "
+                     "HIL_SimClock; without --tcm-command, ours as a process")
     g.addoption("--hil-allow-network", action="store_true", help="let udp_multicast route off this machine")
     g.addoption("--hil-artifacts", default=None, metavar="DIR", help="where failing drives write their trace, log and plot")
     g.addoption("--hil-artifacts-always", action="store_true", help="write the artifacts of passing tests too")
@@ -57,6 +63,20 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "hil: a test that drives the DCT HIL rig")
+    if config.getoption("--hil-realtime") and config.getoption("--hil-virtual-time"):
+        raise pytest.UsageError("--hil-realtime and --hil-virtual-time exclude each other")
+
+
+def _rig_of(config, **kw):
+    from hil.testing.drives import Rig
+    return Rig(tcm_command=config.getoption("--tcm-command"), interface=config.getoption("--hil-interface"),
+               channel=config.getoption("--hil-channel"), bitrate=config.getoption("--hil-bitrate"),
+               realtime=config.getoption("--hil-realtime"), virtual_time=config.getoption("--hil-virtual-time"),
+               allow_network=config.getoption("--hil-allow-network"), **kw)
+
+
+def pytest_report_header(config):
+    return f"dct-hil rig: {_rig_of(config).mode}"
 
 
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)
@@ -84,14 +104,10 @@ def _safe(name: str) -> str:
 def rig(request, record_property):
     """The plant and a TCM (see the module docstring); artifacts of its drives on failure."""
     from hil.rig.options import split_overrides
-    from hil.testing.drives import Rig
     cfg = request.config
     plant_over, tcm_over = split_overrides(cfg.getoption("--hil-set") or [])
     cmd = cfg.getoption("--tcm-command")
-    r = Rig(tcm_command=cmd, interface=cfg.getoption("--hil-interface"), channel=cfg.getoption("--hil-channel"),
-            bitrate=cfg.getoption("--hil-bitrate"), realtime=cfg.getoption("--hil-realtime"),
-            allow_network=cfg.getoption("--hil-allow-network"), params=plant_over,
-            calibration={} if cmd else tcm_over)
+    r = _rig_of(cfg, params=plant_over, calibration={} if cmd else tcm_over)
     yield r
     reports = request.node.stash.get(ARTIFACTS_KEY, {})
     failed = any(rep.failed for rep in reports.values())
