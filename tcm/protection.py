@@ -33,6 +33,8 @@ class ProtectionState:
     limp: bool = False
     degraded: bool = False             # a cause of limp-home is present now (limp stays for recover_s after)
     engine_valid_s: float = 0.0        # time slip control has been possible without a break
+    powered_s: float = 0.0             # time since power-up (the first cycle)
+    heard: bool = False                # slip control has been possible at least once since power-up
     limp_limit_nm: float | None = None  # limp-home engine speed limit as a torque limit, while active
     actuator_limit_nm: float | None = None  # the torque limit while a clutch does not follow, and as it goes out
     actuator_lag_s: list[float] = field(default_factory=lambda: [0.0, 0.0])   # per clutch: not following
@@ -111,14 +113,19 @@ class Protection:
         (``engine_speed_ok``), the shaft frame is there and at most one shaft sensor has failed (an
         implausible engine speed has a substitute only while a clutch is locked; one bad shaft
         sensor has one, two have not). Without it, limp-home: it holds a safe gear, no slip control,
-        and ends once slip control has been possible for limp.recover_s. Returns (whether
+        and ends once slip control has been possible for limp.recover_s. At power-up, before the
+        plant was ever heard, it waits limp.power_up_grace_s (the receivers' timeout) first. Returns (whether
         ``degraded`` changed this cycle, whether limp-home begins this cycle)."""
         s, cal = self.s, self.cal
         bad = plaus.failed_set()
         ok = engine_speed_ok and inp.shafts_valid and len(bad & _SHAFT_SENSORS) < 2
         s.engine_valid_s = s.engine_valid_s + dt if ok else 0.0
+        s.powered_s += dt
+        s.heard = s.heard or ok
         changed = s.degraded == ok
         s.degraded = not ok
+        if not ok and not s.heard and s.powered_s <= cal.limp.power_up_grace_s + 1e-9:
+            return changed, False      # power-up, nothing heard yet and no timeout passed: waiting, not lost
         begins = False
         if not ok:
             begins = not s.limp

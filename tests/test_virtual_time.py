@@ -181,3 +181,29 @@ def test_virtual_time_needs_a_bus_across_processes(tmp_path):
     r = subprocess.run([PY, "-m", "hil", "run", "case1", "--virtual-time", "-i", "virtual", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=60, cwd=ROOT, env=dict(os.environ))
     assert r.returncode == 2 and "crosses processes" in r.stderr and "Traceback" not in r.stderr
+
+
+def _replay_vt(log, *extra):
+    cmd = f"{PY} -m hil tcm --virtual-time -q"
+    return _netns([PY, "-m", "hil", "replay-tcm", str(log), "--tcm-command", cmd, "-i", "udp_multicast",
+                   "--virtual-time", *extra])
+
+
+def test_replay_tcm_in_virtual_time_is_exact_on_a_virtual_time_recording(first):
+    r = _replay_vt(first[0] / "can.log")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert "TCM external, virtual time:" in r.stdout and "tolerances: time 0 ms" in r.stdout
+    assert "first divergence: none" in r.stdout and r.stdout.rstrip().endswith("PASS")
+    assert "not compared" not in r.stdout      # a virtual-time recording: every cycle compared
+
+
+def test_replay_tcm_in_virtual_time_on_a_lockstep_recording(tmp_path):
+    """A lockstep recording: every cycle but the first (the start-up tick's) compared at zero time
+    tolerance; the shifts at the same times to the millisecond."""
+    r = _replay_vt(ROOT / "tests" / "data" / "reference" / "ref_launch_upshifts.log.gz", "--json", tmp_path / "r.json")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    assert "the recording's first TCM cycle (t = 0) is not compared" in r.stdout
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["passed"] and not rep["divergences"] and rep["first_divergence"] is None
+    assert [m["pair"] for m in rep["shift_matches"]] == ["1-2", "2-3"]
+    assert all(abs(m["start_diff_s"]) < 1e-3 and abs(m["duration_diff_s"]) < 1e-3 for m in rep["shift_matches"])

@@ -30,6 +30,8 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--interface", "-i", help="with --tcm-command: python-can interface (udp_multicast, socketcan)")
     p.add_argument("--channel", "-c", help="with --tcm-command: channel")
     p.add_argument("--bitrate", "-b", type=int)
+    p.add_argument("--virtual-time", action="store_true",
+                   help="with --tcm-command: run it tick by tick off the rig's HIL_SimClock (zero tolerances)")
     p.add_argument("--allow-network", action="store_true", help="let udp_multicast use a route off this machine")
     p.add_argument("--set", action="append", metavar="tcm.KEY=VALUE", default=[],
                    help="calibration override for our TCM (repeatable)")
@@ -72,7 +74,7 @@ def _tolerances(args) -> Tolerances:
         raise ReplayTcmError("--max-frames must be >= 0")
     if args.rel_tol is not None and not (math.isfinite(args.rel_tol) and 0 <= args.rel_tol <= 1):
         raise ReplayTcmError("--rel-tol must be between 0 and 1")
-    base = external_tolerances() if args.tcm_command else Tolerances()
+    base = external_tolerances() if args.tcm_command and not args.virtual_time else Tolerances()
     return Tolerances(tol, base.time_tol_s if args.time_tol_s is None else args.time_tol_s, args.shift_tol_s,
                       base.skip_s if args.skip_s is None else args.skip_s,
                       base.max_frames if args.max_frames is None else args.max_frames,
@@ -110,11 +112,13 @@ def cmd_replay_tcm(args) -> int:
                 raise ReplayTcmError(str(e)) from None
             if cfg["interface"] == "virtual":
                 raise ReplayTcmError("--tcm-command needs an interface that crosses processes (udp_multicast, socketcan)")
+        elif args.virtual_time:
+            raise ReplayTcmError("--virtual-time goes with --tcm-command: ours replays in lockstep with the log already")
         elif args.interface or args.channel or args.bitrate or args.allow_network:
             raise ReplayTcmError("--interface, --channel, --bitrate and --allow-network are for an external TCM "
                                  "(--tcm-command); ours replays in lockstep without a bus")
         report = replay_tcm(args.file, tcm_command=cmd, cfg=cfg, cal=cal, tol=tol, replayed_log=args.out_log,
-                            progress=lambda s: print(s, file=sys.stderr))
+                            progress=lambda s: print(s, file=sys.stderr), virtual_time=args.virtual_time)
     except (ReplayTcmError, LogError) as e:
         raise UsageError(str(e)) from None
     except ValueError as e:          # a calibration override that does not parse

@@ -115,6 +115,44 @@ class AckCheck:
                 "short_acks": self.short}
 
 
+def handshake(bus: NodeBus, clock: SimClock, acks: AckCheck, child_rc, stop: threading.Event,
+              wait_s: float | None) -> tuple[float, tuple[can.Message, can.Message], int]:
+    """The start-up: HIL_SimClock(0) repeated (the same frame every time: counter 0, so a TCM that
+    heard one drops the rest as repeats) until TCM_SimAck(0). ``child_rc()``: the TCM process's
+    exit status, None while it runs. Returns the wall time it took, (the clock frame, the ack) and
+    how many other frames were dropped meanwhile (traffic of a TCM before it heard the clock)."""
+    clock0 = clock.frame(0)
+    data0 = bytes(clock0.data)
+    t0 = time.perf_counter()
+    next_send = t0
+    dropped = 0
+    while True:
+        now = time.perf_counter()
+        if stop.is_set():
+            raise VirtualTimeError("stopped before a TCM acknowledged the first tick")
+        if now >= next_send:
+            bus.send(can.Message(arbitration_id=CLOCK_ID, is_extended_id=False, data=data0))
+            next_send = now + HANDSHAKE_REPEAT_S
+        m = bus.recv(max(0.0, next_send - time.perf_counter()))
+        if m is not None:
+            if ack_tick(m) == 0:
+                acks.feed(m, 0)
+                return time.perf_counter() - t0, (clock0, m), dropped
+            dropped += 1
+            continue
+        rc = child_rc()
+        if rc is not None:
+            raise VirtualTimeError(f"the TCM process exited with code {rc} before it acknowledged HIL_SimClock(0)")
+        if wait_s is not None and time.perf_counter() - t0 > wait_s:
+            raise VirtualTimeError(f"no TCM acknowledged HIL_SimClock(0) on {describe(bus_cfg(bus))} within "
+                                   f"{wait_s:g} s (a TCM in virtual time answers every HIL_SimClock with "
+                                   "TCM_SimAck: see the DBC's comments on both)")
+
+
+def bus_cfg(bus: NodeBus) -> dict[str, Any]:
+    return {"interface": bus.interface, "channel": bus.channel}
+
+
 # ---------------------------------------------------------------------------------------------
 # our TCM in virtual time (its own process: `dct-hil tcm --virtual-time`)
 # ---------------------------------------------------------------------------------------------

@@ -35,13 +35,13 @@ from hil.rig.scenario import Scenario
 from hil.rig.virtual_time import (
     ACK_ID,
     CLOCK_ID,
-    HANDSHAKE_REPEAT_S,
     TCM_TIMEOUT_S,
     WAIT_TCM_S,
     AckCheck,
     SimClock,
     VirtualTimeError,
     ack_tick,
+    handshake,
 )
 
 __all__ = ["VtOptions", "VirtualTimeResult", "run_virtual_time", "format_virtual_time", "tcm_command_virtual"]
@@ -160,38 +160,16 @@ class VirtualTimeRun:
     # -- start-up ---------------------------------------------------------------------------------
 
     def handshake(self) -> float:
-        """Repeat HIL_SimClock(0) until TCM_SimAck(0); the wall time it took."""
-        clock0 = self.clock.frame(0)
-        data0 = bytes(clock0.data)
-        t0 = time.perf_counter()
-        wait = self.opts.wait_tcm_s
-        next_send = t0
+        """Repeat HIL_SimClock(0) until TCM_SimAck(0) (:func:`hil.rig.virtual_time.handshake`);
+        the wall time it took."""
         self.say(f"virtual time on {describe(self.cfg)}; TCM {self.label}"
                  + (f": pid {self.child.proc.pid}" if self.child else "") + "; waiting for TCM_SimAck(0)")
-        while True:
-            now = time.perf_counter()
-            if self.stop.is_set():
-                raise VirtualTimeError("stopped before a TCM acknowledged the first tick")
-            if now >= next_send:
-                # the same frame every time (counter 0): a TCM that heard one drops the rest as repeats
-                self.bus.send(can.Message(arbitration_id=CLOCK_ID, is_extended_id=False, data=data0))
-                next_send = now + HANDSHAKE_REPEAT_S
-            m = self.bus.recv(max(0.0, next_send - time.perf_counter()))
-            if m is not None:
-                if ack_tick(m) == 0:
-                    self.acks.feed(m, 0)
-                    self._logged(clock0, 0.0)
-                    self._logged(m, 0.0)
-                    return time.perf_counter() - t0
-                self.pre_start_dropped += 1
-                continue
-            if self._child_gone():
-                raise VirtualTimeError(f"the TCM process exited with code {self.child.rc} before it acknowledged "
-                                       "HIL_SimClock(0)")
-            if wait is not None and time.perf_counter() - t0 > wait:
-                raise VirtualTimeError(f"no TCM acknowledged HIL_SimClock(0) on {describe(self.cfg)} within "
-                                       f"{wait:g} s (a TCM in virtual time answers every HIL_SimClock with "
-                                       "TCM_SimAck: see the DBC's comments on both)")
+        wall, (clock0, ack0), self.pre_start_dropped = handshake(
+            self.bus, self.clock, self.acks, (self.child.poll if self.child else lambda: None), self.stop,
+            self.opts.wait_tcm_s)
+        self._logged(clock0, 0.0)
+        self._logged(ack0, 0.0)
+        return wall
 
     # -- one tick ---------------------------------------------------------------------------------
 

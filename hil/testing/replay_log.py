@@ -27,10 +27,16 @@ def split_log(frames: Frames, db=None) -> tuple[np.ndarray, np.ndarray]:
     """Positions of (plant-side frames, TCM frames): by the DBC sender of each frame's id.
 
     Frames with an id not in the DBC (and error or remote frames) are plant-side: the TCM
-    saw them on the bus too, so it hears them in the replay."""
+    saw them on the bus too, so it hears them in the replay. The clock and acknowledgements of a
+    recording made in virtual time are neither: a replay makes its own."""
+    from dbc import VIRTUAL_TIME_MESSAGES
+    db = db or _db()
     ids = np.fromiter(tcm_frame_ids(db), dtype=np.uint32)
-    is_tcm = np.isin(frames.can_id, ids) & ((frames.flags & (FLAG_EXT | FLAG_RTR | FLAG_ERR)) == 0)
-    return np.flatnonzero(~is_tcm), np.flatnonzero(is_tcm)
+    vt = np.fromiter((db.get_message_by_name(n).frame_id for n in VIRTUAL_TIME_MESSAGES), dtype=np.uint32)
+    std = (frames.flags & (FLAG_EXT | FLAG_RTR | FLAG_ERR)) == 0
+    is_vt = np.isin(frames.can_id, vt) & std
+    is_tcm = np.isin(frames.can_id, ids) & std & ~is_vt
+    return np.flatnonzero(~is_tcm & ~is_vt), np.flatnonzero(is_tcm)
 
 
 def tick_times(frames: Frames, tcm_pos: np.ndarray) -> np.ndarray:

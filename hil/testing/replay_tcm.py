@@ -13,6 +13,9 @@ of the recording:
   TCM sent its frames (every 10 ms from the first frame if the log has none) and hears every
   plant-side frame recorded up to that instant. On a log made by ``dct-hil run`` the replayed
   frames are byte-identical unless the TCM's code or calibration changed.
+* **an external TCM in virtual time** (``--tcm-command CMD --virtual-time``) runs as a process
+  tick by tick off the rig's HIL_SimClock, one tick per recorded TCM cycle
+  (:mod:`hil.testing.replay_virtual`): no wall clock, so zero tolerances as for ours;
 * **an external TCM** (``--tcm-command``) runs as a process on a bus that crosses processes
   (``udp_multicast`` inside a private network namespace, ``socketcan``); the plant-side
   frames are played onto the bus in real time and the TCM's frames are stamped on arrival.
@@ -35,6 +38,7 @@ Exit status 0 pass, 1 fail, 2 unusable input (a clear message, no traceback).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import shlex
 import time
@@ -99,7 +103,7 @@ def replay_ours(frames: Frames, plant_pos: np.ndarray, ticks: np.ndarray, cal=No
 
 def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = None, cfg: dict | None = None,
                cal=None, tol: Tolerances | None = None, replayed_log: str | None = None,
-               progress: Callable[[str], None] | None = None) -> ReplayReport:
+               progress: Callable[[str], None] | None = None, virtual_time: bool = False) -> ReplayReport:
     frames = read_frames(path)
     db = _db()
     if not len(frames):
@@ -114,7 +118,19 @@ def replay_tcm(path: str | os.PathLike, *, tcm_command: Sequence[str] | None = N
     if frames.n_problems > 5:
         notes.append(f"... {frames.n_problems - 5} more unreadable lines/frames skipped")
     t_wall = time.perf_counter()
-    if tcm_command:
+    if tcm_command and virtual_time:
+        from hil.testing.replay_virtual import replay_virtual
+        tol = tol or Tolerances()
+        got, more, startup_cycle = replay_virtual(frames, plant_pos, tcm_pos, tick_times(frames, tcm_pos),
+                                                  tcm_command, cfg or {}, progress)
+        notes += more
+        if startup_cycle and tol.skip_s < TICK_S / 2:
+            tol = dataclasses.replace(tol, skip_s=TICK_S / 2)
+            notes.append("the recording's first TCM cycle (t = 0) is not compared: in virtual time it is the "
+                         "start-up tick's, whose frames are not part of the drive")
+        label = "external, virtual time: " + shlex.join(list(tcm_command))
+        late_s, quiet = None, None
+    elif tcm_command:
         tol = tol or external_tolerances()
         got, more, late_s, quiet = replay_external(frames, plant_pos, tcm_command, cfg or {}, progress)
         notes += more
