@@ -169,6 +169,7 @@ def serve_tcm_virtual(cfg: dict[str, Any], cal: Calibration | None = None, durat
     pending: list[can.Message] = []
     last = -1
     ticks = repeats = real_time_clocks = 0
+    split = [0.0, 0.0]          # wall time summed over the ticks: our TCM's step, sending its frames and ack
     wall0 = time.perf_counter()
     if out is not None:
         print(f"tcm: virtual time on {describe(cfg)}; waiting for {CLOCK}", file=out, flush=True)
@@ -191,11 +192,15 @@ def serve_tcm_virtual(cfg: dict[str, Any], cal: Calibration | None = None, durat
                 repeats += 1
                 continue
             now = n * TICK_S
+            w0 = time.perf_counter()
             frames = tcm.step(now, pending)
             pending = []
+            w1 = time.perf_counter()
             for f in frames:
                 bus.send(f)
             bus.send(acks.encode(ACK, {"SimTickAck": n}, now))
+            split[0] += w1 - w0
+            split[1] += time.perf_counter() - w1
             last = n
             ticks += 1
             if duration_s is not None and now >= duration_s - 1e-9:
@@ -210,4 +215,5 @@ def serve_tcm_virtual(cfg: dict[str, Any], cal: Calibration | None = None, durat
             "clock_e2e_errors": {k: n for k, n in clock_rx.errors.items() if n},
             "frames_sent": bus.sent, "frames_received": tcm.frames_received, "errors_total": rx.errors_total,
             "receiver_errors": dict(rx.errors), "bus": bus.counters(),
-            "tcm_adaptation": adaptation_of(tcm.controller), "wall_s": round(time.perf_counter() - wall0, 3)}
+            "tcm_adaptation": adaptation_of(tcm.controller), "wall_s": round(time.perf_counter() - wall0, 3),
+            "split_ms": {k: round(1e3 * v / max(ticks, 1), 4) for k, v in zip(("tcm_step", "send"), split)}}

@@ -115,6 +115,8 @@ class VirtualTimeRun:
         self.missed: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.wall_ticks: list[float] = []
+        #: wall time summed over the ticks: plant step, sending (plant frames and clock), awaiting the ack
+        self.split = [0.0, 0.0, 0.0]
         self.absent_ticks = 0
         self.pre_start_dropped = 0
         self.present = True
@@ -231,9 +233,11 @@ class VirtualTimeRun:
         faults = self.scenario is not None and self.injector.faults
         if faults:
             frames_in = self.injector.apply(frames_in, t_s)   # the TCM's messages hit on arrival at the plant
+        w0 = time.perf_counter()
         out = self.plant.step(t_s, frames_in)
         if faults:
             out = self.injector.apply(out, t_s)
+        w1 = time.perf_counter()
         bus = self.bus
         for m in out:
             bus.send(m)
@@ -241,7 +245,12 @@ class VirtualTimeRun:
         clock = self.clock.frame(n)
         bus.send(clock)
         self._logged(clock, t_s)
+        w2 = time.perf_counter()
         self._await_ack(n, t_s)
+        split = self.split
+        split[0] += w1 - w0
+        split[1] += w2 - w1
+        split[2] += time.perf_counter() - w2
 
     def status(self, n: int) -> dict[str, Any]:
         """TCM_Status as the bus says it after tick ``n`` (as in lockstep: unknown while not heard)."""
@@ -309,6 +318,11 @@ class VirtualTimeRun:
                                  "p99": round(float(np.percentile(w, 99)), 3) if w.size else None,
                                  "max": round(float(w.max()), 3) if w.size else None},
             "wall_s": round(self.wall_s, 3),
+            # where a tick's wall time goes on the rig's side (mean per tick); await_ack is the TCM's
+            # cycle plus both ways on the bus, the rest is the trace and the log
+            "wall_split_ms": {k: round(1e3 * v / max(self.n_run, 1), 4) for k, v in
+                              zip(("plant_step", "send", "await_ack"), self.split)},
+            "tcm_split_ms": cs.get("split_ms"),
             "realtime_factor": round(sim_s / self.wall_s, 1) if self.wall_s > 0 else None,
             "tcm_process": None if self.child is None else {"rc": self.rc, "ticks_run": cs.get("ticks"),
                                                             "clock_repeats_ignored": cs.get("clock_repeats_ignored")},
