@@ -9,7 +9,9 @@ the behaviour is tested there, the real-time figures are not).
 - candump captures our plant's frames, cantools decodes the capture with our DBC: sensible values;
 - canplayer replays one of our recorded logs; our TCM shifts as it did in the recording;
 - cansend sends malformed frames; both nodes count them and run on;
-- replay-tcm plays a reference drive onto vcan0 into our TCM started as an external command;
+- replay-tcm plays a reference drive onto vcan0 into our TCM started as an external command, in
+  virtual time (exact) and in real time (slow: under UML it can only be judged on what it reports);
+- in virtual time our TCM as a process on vcan0 gives the same bytes twice and lockstep's shifts;
 - closed loop, plant and TCM as two processes on vcan0 (the full Case 1 is marked slow: under UML
   the two nodes do not keep their deadlines, see the report in bench/realtime.py).
 """
@@ -319,8 +321,10 @@ def test_closed_loop_case1_on_vcan0_matches_lockstep(tmp_path):
     assert shift_agreement(s["shifts"], ref["shifts"]) == [], r.stdout
 
 
+@pytest.mark.slow
 def test_replay_tcm_into_our_tcm_process_on_vcan0(tmp_path):
-    """replay-tcm with an external TCM for real on SocketCAN: our TCM as the command, the reference
+    """(Slow: the same replay in virtual time, test_replay_tcm_in_virtual_time_into_our_tcm_process_on_vcan0,
+    judges it exactly in the lane.) replay-tcm with an external TCM for real on SocketCAN: our TCM as the command, the reference
     drive played onto vcan0, the TCM's frames decoded and compared. This judges only what User-mode
     Linux can promise: the TCM process starts, is heard in frames our DBC accepts, and the report
     accounts for the recording's shifts and says how late the player was. Under UML (one CPU, slow
@@ -343,3 +347,42 @@ def test_replay_tcm_into_our_tcm_process_on_vcan0(tmp_path):
     # a real-time replay says how late its player ran; the verdict agrees with the exit status
     assert doc["replay_late_max_ms"] is not None and doc["tcm_silences"] is not None
     assert doc["passed"] == (not doc["failures"]) and (r.returncode == 0) == doc["passed"]
+
+
+# ---- virtual time: what User-mode Linux cannot keep in real time, it keeps tick by tick ------------
+def _vt_run(out: Path, scenario: Path) -> dict:
+    r = subprocess.run([PY, "-m", "hil", "run", str(scenario), "--virtual-time", *BUS, "--out", str(out),
+                        "--tcm-timeout", "60"], capture_output=True, text=True, timeout=600, cwd=ROOT, env=rt_env())
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-2000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_virtual_time_on_vcan0_twice_byte_identical_and_as_lockstep(tmp_path):
+    """Our TCM as a process on vcan0 in virtual time: the same bytes twice, and the shifts of
+    lockstep within one tick, however slow UML's one CPU runs the two processes."""
+    path = tmp_path / "case1_9s.toml"
+    path.write_text(SHORT)
+    a = _vt_run(tmp_path / "a", path)
+    _vt_run(tmp_path / "b", path)
+    for f in ("can.log", "trace.csv"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    vt = a["virtual_time"]
+    assert vt["interface"] == "socketcan" and vt["acks_missed"] == [] and a["frames"]["errors"] == 0
+    ref = run_summary(run_lockstep(parse_scenario(SHORT, str(path))), load_params())
+    assert [(x["from_gear"], x["to_gear"]) for x in a["shifts"]] == [(x["from_gear"], x["to_gear"]) for x in ref["shifts"]]
+    assert all(abs(x["t_start_s"] - y["t_start_s"]) <= 0.0101 for x, y in zip(a["shifts"], ref["shifts"]))
+    assert set(read_frames(tmp_path / "a" / "can.log").channels) == {IFACE}
+
+
+def test_replay_tcm_in_virtual_time_into_our_tcm_process_on_vcan0(tmp_path):
+    """The reference drive replayed onto vcan0 into our TCM as an external command, in virtual time:
+    it passes at zero time tolerance, as in lockstep, where the real-time replay could only be
+    judged on what it reported."""
+    ref = ROOT / "tests" / "data" / "reference" / "ref_launch_upshifts.log.gz"
+    r = subprocess.run([PY, "-m", "hil", "replay-tcm", str(ref), "--tcm-command", f"{PY} -m hil tcm --virtual-time -q",
+                        *BUS, "--virtual-time", "--json", str(tmp_path / "r.json")],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT, env=rt_env())
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["passed"] and rep["first_divergence"] is None and rep["tolerances"]["time_tol_s"] == 0
+    assert [m["pair"] for m in rep["shift_matches"]] == ["1-2", "2-3"]
