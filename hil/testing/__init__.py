@@ -2,7 +2,8 @@
 :mod:`.drive_result`: ``Drive``; :mod:`.limits`), the shift, launch and production metrics
 (:mod:`.metrics` with its jerk filter :mod:`.lowpass`, :mod:`.production_metrics`), a drive's
 ``summary.json`` (:mod:`.summary`), replay of a recorded drive into a TCM (:mod:`.replay_tcm`, with
-:mod:`.replay_log`, :mod:`.replay_external`, :mod:`.replay_compare`, :mod:`.replay_report`) and
+:mod:`.replay_log`, :mod:`.replay_external` in real time, :mod:`.replay_virtual` in virtual time,
+:mod:`.replay_compare`, :mod:`.replay_report`) and
 the pytest plugin (:mod:`.plugin`, entry point ``dct_hil``). The published suite that uses it is
 :mod:`hil.suite`.
 
