@@ -35,13 +35,13 @@ from hil.rig.scenario import Scenario
 from hil.rig.virtual_time import (
     ACK_ID,
     CLOCK_ID,
-    HANDSHAKE_REPEAT_S,
     TCM_TIMEOUT_S,
     WAIT_TCM_S,
     AckCheck,
     SimClock,
     VirtualTimeError,
     ack_tick,
+    handshake,
 )
 
 __all__ = ["VtOptions", "VirtualTimeResult", "run_virtual_time", "format_virtual_time", "tcm_command_virtual"]
@@ -115,6 +115,8 @@ class VirtualTimeRun:
         self.missed: list[dict[str, Any]] = []
         self.events: list[dict[str, Any]] = []
         self.wall_ticks: list[float] = []
+        #: wall time summed over the ticks: plant step, sending (plant frames and clock), awaiting the ack
+        self.split = [0.0, 0.0, 0.0]
         self.absent_ticks = 0
         self.pre_start_dropped = 0
         self.present = True
@@ -160,38 +162,16 @@ class VirtualTimeRun:
     # -- start-up ---------------------------------------------------------------------------------
 
     def handshake(self) -> float:
-        """Repeat HIL_SimClock(0) until TCM_SimAck(0); the wall time it took."""
-        clock0 = self.clock.frame(0)
-        data0 = bytes(clock0.data)
-        t0 = time.perf_counter()
-        wait = self.opts.wait_tcm_s
-        next_send = t0
+        """Repeat HIL_SimClock(0) until TCM_SimAck(0) (:func:`hil.rig.virtual_time.handshake`);
+        the wall time it took."""
         self.say(f"virtual time on {describe(self.cfg)}; TCM {self.label}"
                  + (f": pid {self.child.proc.pid}" if self.child else "") + "; waiting for TCM_SimAck(0)")
-        while True:
-            now = time.perf_counter()
-            if self.stop.is_set():
-                raise VirtualTimeError("stopped before a TCM acknowledged the first tick")
-            if now >= next_send:
-                # the same frame every time (counter 0): a TCM that heard one drops the rest as repeats
-                self.bus.send(can.Message(arbitration_id=CLOCK_ID, is_extended_id=False, data=data0))
-                next_send = now + HANDSHAKE_REPEAT_S
-            m = self.bus.recv(max(0.0, next_send - time.perf_counter()))
-            if m is not None:
-                if ack_tick(m) == 0:
-                    self.acks.feed(m, 0)
-                    self._logged(clock0, 0.0)
-                    self._logged(m, 0.0)
-                    return time.perf_counter() - t0
-                self.pre_start_dropped += 1
-                continue
-            if self._child_gone():
-                raise VirtualTimeError(f"the TCM process exited with code {self.child.rc} before it acknowledged "
-                                       "HIL_SimClock(0)")
-            if wait is not None and time.perf_counter() - t0 > wait:
-                raise VirtualTimeError(f"no TCM acknowledged HIL_SimClock(0) on {describe(self.cfg)} within "
-                                       f"{wait:g} s (a TCM in virtual time answers every HIL_SimClock with "
-                                       "TCM_SimAck: see the DBC's comments on both)")
+        wall, (clock0, ack0), self.pre_start_dropped = handshake(
+            self.bus, self.clock, self.acks, (self.child.poll if self.child else lambda: None), self.stop,
+            self.opts.wait_tcm_s)
+        self._logged(clock0, 0.0)
+        self._logged(ack0, 0.0)
+        return wall
 
     # -- one tick ---------------------------------------------------------------------------------
 
@@ -216,15 +196,21 @@ class VirtualTimeRun:
             if not self.present or not acked:
                 self.absent_ticks += 1
             return
-        end = time.perf_counter() + self.opts.tcm_timeout_s
+        started = time.perf_counter()
+        end = started + self.opts.tcm_timeout_s
         heard = set()
         if self._child_gone():
             end = time.perf_counter() + 0.05
         while True:
             left = end - time.perf_counter()
-            m = self.bus.recv(left) if left > 0 else None
+            # in slices: a TCM process that exits while the rig waits is noticed within 0.1 s
+            m = self.bus.recv(min(left, 0.1)) if left > 0 else None
             if m is None:
-                break
+                if left <= 0:
+                    break
+                if self._child_gone():
+                    end = min(end, time.perf_counter() + 0.05)
+                continue
             heard.add(m.arbitration_id)
             if self._take(m, n, t_s):
                 return
@@ -233,7 +219,7 @@ class VirtualTimeRun:
         missing = ["TCM_SimAck"] + [name for fid, name in sorted(self.tcm_cyclic.items()) if fid not in heard]
         gone = self._child_gone()
         self.missed.append({"tick": n, "t_s": round(t_s, 3), "missing": missing,
-                            "waited_s": round(self.opts.tcm_timeout_s - max(left, 0.0), 3),
+                            "waited_s": round(time.perf_counter() - started, 3),
                             "tcm_process_exited": gone})
         self.present = False
         self.absent_ticks += 1
@@ -247,9 +233,11 @@ class VirtualTimeRun:
         faults = self.scenario is not None and self.injector.faults
         if faults:
             frames_in = self.injector.apply(frames_in, t_s)   # the TCM's messages hit on arrival at the plant
+        w0 = time.perf_counter()
         out = self.plant.step(t_s, frames_in)
         if faults:
             out = self.injector.apply(out, t_s)
+        w1 = time.perf_counter()
         bus = self.bus
         for m in out:
             bus.send(m)
@@ -257,7 +245,12 @@ class VirtualTimeRun:
         clock = self.clock.frame(n)
         bus.send(clock)
         self._logged(clock, t_s)
+        w2 = time.perf_counter()
         self._await_ack(n, t_s)
+        split = self.split
+        split[0] += w1 - w0
+        split[1] += w2 - w1
+        split[2] += time.perf_counter() - w2
 
     def status(self, n: int) -> dict[str, Any]:
         """TCM_Status as the bus says it after tick ``n`` (as in lockstep: unknown while not heard)."""
@@ -325,6 +318,11 @@ class VirtualTimeRun:
                                  "p99": round(float(np.percentile(w, 99)), 3) if w.size else None,
                                  "max": round(float(w.max()), 3) if w.size else None},
             "wall_s": round(self.wall_s, 3),
+            # where a tick's wall time goes on the rig's side (mean per tick); await_ack is the TCM's
+            # cycle plus both ways on the bus, the rest is the trace and the log
+            "wall_split_ms": {k: round(1e3 * v / max(self.n_run, 1), 4) for k, v in
+                              zip(("plant_step", "send", "await_ack"), self.split)},
+            "tcm_split_ms": cs.get("split_ms"),
             "realtime_factor": round(sim_s / self.wall_s, 1) if self.wall_s > 0 else None,
             "tcm_process": None if self.child is None else {"rc": self.rc, "ticks_run": cs.get("ticks"),
                                                             "clock_repeats_ignored": cs.get("clock_repeats_ignored")},
