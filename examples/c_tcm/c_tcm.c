@@ -568,6 +568,42 @@ static void set_timer(int tfd, int on)
     timerfd_settime(tfd, 0, &it, NULL);
 }
 
+/* HIL_SimClock: the virtual-time rule of the DBC (CM_ BO_ 1776). */
+struct vtime { int on; int64_t last_tick; unsigned long ticks, e2e_errors; };
+
+static void on_sim_clock(int sock, int tfd, struct tcm *t, struct vtime *vt, const struct can_frame *fr)
+{
+    struct sim_clock clk;
+    if (fr->can_dlc != 8 || !unpack_sim_clock(fr->data, &clk))
+        return;
+    if (clk.mode == 0) {                                /* real time: back to the own timer */
+        if (vt->on) { vt->on = 0; set_timer(tfd, 1); }
+        return;
+    }
+    if ((int64_t)clk.tick <= vt->last_tick)             /* a tick already run (the start-up repeats) */
+        return;
+    if (!rx_check(&t->rx[RX_CLOCK], fr->can_id, fr->data, 8))
+        vt->e2e_errors++;                                /* reported, never a reason to skip a tick */
+    if (!vt->on) {                                      /* simulated time 0: start as from power-up */
+        struct rx clock_rx = t->rx[RX_CLOCK];
+        vt->on = 1;
+        set_timer(tfd, 0);
+        memset(t, 0, sizeof *t);
+        memset(tx_counter, 0, sizeof tx_counter);
+        t->rx[RX_CLOCK] = clock_rx;
+        fprintf(stderr, "c_tcm: virtual time from SimTick %lu\n", (unsigned long)clk.tick);
+    }
+    int64_t n = vt->last_tick < 0 ? 1 : (int64_t)clk.tick - vt->last_tick;   /* > 1: ticks were skipped */
+    tcm_step(t, (double)n * CYCLE_S);
+    send_cycle(sock, t);
+    uint8_t d[8];
+    struct sim_ack ack = {clk.tick};
+    pack_sim_ack(&ack, tx_counter[3]++, d);
+    send_frame(sock, ID_SIM_ACK, d);
+    vt->last_tick = clk.tick;
+    vt->ticks++;
+}
+
 int main(int argc, char **argv)
 {
     if (argc != 2) {
@@ -599,9 +635,9 @@ int main(int argc, char **argv)
     int tfd = timerfd_create(CLOCK_MONOTONIC, 0);
     set_timer(tfd, 1);
     static struct tcm t;                               /* zero: ST_WAIT, nothing seen */
-    int virtual_time = 0, heard = 0;
-    int64_t last_tick = -1;
-    unsigned long cycles = 0, clock_e2e_errors = 0;
+    struct vtime vt = {0, -1, 0, 0};
+    int heard = 0;
+    unsigned long cycles = 0;
     double last_heard = 0;
     fprintf(stderr, "c_tcm: on %s, own 10 ms timer until HIL_SimClock\n", argv[1]);
 
@@ -609,44 +645,16 @@ int main(int argc, char **argv)
         struct pollfd pf[2] = {{sock, POLLIN, 0}, {tfd, POLLIN, 0}};
         if (poll(pf, 2, 100) < 0 && errno != EINTR) { perror("c_tcm: poll"); break; }
         double now = wall_s();
-        if (pf[0].revents & POLLIN) {
-            struct can_frame fr;
-            if (read(sock, &fr, sizeof fr) == (ssize_t)sizeof fr && !(fr.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG))) {
-                int i = tcm_receive(&t, fr.can_id, fr.data, fr.can_dlc);
-                if (i >= 0) { heard = 1; last_heard = now; }
-                struct sim_clock clk;
-                if (i == RX_CLOCK) {
-                    if (!rx_check(&t.rx[RX_CLOCK], fr.can_id, fr.data, fr.can_dlc))
-                        clock_e2e_errors++;            /* reported, never a reason to skip a tick */
-                    if (fr.can_dlc == 8 && unpack_sim_clock(fr.data, &clk)) {
-                        if (clk.mode == 1 && !virtual_time) {    /* simulated time 0: start afresh */
-                            virtual_time = 1;
-                            set_timer(tfd, 0);
-                            struct rx clock_rx = t.rx[RX_CLOCK];
-                            memset(&t, 0, sizeof t);
-                            memset(tx_counter, 0, sizeof tx_counter);
-                            t.rx[RX_CLOCK] = clock_rx;
-                            fprintf(stderr, "c_tcm: virtual time from SimTick %lu\n", (unsigned long)clk.tick);
-                        } else if (clk.mode == 0 && virtual_time) {
-                            virtual_time = 0;
-                            set_timer(tfd, 1);
-                        }
-                        if (clk.mode == 1 && (int64_t)clk.tick > last_tick) {
-                            int64_t n = last_tick < 0 ? 1 : (int64_t)clk.tick - last_tick;
-                            tcm_step(&t, (double)n * CYCLE_S);
-                            send_cycle(sock, &t);
-                            uint8_t d[8];
-                            struct sim_ack ack = {clk.tick};
-                            pack_sim_ack(&ack, tx_counter[3]++, d);
-                            send_frame(sock, ID_SIM_ACK, d);
-                            last_tick = clk.tick;
-                            cycles++;
-                        }
-                    }
-                }
-            }
+        struct can_frame fr;                           /* every frame queued, in order, before a cycle */
+        while ((pf[0].revents & POLLIN) && recv(sock, &fr, sizeof fr, MSG_DONTWAIT) == (ssize_t)sizeof fr) {
+            if (fr.can_id & (CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG))
+                continue;
+            int i = tcm_receive(&t, fr.can_id, fr.data, fr.can_dlc);
+            if (i >= 0) { heard = 1; last_heard = now; }
+            if (i == RX_CLOCK)
+                on_sim_clock(sock, tfd, &t, &vt, &fr);   /* virtual time: the cycle runs here */
         }
-        if (!virtual_time && (pf[1].revents & POLLIN)) {
+        if (!vt.on && (pf[1].revents & POLLIN)) {
             uint64_t expired = 0;
             if (read(tfd, &expired, sizeof expired) == (ssize_t)sizeof expired && expired > 0 && heard) {
                 tcm_step(&t, (double)expired * CYCLE_S);       /* late: the missed cycles age the inputs */
@@ -664,9 +672,9 @@ int main(int argc, char **argv)
         crc += t.rx[i].crc_errors; cnt += t.rx[i].counter_errors;
         dlc += t.rx[i].dlc_errors; rng += t.rx[i].range_errors;
     }
-    fprintf(stderr, "c_tcm: %lu cycles (%s), gear %d, dropped frames: crc %lu, counter %lu, dlc %lu, range %lu; "
-            "HIL_SimClock E2E errors %lu\n", cycles, virtual_time ? "virtual time" : "real time", t.gear,
-            crc, cnt, dlc, rng, clock_e2e_errors);
+    fprintf(stderr, "c_tcm: %lu cycles (%s), %lu ticks in virtual time, gear %d, dropped frames: crc %lu, "
+            "counter %lu, dlc %lu, range %lu; HIL_SimClock E2E errors %lu\n", cycles + vt.ticks,
+            vt.ticks ? "virtual time" : "real time", vt.ticks, t.gear, crc, cnt, dlc, rng, vt.e2e_errors);
     close(tfd);
     close(sock);
     return 0;
