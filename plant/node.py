@@ -56,6 +56,12 @@ class _Schedule:
     next_ms: int = 0
 
 
+#: the TCM's actuator commands count as lost once this many of its cycles passed without a good
+#: frame: the third frame in a row missing (the receiver's own timeout, "more than 3 cycles", would
+#: notice it a cycle later, at the fourth: a frame is stamped when the plant steps, a tick after it
+#: was sent). Only TCM_ClutchCmd: the plant's other inputs keep the receiver's timeout
+COMMANDS_LOST_CYCLES = 3
+
 TX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever",
                "HIL_ShaftSpeeds", "HIL_ActuatorFeedback")
 RX_MESSAGES = ("TCM_ClutchCmd", "TCM_TorqueRequest", "TCM_Status")
@@ -89,6 +95,10 @@ class PlantNode:
         self.t_last_s: float | None = None
         self.events: list[PlantEvent] = []
         self.invalid_commands = 0
+        #: the first invalid synchronizer target: (time, shaft, value) (the DBC rejects it)
+        self.first_invalid_command: tuple[float, int, int] | None = None
+        cycle = self.receiver.cycle_time_s("TCM_ClutchCmd")
+        self._commands_lost_s = COMMANDS_LOST_CYCLES * cycle - 1e-9
         self.commands_lost = True        # no TCM heard yet: actuators unpowered
         self.driver_now = self.driver(0.0)
         self.frames_sent = 0
@@ -118,8 +128,21 @@ class PlantNode:
         return self._due_frames(now_s)
 
     # ---- what the TCM asks for --------------------------------------------------------------
-    def _apply_commands(self, now_s: float) -> None:
+    def _clutch_command(self, now_s: float) -> dict[str, float] | None:
+        """TCM_ClutchCmd's values, None once COMMANDS_LOST_CYCLES cycles passed without a good frame
+        (or the receiver has none: timed out, E2E-invalid, never heard)."""
         cmd = self.receiver.value("TCM_ClutchCmd", now_s)
+        if cmd is not None and now_s - self.receiver.last_rx("TCM_ClutchCmd") >= self._commands_lost_s:
+            return None
+        return cmd
+
+    def _reject_sync_target(self, now_s: float, shaft: int, value: int) -> None:
+        self.invalid_commands += 1
+        if self.first_invalid_command is None:
+            self.first_invalid_command = (now_s, shaft, value)
+
+    def _apply_commands(self, now_s: float) -> None:
+        cmd = self._clutch_command(now_s)
         i = self.inputs
         if cmd is None:
             if not self.commands_lost:
@@ -140,11 +163,11 @@ class PlantNode:
             if g1 in (NEUTRAL, *P1_GEARS):
                 i.sync_p1 = g1
             else:
-                self.invalid_commands += 1
+                self._reject_sync_target(now_s, 1, g1)
             if g2 in (NEUTRAL, *P2_GEARS):
                 i.sync_p2 = g2
             else:
-                self.invalid_commands += 1
+                self._reject_sync_target(now_s, 2, g2)
         if self.ford is not None:        # Ford profile: the torque limits of TransData_1_CG1
             i.torque_request_mode, trq = self.ford.torque_request(now_s)
             if i.torque_request_mode != TorqueRequestMode.NONE:

@@ -569,8 +569,11 @@ def test_no_shift_is_begun_while_the_gear_s_clutch_does_not_follow(run):
     in 2nd (feedback and speeds are all there, only its clutch does not follow) and kicks down
     once the clutch follows again. It used to begin a 2-1 every few cycles, each given up at once."""
     r, s = run("kickdown-commands-lost-2s", KICKDOWN_30_100 + _drop("TCM_ClutchCmd", 10.68, 12.68))
+    # the 2-3 the TCM had due at 10.74 is begun (and given up) only if the plant had not yet opened
+    # the clutch then: since the plant notices the loss at the third missing frame (10.71) it is
+    # not; either way no 2-1 is begun while the clutch does not follow
     begun = [x for x in s["shifts"] if 10.7 <= x["t_start_s"] < 12.68]
-    assert len(begun) == 1 and begun[0]["from_gear"] == 2 and begun[0]["to_gear"] == 3, begun
+    assert len(begun) <= 1 and all((x["from_gear"], x["to_gear"]) == (2, 3) for x in begun), begun
     later = [x for x in s["shifts"] if x["t_start_s"] >= 12.68]
     assert later and (later[0]["from_gear"], later[0]["to_gear"]) == (2, 1) and later[0]["duration_s"] is not None
 
