@@ -93,6 +93,62 @@ def _lowpass_jerk_max(accel: np.ndarray, dt: float, lo: int, hi: int) -> float |
     return round(float(np.max(np.abs(jerk[lo - start:]))), 3)
 
 
+def shift_figures(tr: dict[str, np.ndarray], i: int, end: int, g_from: int, g_to: int, at_rest: bool,
+                  jerk: np.ndarray | None = None) -> dict[str, Any]:
+    """A shift's entry from its start (frame ``i``) to the on-coming clutch's lock (or the stop, if
+    ``at_rest``) at frame ``end``: the figures of the module's definitions."""
+    t = tr["t_s"]
+    n = len(t)
+    dt = float(t[1] - t[0]) if n > 1 else 0.01
+    accel = tr["accel_m_s2"]
+    if jerk is None:
+        jerk = _jerk(accel, dt)
+    on = _shaft(g_to)
+    off = _shaft(g_from)
+    w0 = slice(i, min(i + 5, n))
+    t_off = float(np.mean(tr[f"torque_c{off}_nm"][w0]))
+    up = g_to > g_from
+    power_on = t_off > POWER_ON_CLUTCH_TORQUE_NM
+    kind = ("power_on_" if power_on else "power_off_") + ("upshift" if up else "downshift")
+    tail = end if at_rest else min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+    # the stopping frame's mean acceleration is partly the stop: its neighbours' central
+    # differences (np.gradient) carry half of it
+    jerk_end = end - 1 if at_rest else tail
+    if not at_rest and abs(tr["v_kmh"][end]) > REST_KMH:
+        # locked, then the car stopped within the tail: the tail ends at the stop, as above
+        # (the stop's jerk is the brakes')
+        stop = _first(np.abs(tr["v_kmh"][:tail]) <= REST_KMH, end)
+        if stop is not None:
+            tail, jerk_end = stop, stop - 1
+    free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
+    free = end if free is None else min(free, end)
+    # the overlap: from the on-coming clutch's first force to the off-going one's release
+    # (a locked clutch can carry a moment of negative torque from the synchronizer's reaction
+    # while the free shaft is preselected; that is no tie-up and is not counted)
+    grip = _first(tr[f"force_c{on}_n"] > 0.0, i)
+    grip = free if grip is None else grip
+    # a tie-up: the two clutches fight, the on-coming one carrying more than the engine gives
+    # (an off-going clutch that carries the engine's own drag after a tip-out, the on-coming
+    # one not yet engaged, is no tie-up)
+    w = slice(grip, free + 1)
+    neg = bool(np.any((tr[f"torque_c{off}_min_nm"][w] < -NEG_TORQUE_TOL_NM)
+                      & (tr[f"force_c{off}_n"][w] > 0.0)
+                      & (tr[f"torque_c{on}_nm"][w] > np.maximum(tr["engine_torque_nm"][w], 0.0)
+                         + NEG_TORQUE_TOL_NM))) if free >= grip else False
+    e = tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"]
+    return {
+        "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),
+        "duration_s": round(float(t[end] - t[i]), 3),
+        "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:jerk_end]))), 3) if jerk_end > i else None,
+        # filtered up to the stop's frame, not across it: the brakes' shock stays out
+        "max_abs_jerk_lp_m_s3": _lowpass_jerk_max(accel, dt, i, tail),
+        "friction_energy_j": round(float(e[end] - e[i]), 1),
+        "min_accel_m_s2": round(float(np.min(accel[i:tail])), 3),
+        "negative_offgoing_torque": neg,
+        "ended_at_rest": at_rest,
+    }
+
+
 def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
     t, gear, tgt = tr["t_s"], tr["gear"], tr["target_gear"]
     dt = float(t[1] - t[0]) if len(t) > 1 else 0.01
@@ -151,50 +207,42 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
         at_rest = rest is not None
         if at_rest:
             end = rest
-        w0 = slice(i, min(i + 5, n))
-        t_off = float(np.mean(tr[f"torque_c{off}_nm"][w0]))
-        up = g_to > g_from
-        power_on = t_off > POWER_ON_CLUTCH_TORQUE_NM
-        kind = ("power_on_" if power_on else "power_off_") + ("upshift" if up else "downshift")
-        tail = end if at_rest else min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
-        # the stopping frame's mean acceleration is partly the stop: its neighbours' central
-        # differences (np.gradient) carry half of it
-        jerk_end = end - 1 if at_rest else tail
-        if not at_rest and abs(tr["v_kmh"][end]) > REST_KMH:
-            # locked, then the car stopped within the tail: the tail ends at the stop, as above
-            # (the stop's jerk is the brakes')
-            stop = _first(np.abs(tr["v_kmh"][:tail]) <= REST_KMH, end)
-            if stop is not None:
-                tail, jerk_end = stop, stop - 1
-        free = _first(tr[f"force_c{off}_n"] <= 0.0, i)
-        free = end if free is None else min(free, end)
-        # the overlap: from the on-coming clutch's first force to the off-going one's release
-        # (a locked clutch can carry a moment of negative torque from the synchronizer's reaction
-        # while the free shaft is preselected; that is no tie-up and is not counted)
-        grip = _first(tr[f"force_c{on}_n"] > 0.0, i)
-        grip = free if grip is None else grip
-        # a tie-up: the two clutches fight, the on-coming one carrying more than the engine gives
-        # (an off-going clutch that carries the engine's own drag after a tip-out, the on-coming
-        # one not yet engaged, is no tie-up)
-        w = slice(grip, free + 1)
-        neg = bool(np.any((tr[f"torque_c{off}_min_nm"][w] < -NEG_TORQUE_TOL_NM)
-                          & (tr[f"force_c{off}_n"][w] > 0.0)
-                          & (tr[f"torque_c{on}_nm"][w] > np.maximum(tr["engine_torque_nm"][w], 0.0)
-                             + NEG_TORQUE_TOL_NM))) if free >= grip else False
-        e = tr["friction_energy_c1_j"] + tr["friction_energy_c2_j"]
-        shifts.append({
-            "from_gear": g_from, "to_gear": g_to, "kind": kind, "t_start_s": round(float(t[i]), 3),
-            "duration_s": round(float(t[end] - t[i]), 3),
-            "max_abs_jerk_m_s3": round(float(np.max(np.abs(jerk[i:jerk_end]))), 3) if jerk_end > i else None,
-            # filtered up to the stop's frame, not across it: the brakes' shock stays out
-            "max_abs_jerk_lp_m_s3": _lowpass_jerk_max(accel, dt, i, tail),
-            "friction_energy_j": round(float(e[end] - e[i]), 1),
-            "min_accel_m_s2": round(float(np.min(accel[i:tail])), 3),
-            "negative_offgoing_torque": neg,
-            "ended_at_rest": at_rest,
-        })
+        shifts.append(shift_figures(tr, i, end, g_from, g_to, at_rest, jerk))
         i = end + 1 if at_rest else max(end, done or end) + 1
     return shifts
+
+
+def launch_entry(tr: dict[str, np.ndarray], start: int, span: slice, gear: int) -> dict[str, Any]:
+    """A launch's entry from frame ``start`` in ``gear``, its figures None (:func:`launch_figures`
+    gives them), its roll-back and lowest engine speed over the frames of ``span``."""
+    v = tr["v_kmh"][span]
+    back = v if gear == 7 else -v            # in reverse a roll-back is forward
+    return {"t_start_s": round(float(tr["t_s"][start]), 3), "gear": gear,
+            "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
+            "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
+            "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
+            "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
+            "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1)}
+
+
+def launch_figures(tr: dict[str, np.ndarray], start: int, end: int, c: int,
+                   jerk: np.ndarray | None = None) -> dict[str, Any]:
+    """A launch's figures from frame ``start`` to the lock of clutch ``c`` at frame ``end``."""
+    t = tr["t_s"]
+    n = len(t)
+    dt = float(t[1] - t[0])
+    if jerk is None:
+        jerk = _jerk(tr["accel_m_s2"], dt)
+    after = min(n, end + int(round(0.5 / dt)) + 1)
+    e = tr[f"friction_energy_c{c}_j"]
+    lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
+    tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
+    return dict(duration_s=round(float(t[end] - t[start]), 3),
+                engagement_force_n=round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
+                friction_energy_j=round(float(e[end] - e[start]), 1),
+                lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3),
+                max_abs_jerk_m_s3=round(float(np.max(np.abs(jerk[start:tail]))), 3),
+                max_abs_jerk_lp_m_s3=_lowpass_jerk_max(tr["accel_m_s2"], dt, start, tail))
 
 
 def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -238,14 +286,7 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
             span = slice(start, given_up)
         else:
             span = slice(start, n if end is None else end + 1)
-        v = tr["v_kmh"][span]
-        back = v if gear == 7 else -v            # in reverse a roll-back is forward
-        ev: dict[str, Any] = {"t_start_s": round(float(t[start]), 3), "gear": gear,
-                              "v_start_kmh": round(float(tr["v_kmh"][start]), 3),
-                              "duration_s": None, "engagement_force_n": None, "friction_energy_j": None,
-                              "lock_jerk_m_s3": None, "max_abs_jerk_m_s3": None, "max_abs_jerk_lp_m_s3": None,
-                              "rollback_kmh": round(max(0.0, float(np.max(back))), 3),
-                              "engine_rpm_min": round(float(np.min(tr["engine_rpm"][span])), 1)}
+        ev = launch_entry(tr, start, span, gear)
         if given_up is not None:
             ev["interrupted_at_s"] = round(float(t[given_up]), 3)
             out.append(ev)
@@ -256,16 +297,7 @@ def launch_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
             return out
         if jerk is None:
             jerk = _jerk(tr["accel_m_s2"], dt)
-        after = min(n, end + int(round(0.5 / dt)) + 1)
-        e = tr[f"friction_energy_c{c}_j"]
-        lead = max(start, end - int(round(LOCK_LEAD_S / dt)))
-        tail = min(n, end + int(round(JERK_TAIL_S / dt)) + 1)
-        ev.update(duration_s=round(float(t[end] - t[start]), 3),
-                  engagement_force_n=round(float(np.max(tr[f"force_c{c}_n"][end:after])), 1),
-                  friction_energy_j=round(float(e[end] - e[start]), 1),
-                  lock_jerk_m_s3=round(float(np.max(np.abs(jerk[lead:tail]))), 3),
-                  max_abs_jerk_m_s3=round(float(np.max(np.abs(jerk[start:tail]))), 3),
-                  max_abs_jerk_lp_m_s3=_lowpass_jerk_max(tr["accel_m_s2"], dt, start, tail))
+        ev.update(launch_figures(tr, start, end, c, jerk))
         # the next launch begins after this one locked and its launch phase ended
         nxt = _first(~in_launch, end)
         if nxt is None:
