@@ -16,7 +16,7 @@ from typing import Callable, Iterable, Sequence
 
 import can
 
-from dbc import Encoder, Receiver, load_database
+from dbc import Encoder, MessageStatus, Receiver, load_database
 from dbc.enums import SYNCHRONIZING, Lever, TorqueRequestMode
 
 from .params import NEUTRAL, P1_GEARS, P2_GEARS, ParamSet
@@ -48,6 +48,19 @@ class PlantEvent:
     t_s: float
     kind: str
     detail: str = ""
+
+
+@dataclass
+class CommandLoss:
+    """One loss of the TCM's commands (TCM_ClutchCmd): when the plant noticed it, the last good
+    frame before, and the receiver's counts of the message then and at the resumption (None
+    while lost), from which the rejected frames of the outage by kind follow."""
+
+    t_s: float
+    last_good_s: float | None
+    counts_before: MessageStatus
+    t_resumed_s: float | None = None
+    counts_after: MessageStatus | None = None
 
 
 @dataclass
@@ -97,6 +110,10 @@ class PlantNode:
         self.invalid_commands = 0
         #: the first invalid synchronizer target: (time, shaft, value) (the DBC rejects it)
         self.first_invalid_command: tuple[float, int, int] | None = None
+        #: every loss of the TCM's commands after they were first heard
+        self.command_losses: list[CommandLoss] = []
+        self._good_counts: MessageStatus | None = None       # TCM_ClutchCmd's counts at its last good frame
+        self._last_good_s: float | None = None
         cycle = self.receiver.cycle_time_s("TCM_ClutchCmd")
         self._commands_lost_s = COMMANDS_LOST_CYCLES * cycle - 1e-9
         self.commands_lost = True        # no TCM heard yet: actuators unpowered
@@ -148,12 +165,20 @@ class PlantNode:
             if not self.commands_lost:
                 self.events.append(PlantEvent(now_s, "tcm_commands_lost",
                                               "actuators unpowered: both clutches open, synchronizers hold"))
+                self.command_losses.append(CommandLoss(now_s, self._last_good_s, self._good_counts))
             self.commands_lost = True
             i.force_c1_set_n = 0.0
             i.force_c2_set_n = 0.0
         else:
             if self.commands_lost and self.t_last_s is not None:
                 self.events.append(PlantEvent(now_s, "tcm_commands_resumed"))
+            last = self.receiver.last_rx("TCM_ClutchCmd")
+            if last != self._last_good_s:           # a new good frame: the counts the next loss starts from
+                self._last_good_s = last
+                self._good_counts = self.receiver.status("TCM_ClutchCmd", now_s)
+            if self.commands_lost and self.command_losses and self.command_losses[-1].t_resumed_s is None:
+                loss = self.command_losses[-1]
+                loss.t_resumed_s, loss.counts_after = now_s, self._good_counts
             self.commands_lost = False
             i.force_c1_set_n = float(cmd["ClutchForceC1Setpoint"])
             i.force_c2_set_n = float(cmd["ClutchForceC2Setpoint"])
@@ -245,4 +270,4 @@ class PlantNode:
         raise KeyError(name)
 
 
-__all__ = ["PlantNode", "DriverInputs", "PlantEvent", "SYNCHRONIZING", "TX_MESSAGES", "RX_MESSAGES"]
+__all__ = ["PlantNode", "DriverInputs", "PlantEvent", "CommandLoss", "SYNCHRONIZING", "TX_MESSAGES", "RX_MESSAGES"]

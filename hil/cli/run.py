@@ -16,7 +16,7 @@ from hil.testing.metrics import (
     format_preselections,
     format_shift_table,
 )
-from hil.testing.summary import format_adaptation, format_frames_line, run_summary
+from hil.testing.summary import format_adaptation, format_frames_line, format_judgement, run_summary
 from plant.params import load_params
 from tcm.calibration import load_calibration
 
@@ -72,6 +72,8 @@ def cmd_run(args) -> int:
         print(format_launch_table(summary["launches"]))
     print(format_shift_table(summary["shifts"]))
     print(format_preselections(summary["preselections"]))
+    if (judgement := format_judgement(summary)) is not None:
+        print(judgement)
     if summary["tcm_adaptation"] is not None:
         print(format_adaptation(summary["tcm_adaptation"]))
     if "realtime" in summary:

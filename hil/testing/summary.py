@@ -6,15 +6,18 @@ from __future__ import annotations
 from typing import Any
 
 from hil.rig.runner import tcm_adaptation
-from hil.testing.metrics import summarize
+from hil.testing.metrics import preselection_events, summarize
 from hil.testing.production_metrics import (
     clutch_temperature_summary,
     creep_speed_kmh,
     fault_reactions,
     refused_requests,
 )
+from hil.testing.tcm_report import format_tcm_report, tcm_report
+from hil.testing.truth import judge
 
-__all__ = ["run_summary", "frames_summary", "fault_injection_summary", "format_frames_line", "format_adaptation"]
+__all__ = ["run_summary", "frames_summary", "fault_injection_summary", "format_frames_line", "format_adaptation",
+           "format_judgement"]
 
 
 def frames_summary(result) -> dict[str, Any]:
@@ -58,8 +61,18 @@ def format_adaptation(adapt: dict[str, Any] | None) -> str | None:
     return f"friction adaptation: {figs}; to start the next drive from it: {carry}"
 
 
+def format_judgement(summary: dict[str, Any]) -> str | None:
+    """The TCM's faults and TCM_Status's disagreements with the plant, a line each (None: none)."""
+    if "tcm_report" not in summary:
+        return None
+    return format_tcm_report(summary["tcm_report"], summary.get("truth"))
+
+
 def run_summary(result, plant_params) -> dict[str, Any]:
     m = summarize(result.trace)
+    judged = judge(result.trace, m["shifts"], m["launches"])
+    if judged["shifts"] != m["shifts"]:          # the plant's shifts: their preselections' windows
+        m["preselections"] = preselection_events(result.trace, judged["shifts"])
     pt = result.plant.powertrain
     duration = float(result.trace["t_s"][-1])
     temps, temp_err = clutch_temperature_summary(result.trace)
@@ -75,9 +88,9 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "engine_rpm_min": m["engine_rpm_min_in_gear"],
         "energy_balance_error": float(f"{pt.energy_balance_error():.3e}"),
         "energy_j": {k: round(v, 1) for k, v in pt.energy_terms_j().items()},
-        "launch": m["launch"],
-        "launches": m["launches"],
-        "shifts": m["shifts"],
+        "launch": judged["launch"],
+        "launches": judged["launches"],
+        "shifts": judged["shifts"],
         "preselections": m["preselections"],
         "tcm_adaptation": tcm_adaptation(result),
         "frames": frames_summary(result),
@@ -90,6 +103,8 @@ def run_summary(result, plant_params) -> dict[str, Any]:
         "invariants": {
             "both_clutches_locked_ticks": int(((result.trace["locked_c1"] == 1) & (result.trace["locked_c2"] == 1)).sum()),
         },
+        "truth": judged["truth"],
+        "tcm_report": tcm_report(result, judged["shifts"]),
         "plant_events": [{"t_s": round(e.t_s, 3), "kind": e.kind, "detail": e.detail} for e in result.plant.events],
         "definitions": {
             "shift duration": "from the TCM's shift decision (target gear differs from current gear on TCM_Status, "
@@ -111,5 +126,14 @@ def run_summary(result, plant_params) -> dict[str, Any]:
                               "start a drive from it; our TCM in a child process reports it at its end); null for "
                               "an external TCM",
             "frames.errors": "frames of the DBC's messages the receivers rejected; unknown ids counted apart",
+            "truth": "shifts and launches found from the plant alone (clutch locks in a gear, synchronizers, clutch "
+                     "commands; found_by plant, a launch's from_rest false for a rolling re-engagement) and the "
+                     "disagreements of TCM_Status with them; shifts, launches and launch keep TCM_Status's event "
+                     "where the plant agrees (same gears, same lock) and take the plant's where not",
+            "tcm_report": "what went wrong with the TCM, with time and cause: command_losses (TCM_ClutchCmd lost: "
+                          "rejected_frames by kind, silent_cycles, cause), bad_crc (per TCM message: first id, "
+                          "time, expected_crc, received_crc), tcm_heard, silent_at_end, invalid_sync_targets, "
+                          "clutch_tie_ups (opposing clutch torques above 20 N m for 50 ms or more: energy_j of "
+                          "friction heat, circulating_energy_j, in_shift)",
         },
     }
