@@ -156,7 +156,8 @@ def test_commands_lost_as_the_6_3_begins_re_engage_the_gear_that_is_in():
     its rev limiter then, took it to 9373 rpm), it is given up for the 5th that is in, and that
     synchronizer is kept there when the commands come back (it moved 3rd in under the re-engaging
     clutch). Then a 5-4 (a 5-3 goes 5-4-3: 3rd shares 5th's shaft)."""
-    text = KICKDOWN_IN_6TH + """[[faults]]
+    # a second longer than the kickdown drive: a 6-3 begun at 30.5 s is through by 32 s
+    text = KICKDOWN_IN_6TH.replace("duration_s = 31.0", "duration_s = 32.0") + """[[faults]]
 message = "TCM_ClutchCmd"
 kind = "drop"
 start_s = 28.0
@@ -168,10 +169,16 @@ end_s = 30.0
     t = tr["t_s"]
     assert float(np.max(tr["engine_rpm"][t > 27.0])) < 5500.0
     assert not s["stalled"]
-    back = (t >= 30.05) & (t < 30.5)                       # commands back, 5th re-engaging on C1
-    assert np.all(tr["gear"][back] == 5) and np.all(tr["sync_p1"][back] == 5)
+    # commands back, the gear that is in re-engaging: 5th on C1 if the 6-5 had got as far as its
+    # launch phase when the plant opened the clutches (it did when the plant noticed the loss at
+    # the fourth missing frame), else 6th on C2 (at the third: the 6-5 is given up in its
+    # preselection); either way its synchronizer is kept, and the next shift goes down from it
+    back = (t >= 30.05) & (t < 30.5)
+    gear = int(tr["gear"][back][0])
+    assert gear in (5, 6) and np.all(tr["gear"][back] == gear)
+    assert np.all(tr[f"sync_p{1 if gear == 5 else 2}"][back] == gear)
     after = [(x["from_gear"], x["to_gear"]) for x in s["shifts"] if x["t_start_s"] > 30.0]
-    assert after[0] == (5, 4), s["shifts"]
+    assert after[0] == ((5, 4) if gear == 5 else (6, 3)), s["shifts"]
     assert tr["v_kmh"][-1] > float(tr["v_kmh"][np.searchsorted(t, 30.0)]) + 2.0     # it pulls again
 
 

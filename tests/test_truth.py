@@ -256,3 +256,15 @@ def test_the_plant_finder_agrees_with_the_status_finder_on_a_bundled_drive():
     assert all(abs(a["t_start_s"] - b["t_start_s"]) <= 0.1 for a, b in zip(found, s["shifts"]))
     assert [x["gear"] for x in launches] == [x["gear"] for x in s["launches"]]
     assert s["truth"]["disagreements"] == [] and s["tcm_report"]["clutch_tie_ups"] == []
+
+
+def test_a_claimed_shift_the_plant_made_as_a_re_engagement_is_kept_and_reported():
+    """Our 1-2 with the commands lost 2 s just after it began: TCM_Status's 1-2 ends in the lock of
+    2nd, which the plant reached by a rolling re-engagement (both clutches open 2 s)."""
+    _, s = drive(None, 8.0, DRIVE.format(d=8.0) + '[[faults]]\nmessage = "TCM_ClutchCmd"\nkind = "drop"\n'
+                 'start_s = 4.38\nend_s = 6.38\n')
+    assert [(x["from_gear"], x["to_gear"]) for x in s["shifts"]] == [(1, 2)] and "found_by" not in s["shifts"][0]
+    (d,) = [x for x in s["truth"]["disagreements"] if x["kind"] == "shift_claimed_plant_made_launch"]
+    assert d["claimed"] == {"from_gear": 1, "to_gear": 2} and d["plant"] == {"gear": 2}, d
+    assert len(s["launches"]) == 1                  # the re-engagement is not counted twice
+    assert "ended in a lock the plant reached as a launch" in format_judgement(s)

@@ -238,6 +238,10 @@ def format_disagreement(d: dict[str, Any]) -> str:
         return f"TCM_Status: the launch in gear {d['gear']} the plant made at {at} was not shown (ShiftPhase 5)"
     if what == "launch_claimed_not_in_plant":
         return f"TCM_Status: the launch in gear {d['gear']} claimed at {at} has no clutch lock in the plant"
+    if "_claimed_plant_made_" in what:
+        claimed, made = what.split("_claimed_plant_made_")
+        return (f"TCM_Status: the {claimed} {d['claimed']} claimed at {at} ended in a lock the plant reached "
+                f"as a {made} {d['plant']}")
     if what == "claimed_gear_not_locked":
         return (f"TCM_Status: CurrentGear {d['claimed_gear']} from {at} for {d['duration_s']:.2f} s while the "
                 f"plant was locked in gear {d['locked_gear']}")

@@ -202,37 +202,52 @@ def _end_s(ev: dict[str, Any]) -> float | None:
     return None if d is None or ev.get("ended_at_rest") else round(ev["t_start_s"] + d, 3)
 
 
-def _same(a: dict[str, Any], b: dict[str, Any], keys: tuple[str, ...]) -> bool:
-    ea, eb = _end_s(a), _end_s(b)
-    return ea is not None and eb is not None and abs(ea - eb) < 0.005 and all(a[k] == b[k] for k in keys)
+def _lock_key(ev: dict[str, Any]) -> tuple[float, int] | None:
+    """(end time, gear locked) of a shift or launch that ended in a lock; None for one that did not."""
+    end = _end_s(ev)
+    return None if end is None else (end, int(ev.get("to_gear", ev.get("gear"))))
 
 
-def merge(claimed: list[dict[str, Any]], found: list[dict[str, Any]], keys: tuple[str, ...],
-          what: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """(events, disagreements): each of the TCM_Status-based ``claimed`` that a plant event agrees
-    with (``keys`` equal, same end), the plant's event where none does; a claimed event that ended
-    in no lock of the plant's (interrupted, incomplete, at rest) is kept as it is. A claimed event
-    with an end that the plant does not show is a disagreement, as is a plant event not claimed."""
-    out, disagree = [], []
-    used = set()
-    for ev in found:
-        match = next((k for k, c in enumerate(claimed) if k not in used and _same(c, ev, keys)), None)
-        if match is None:
-            out.append(ev)
-            disagree.append({"kind": f"{what}_not_on_tcm_status", "t_s": ev["t_start_s"],
-                             **{k: ev[k] for k in keys}})
-        else:
-            used.add(match)
-            out.append(claimed[match])
-    for k, c in enumerate(claimed):
-        if k in used:
+def _pair(ev: dict[str, Any]) -> dict[str, Any]:
+    return {"from_gear": ev["from_gear"], "to_gear": ev["to_gear"]} if "to_gear" in ev else {"gear": ev["gear"]}
+
+
+def merge(claimed: dict[str, list[dict[str, Any]]], found: dict[str, list[dict[str, Any]]]):
+    """({"shift": [...], "launch": [...]}, disagreements) from the TCM_Status-based ``claimed`` and
+    the plant's ``found`` events by kind. A claimed event that ends in the lock of a plant event
+    (same time, same gear) is kept, in its own list (the TCM's decision is its start); if the
+    plant made it another kind of event, or a shift from another gear, that is a disagreement. A
+    plant event no claimed one ends with is taken, and is a disagreement. A claimed event whose
+    end is no plant lock is dropped and is a disagreement; one that ended in no lock (interrupted,
+    incomplete, at rest) is kept as it is."""
+    out: dict[str, list[dict[str, Any]]] = {"shift": [], "launch": []}
+    disagree: list[dict[str, Any]] = []
+    pool = [(kind, ev) for kind in ("shift", "launch") for ev in claimed[kind]]
+    used: set[int] = set()
+    for kind in ("shift", "launch"):
+        for ev in found[kind]:
+            key = _lock_key(ev)
+            k = next((j for j, (_, c) in enumerate(pool) if j not in used and _lock_key(c) is not None
+                      and abs(_lock_key(c)[0] - key[0]) < 0.005 and _lock_key(c)[1] == key[1]), None)
+            if k is None:
+                out[kind].append(ev)
+                disagree.append({"kind": f"{kind}_not_on_tcm_status", "t_s": ev["t_start_s"], **_pair(ev)})
+                continue
+            used.add(k)
+            ckind, c = pool[k]
+            out[ckind].append(c)
+            if ckind != kind or _pair(c) != _pair(ev):
+                disagree.append({"kind": f"{ckind}_claimed_plant_made_{kind}", "t_s": c["t_start_s"],
+                                 "claimed": _pair(c), "plant": _pair(ev)})
+    for j, (kind, c) in enumerate(pool):
+        if j in used:
             continue
-        if _end_s(c) is None:
-            out.append(c)
+        if _lock_key(c) is None:
+            out[kind].append(c)
         else:
-            disagree.append({"kind": f"{what}_claimed_not_in_plant", "t_s": c["t_start_s"],
-                             **{key: c[key] for key in keys}})
-    out.sort(key=lambda e: e["t_start_s"])
+            disagree.append({"kind": f"{kind}_claimed_not_in_plant", "t_s": c["t_start_s"], **_pair(c)})
+    for evs in out.values():
+        evs.sort(key=lambda e: e["t_start_s"])
     return out, disagree
 
 
@@ -267,9 +282,9 @@ def judge(tr: dict[str, np.ndarray], shifts: list[dict[str, Any]],
     ``launch`` (the first launch, LAUNCH_KEYS), and ``truth``: the plant's own lists and the
     ``disagreements`` (in time order)."""
     found_s, found_l = truth_events(tr)
-    m_shifts, d_shifts = merge(shifts, found_s, ("from_gear", "to_gear"), "shift")
-    m_launches, d_launches = merge(launches, found_l, ("gear",), "launch")
-    disagreements = sorted(d_shifts + d_launches + gear_claims(tr), key=lambda d: d["t_s"])
+    merged, disagree = merge({"shift": shifts, "launch": launches}, {"shift": found_s, "launch": found_l})
+    m_shifts, m_launches = merged["shift"], merged["launch"]
+    disagreements = sorted(disagree + gear_claims(tr), key=lambda d: d["t_s"])
     return {"shifts": m_shifts, "launches": m_launches,
             "launch": {k: m_launches[0][k] for k in LAUNCH_KEYS} if m_launches else None,
             "truth": {"shifts": found_s, "launches": found_l, "disagreements": disagreements}}
