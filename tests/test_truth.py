@@ -4,11 +4,12 @@ cause. Stand-in TCMs are our TcmNode with one thing wrong, run in the in-process
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from dbc import crc8_sae_j1850, load_database
-from hil.rig.runner import LockstepSession
+from hil.rig.runner import LockstepSession, run_lockstep
 from hil.rig.scenario import load_scenario, parse_scenario
 from hil.testing.summary import format_judgement, run_summary
 from hil.testing.tcm_report import TIE_UP_TORQUE_NM
@@ -268,3 +269,26 @@ def test_a_claimed_shift_the_plant_made_as_a_re_engagement_is_kept_and_reported(
     assert d["claimed"] == {"from_gear": 1, "to_gear": 2} and d["plant"] == {"gear": 2}, d
     assert len(s["launches"]) == 1                  # the re-engagement is not counted twice
     assert "ended in a lock the plant reached as a launch" in format_judgement(s)
+
+
+BUNDLED = sorted(p.stem for p in (Path(__file__).parents[1] / "hil" / "scenarios").glob("*.toml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", BUNDLED)
+def test_the_two_finders_agree_on_every_bundled_drive_of_ours(name):
+    """Our TCM's drives: the plant's shifts are TCM_Status's (gears, locks; starts within 0.1 s),
+    nothing disagrees but creep's creep to the lock (a launch from rest our TCM does not run as its
+    launch phase), nothing in tcm_report but lost_tcm_commands' loss."""
+    r = run_lockstep(load_scenario(name))
+    s = run_summary(r, None)
+    found, _ = truth_events(r.trace)
+    done = [x for x in s["shifts"] if x["duration_s"] is not None]
+    assert _pairs(found) == _pairs(done)
+    assert all(abs(a["t_start_s"] - b["t_start_s"]) <= 0.1 for a, b in zip(found, done))
+    kinds = [d["kind"] for d in s["truth"]["disagreements"]]
+    assert kinds == (["launch_not_on_tcm_status"] if name == "creep" else []), s["truth"]["disagreements"]
+    rep = s["tcm_report"]
+    assert rep["clutch_tie_ups"] == [] and rep["bad_crc"] == [] and rep["silent_at_end"] is None
+    assert rep["invalid_sync_targets"] is None and rep["tcm_heard"] is True
+    assert len(rep["command_losses"]) == (1 if name == "lost_tcm_commands" else 0)

@@ -4,20 +4,21 @@ synchronizers did (trace columns locked_c*, sync_p*, force_c*_set_n), not what T
 - A *lock* is a stretch of frames with a clutch locked while its shaft's synchronizer holds a gear
   (1..6, R); locks of the same clutch in the same gear follow one another (a slip in between) as
   one drive in that gear.
-- A *launch*: a lock that follows an open driveline (both clutch set forces zero for more than
-  OPEN_LAUNCH_S, the drive's start included) or that begins from rest; in the same gear as the
-  lock before it, a lock after both clutches were open for at least OPEN_REENGAGE_S is a rolling
-  re-engagement, kept as a launch (``from_rest`` False). It starts at the first clutch command
-  after both clutches were open (the plant's first evidence) and ends at the lock.
+- A *launch*: the drive's first lock; a lock after the car was at rest (FROM_REST_KMH) since the
+  lock before (``from_rest`` True); a lock after both clutch set forces were zero for more than
+  OPEN_LAUNCH_S; a lock in the gear of the lock before, both clutches open for OPEN_REENGAGE_S or
+  more between (a rolling re-engagement, ``from_rest`` False). It starts at the first clutch
+  command after both clutches were open (the plant's first evidence) and ends at the lock.
 - A *shift*: a lock in another gear than the lock before it, not a launch: the torque went to the
   on-coming clutch (of the other shaft, or of the same shaft through neutral) and ended in its lock.
   It starts at the plant's first evidence (:func:`plant_start`): the off-going clutch's command
   beginning its release, the on-coming clutch's first force, or the on-coming shaft's synchronizer
   starting the new gear, whichever is first.
 
-:func:`judge` keeps each TCM_Status-based event (:mod:`.metrics`) that the truth agrees with (same
-gears, same lock; its start is the TCM's decision) and takes the plant's event where it does not,
-reporting every disagreement, the TCM's claims against the locked gear included.
+:func:`judge` keeps each TCM_Status-based event (:mod:`.metrics`) that ends in a lock of the plant's
+(same time, same gear; its start is the TCM's decision) and takes the plant's event where none
+does, reporting every disagreement (:func:`merge`), the TCM's claims against the locked gear
+(:func:`gear_claims`) included.
 """
 from __future__ import annotations
 
