@@ -201,7 +201,7 @@ def test_a_tcm_whose_crc_covers_the_id_bytes_in_the_wrong_order_is_named():
     (never,) = rep["command_losses"]
     assert never["never_heard"] and never["cause"] == "crc" and never["rejected_frames"]["crc"] == 100   # the 1.00 s frame is not in yet
     text = format_judgement(s)
-    assert "TCM never heard" in text and "bad CRC: 101 frames of TCM_ClutchCmd (0x080)" in text
+    assert "TCM never heard" in text and "TCM commands never received: crc (crc 100)" in text and "bad CRC: 101 frames of TCM_ClutchCmd (0x080)" in text
 
 
 def test_a_tcm_killed_for_good_is_reported_silent_to_the_end():

@@ -209,7 +209,8 @@ def format_tcm_report(report: dict[str, Any], truth: dict[str, Any] | None = Non
     for q in report.get("command_losses", []):
         why = ", ".join(f"{k} {n}" for k, n in {**q["rejected_frames"], "silence": q["silent_cycles"]}.items() if n)
         back = f"resumed at {q['resumed_s']:.2f} s" if q["resumed_s"] is not None else "never resumed"
-        lines.append(f"TCM commands lost at {q['t_s']:.2f} s ({back}): {q['cause']}" + (f" ({why})" if why else ""))
+        head = "TCM commands never received" if q.get("never_heard") else f"TCM commands lost at {q['t_s']:.2f} s ({back})"
+        lines.append(f"{head}: {q['cause']}" + (f" ({why})" if why else ""))
     if report.get("silent_at_end"):
         s = report["silent_at_end"]
         lines.append(f"TCM silent from {s['last_frame_s']:.2f} s to the end ({s['silent_s']:.2f} s)")
