@@ -16,7 +16,7 @@ from typing import Callable, Iterable, Sequence
 
 import can
 
-from dbc import Encoder, Receiver, load_database
+from dbc import Encoder, MessageStatus, Receiver, load_database
 from dbc.enums import SYNCHRONIZING, Lever, TorqueRequestMode
 
 from .params import NEUTRAL, P1_GEARS, P2_GEARS, ParamSet
@@ -51,10 +51,29 @@ class PlantEvent:
 
 
 @dataclass
+class CommandLoss:
+    """One loss of the TCM's commands (TCM_ClutchCmd): when the plant noticed it, the last good
+    frame before, and the receiver's counts of the message then and at the resumption (None
+    while lost), from which the rejected frames of the outage by kind follow."""
+
+    t_s: float
+    last_good_s: float | None
+    counts_before: MessageStatus
+    t_resumed_s: float | None = None
+    counts_after: MessageStatus | None = None
+
+
+@dataclass
 class _Schedule:
     cycle_ms: int
     next_ms: int = 0
 
+
+#: the TCM's actuator commands count as lost once this many of its cycles passed without a good
+#: frame: the third frame in a row missing (the receiver's own timeout, "more than 3 cycles", would
+#: notice it a cycle later, at the fourth: a frame is stamped when the plant steps, a tick after it
+#: was sent). Only TCM_ClutchCmd: the plant's other inputs keep the receiver's timeout
+COMMANDS_LOST_CYCLES = 3
 
 TX_MESSAGES = ("ECM_EngineData", "ECM_EngineTemp", "ABS_VehicleData", "GSM_Lever",
                "HIL_ShaftSpeeds", "HIL_ActuatorFeedback")
@@ -89,6 +108,14 @@ class PlantNode:
         self.t_last_s: float | None = None
         self.events: list[PlantEvent] = []
         self.invalid_commands = 0
+        #: the first invalid synchronizer target: (time, shaft, value) (the DBC rejects it)
+        self.first_invalid_command: tuple[float, int, int] | None = None
+        #: every loss of the TCM's commands after they were first heard
+        self.command_losses: list[CommandLoss] = []
+        self._good_counts: MessageStatus | None = None       # TCM_ClutchCmd's counts at its last good frame
+        self._last_good_s: float | None = None
+        cycle = self.receiver.cycle_time_s("TCM_ClutchCmd")
+        self._commands_lost_s = COMMANDS_LOST_CYCLES * cycle - 1e-9
         self.commands_lost = True        # no TCM heard yet: actuators unpowered
         self.driver_now = self.driver(0.0)
         self.frames_sent = 0
@@ -118,19 +145,40 @@ class PlantNode:
         return self._due_frames(now_s)
 
     # ---- what the TCM asks for --------------------------------------------------------------
-    def _apply_commands(self, now_s: float) -> None:
+    def _clutch_command(self, now_s: float) -> dict[str, float] | None:
+        """TCM_ClutchCmd's values, None once COMMANDS_LOST_CYCLES cycles passed without a good frame
+        (or the receiver has none: timed out, E2E-invalid, never heard)."""
         cmd = self.receiver.value("TCM_ClutchCmd", now_s)
+        if cmd is not None and now_s - self.receiver.last_rx("TCM_ClutchCmd") >= self._commands_lost_s:
+            return None
+        return cmd
+
+    def _reject_sync_target(self, now_s: float, shaft: int, value: int) -> None:
+        self.invalid_commands += 1
+        if self.first_invalid_command is None:
+            self.first_invalid_command = (now_s, shaft, value)
+
+    def _apply_commands(self, now_s: float) -> None:
+        cmd = self._clutch_command(now_s)
         i = self.inputs
         if cmd is None:
             if not self.commands_lost:
                 self.events.append(PlantEvent(now_s, "tcm_commands_lost",
                                               "actuators unpowered: both clutches open, synchronizers hold"))
+                self.command_losses.append(CommandLoss(now_s, self._last_good_s, self._good_counts))
             self.commands_lost = True
             i.force_c1_set_n = 0.0
             i.force_c2_set_n = 0.0
         else:
             if self.commands_lost and self.t_last_s is not None:
                 self.events.append(PlantEvent(now_s, "tcm_commands_resumed"))
+            last = self.receiver.last_rx("TCM_ClutchCmd")
+            if last != self._last_good_s:           # a new good frame: the counts the next loss starts from
+                self._last_good_s = last
+                self._good_counts = self.receiver.status("TCM_ClutchCmd", now_s)
+            if self.commands_lost and self.command_losses and self.command_losses[-1].t_resumed_s is None:
+                loss = self.command_losses[-1]
+                loss.t_resumed_s, loss.counts_after = now_s, self._good_counts
             self.commands_lost = False
             i.force_c1_set_n = float(cmd["ClutchForceC1Setpoint"])
             i.force_c2_set_n = float(cmd["ClutchForceC2Setpoint"])
@@ -140,11 +188,11 @@ class PlantNode:
             if g1 in (NEUTRAL, *P1_GEARS):
                 i.sync_p1 = g1
             else:
-                self.invalid_commands += 1
+                self._reject_sync_target(now_s, 1, g1)
             if g2 in (NEUTRAL, *P2_GEARS):
                 i.sync_p2 = g2
             else:
-                self.invalid_commands += 1
+                self._reject_sync_target(now_s, 2, g2)
         if self.ford is not None:        # Ford profile: the torque limits of TransData_1_CG1
             i.torque_request_mode, trq = self.ford.torque_request(now_s)
             if i.torque_request_mode != TorqueRequestMode.NONE:
@@ -222,4 +270,4 @@ class PlantNode:
         raise KeyError(name)
 
 
-__all__ = ["PlantNode", "DriverInputs", "PlantEvent", "SYNCHRONIZING", "TX_MESSAGES", "RX_MESSAGES"]
+__all__ = ["PlantNode", "DriverInputs", "PlantEvent", "CommandLoss", "SYNCHRONIZING", "TX_MESSAGES", "RX_MESSAGES"]
