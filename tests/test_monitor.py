@@ -180,6 +180,18 @@ def test_a_cold_numba_cache_is_compiled_before_the_monitor_s_clock_starts(tmp_pa
     assert fed and float(fed.group(1)) >= 1.5, r.stdout          # ~2.5 s of feed shown, not 0
 
 
+def test_bus_options_short_and_long_like_the_node_commands():
+    """The README's `dct-hil monitor -i I -c C` parses, -b too, as for `dct-hil plant`/`tcm`."""
+    from hil.cli import build_parser
+    parser = build_parser()
+    for argv in (["-i", "socketcan", "-c", "vcan0", "-b", "250000"],
+                 ["--interface", "socketcan", "--channel", "vcan0", "--bitrate", "250000"]):
+        mon = parser.parse_args(["monitor", *argv])
+        plant = parser.parse_args(["plant", *argv])
+        assert (mon.interface, mon.channel, mon.bitrate) == ("socketcan", "vcan0", 250000)
+        assert (mon.interface, mon.channel, mon.bitrate) == (plant.interface, plant.channel, plant.bitrate)
+
+
 def test_usage_errors_exit_2():
     from hil.cli import main
     assert main(["monitor", "--interface", "virtual", "--channel", "x", "--dbc", "/nonexistent.dbc"]) == 2

@@ -12,7 +12,7 @@ def add_subparser(subparsers) -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--interface", "-i", help="python-can interface (virtual, socketcan, udp_multicast, ...)")
     p.add_argument("--channel", "-c", help="python-can channel (vcan0, can0, a virtual channel name, ...)")
-    p.add_argument("--bitrate", type=int, help="bit rate for the bus load (default: the bus's, the DBC's, 500000)")
+    p.add_argument("--bitrate", "-b", type=int, help="bit rate for the bus load (default: the bus's, the DBC's, 500000)")
     p.add_argument("--allow-network", action="store_true", help="udp_multicast: allow a group routed off this machine")
     p.add_argument("--dbc", action="append", metavar="FILE|dct|ford",
                    help="DBC to decode with (repeatable; default dct, the shipped dct_hscan.dbc)")
