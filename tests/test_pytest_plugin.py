@@ -254,6 +254,51 @@ def test_plugin_options_reach_the_rig(pytester):
     res.assert_outcomes(passed=1)
 
 
+def test_ours_only_tests_skip_with_their_reason_on_an_external_tcm(pytester):
+    """A test marked ours_only runs on our TCM and is skipped, naming why, under --tcm-command;
+    the skip comes before any drive, so no TCM process is started (the command does not exist)."""
+    pytester.makepyfile(test_mine="""
+        import pytest
+
+        @pytest.mark.ours_only("reads our TCM's adaptation")
+        def test_ours(rig):
+            assert rig.mode == "lockstep, our TCM"
+
+        def test_any(rig):
+            assert rig.tcm_command == "./no-such-tcm"
+    """)
+    res = pytester.runpytest("-p", "no:cacheprovider", "-rs", "-k", "ours")
+    res.assert_outcomes(passed=1)
+    res = pytester.runpytest("-p", "no:cacheprovider", "-rs", "--tcm-command", "./no-such-tcm")
+    res.assert_outcomes(passed=1, skipped=1)
+    res.stdout.fnmatch_lines(["SKIPPED*needs our TCM, not the external './no-such-tcm': reads our TCM's adaptation"])
+
+
+def test_the_published_suites_ours_only_tests_skip_on_an_external_tcm(pytester):
+    """The suite's tests that need our TCM (a live drive; RefuseReason's timing) skip with their
+    reasons under --tcm-command, and only those: the rest are collected to run."""
+    res = pytester.runpytest("-p", "no:cacheprovider", "--pyargs", "hil.suite", "-rs", "-k", "fourth or refusal",
+                             "--tcm-command", "./no-such-tcm")
+    res.assert_outcomes(skipped=2)
+    res.stdout.fnmatch_lines(["*needs our TCM*a live drive (rig.live)*", "*needs our TCM*RefuseReason*"],
+                             consecutive=False)
+    import hil.suite.test_tcm_suite as suite
+    marked = sorted(n for n, f in vars(suite).items()
+                    if n.startswith("test_") and any(m.name == "ours_only" for m in getattr(f, "pytestmark", [])))
+    assert marked == ["test_kickdown_from_fourth_when_it_gets_there", "test_reverse_refusal_is_reported_on_tcm_status"]
+
+
+def test_tcm_overrides_with_an_external_tcm_are_a_usage_error(pytester):
+    pytester.makepyfile(test_x="def test_x(rig):\n    pass\n")
+    res = pytester.runpytest("-p", "no:cacheprovider", "--tcm-command", "./no-such-tcm",
+                             "--hil-set", "tcm.shift.torque_phase_s=0.2")
+    assert res.ret == pytest.ExitCode.USAGE_ERROR
+    assert "tcm.* overrides are our TCM's calibration" in res.stderr.str()
+    res = pytester.runpytest("-p", "no:cacheprovider", "--tcm-command", "./no-such-tcm",
+                             "--hil-set", "plant.vehicle.mass_kg=1600")
+    res.assert_outcomes(passed=1)
+
+
 def test_rig_calibration_override_changes_the_drive():
     sc = ScenarioBuilder("cal", duration_s=6).pedal(0.5, 80)
     rig = Rig()

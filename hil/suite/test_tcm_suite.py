@@ -4,6 +4,7 @@ Each test builds its drive in code (``scenario``), drives it on the rig (``rig``
 lockstep, or yours with ``--tcm-command``) and asserts on what happened on the bus and in the
 plant. The limits are those of the thesis where it gives one (power-on upshift 0.4-0.8 s, section
 5.1; Case 1 0-100 km/h under 15.5 s) and otherwise a production-sensible bound, stated where used.
+A test marked ``ours_only`` needs our TCM (the reason says why): with ``--tcm-command`` it is skipped.
 """
 from __future__ import annotations
 
@@ -138,6 +139,8 @@ def test_a_full_kickdown_to_first_keeps_the_drive(rig, scenario, cruise_pct, kic
     drive.check_shift_quality(POWER_ON_DOWNSHIFT)
 
 
+@pytest.mark.ours_only("a live drive (rig.live) steps the TCM with the plant, which only our TCM in lockstep "
+                       "allows; an external TCM gets whole drives (rig.run)")
 def test_kickdown_from_fourth_when_it_gets_there(rig, scenario):
     """A live drive: 30 % pedal until the TCM reports 4th on the bus, then floor it. The kick-down
     (to 3rd or lower) is decided within 0.3 s and done within 0.8 s."""
@@ -188,13 +191,27 @@ def test_no_upshift_while_braking(rig, scenario):
     drive.expect_eventually(lambda s: s["v_kmh"] < 0.5, within=(9.0, 20.0), what="the car stopped")
 
 
-def test_reverse_is_refused_at_speed(rig, scenario):
-    """R selected at 30 km/h forwards: refused on TCM_Status, the car keeps a forward gear."""
+def _reverse_at_speed(rig, scenario):
+    """R selected at 8 s, at 30 km/h forwards."""
     scenario.duration_s = 12.0
-    drive = rig.run(scenario.pedal(0.5, 30, ramp_s=0.3).lever(8.0, "R"))
+    return rig.run(scenario.pedal(0.5, 30, ramp_s=0.3).lever(8.0, "R"))
+
+
+def test_reverse_is_refused_at_speed(rig, scenario):
+    """R selected at 30 km/h forwards: refused, the car keeps a forward gear."""
+    drive = _reverse_at_speed(rig, scenario)
+    drive.expect_always(lambda s: (s["gear"] != 7) & (s["sync_p2"] != 7), what="no reverse gear while rolling "
+                        "forwards (claimed on TCM_Status or engaged in the plant)", show=["gear", "sync_p2"])
+
+
+@pytest.mark.ours_only("when RefuseReason is set and how long it is held is our TCM's convention: the DBC "
+                       "gives its values only")
+def test_reverse_refusal_is_reported_on_tcm_status(rig, scenario):
+    """R selected at 30 km/h forwards: TCM_Status says why within 0.5 s (RefuseReason 1,
+    SpeedTooHighForReverse)."""
+    drive = _reverse_at_speed(rig, scenario)
     drive.expect_eventually(lambda s: s["refuse_reason"] == 1, within=(8.0, 8.5), what="SpeedTooHighForReverse",
                             show=["refuse_reason", "v_kmh", "lever"])
-    drive.expect_always(lambda s: s["gear"] != 7, what="no reverse gear while rolling forwards", show=["gear"])
 
 
 def test_hill_launch_does_not_roll_back(rig, scenario):

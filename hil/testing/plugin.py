@@ -16,6 +16,12 @@ Fixtures:
 * ``preselection_limits`` -- the :class:`hil.testing.drives.PreselectionLimits` from the
   ``[preselection]`` table of the same file (none checked by default).
 
+Our TCM only: a test marked ``@pytest.mark.ours_only("why")`` needs our TCM (a live drive, our
+calibration, our TCM's own status conventions beyond the DBC); with ``--tcm-command`` it is
+skipped, the reason naming why, instead of failing on a TCM it does not apply to. ``--hil-set
+tcm.*`` (our TCM's calibration) together with ``--tcm-command`` is a usage error: an external TCM
+has its own calibration.
+
 Artifacts: when a test that drove the rig fails (or always, with ``--hil-artifacts-always``), each
 of its drives writes ``trace.csv``, ``can.log``, ``summary.json``, ``scenario.toml`` and
 ``plot.png`` into ``<dir>/<test id>/<drive>/``; ``<dir>`` is ``--hil-artifacts`` or, with
@@ -63,6 +69,12 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "hil: a test that drives the DCT HIL rig")
+    config.addinivalue_line("markers", "ours_only(reason): needs our TCM; skipped, with the reason, when "
+                            "--tcm-command names an external TCM")
+    tcm_sets = [kv for kv in (config.getoption("--hil-set") or []) if kv.startswith("tcm.")]
+    if tcm_sets and config.getoption("--tcm-command"):
+        raise pytest.UsageError(f"--hil-set {tcm_sets[0]}: tcm.* overrides are our TCM's calibration; the "
+                                "external TCM of --tcm-command has its own (give it its settings in its command)")
     if config.getoption("--hil-realtime") and config.getoption("--hil-virtual-time"):
         raise pytest.UsageError("--hil-realtime and --hil-virtual-time exclude each other")
 
@@ -77,6 +89,23 @@ def _rig_of(config, **kw):
 
 def pytest_report_header(config):
     return f"dct-hil rig: {_rig_of(config).mode}"
+
+
+def ours_only_skip(item, tcm_command: str | None) -> str | None:
+    """The skip reason of ``item`` when it is marked ``ours_only`` and ``tcm_command`` names an
+    external TCM, else None."""
+    mark = item.get_closest_marker("ours_only")
+    if mark is None or not tcm_command:
+        return None
+    why = mark.args[0] if mark.args else mark.kwargs.get("reason", "")
+    return f"needs our TCM, not the external {tcm_command!r}" + (f": {why}" if why else "")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    reason = ours_only_skip(item, item.config.getoption("--tcm-command"))
+    if reason:
+        pytest.skip(reason)
 
 
 @pytest.hookimpl(hookwrapper=True, tryfirst=True)
