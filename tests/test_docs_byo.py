@@ -118,8 +118,12 @@ def test_start_up_constants_and_the_namespace_setup(doc):
 
 # ---- the virtual-time rule ---------------------------------------------------------------------------
 def test_the_virtual_time_rule_is_the_dbcs_word_for_word(doc):
+    from hil.rig import virtual_time as vt
     db = load_database()
     sec = _section(doc, "Virtual time")
+    flat = " ".join(sec.split())
+    assert f"waits up to {vt.WAIT_TCM_S:g} s for the first TCM_SimAck" in flat
+    assert f"({vt.TCM_TIMEOUT_S:g} s of wall time by default)" in flat
     quoted = {}
     for para in re.split(r"^>\s*$", sec, flags=re.M):
         lines = [ln[1:].strip() for ln in para.splitlines() if ln.startswith(">")]
