@@ -418,9 +418,11 @@ def test_lost_shaft_speeds_in_virtual_time_limp_home_with_both_clutches_open(bui
 
 
 
+@pytest.mark.slow
 @on_vcan0
 def test_real_time_on_its_own_timer_drives_off_and_stops_by_itself(build, tmp_path):
-    """Real time, our plant beside it: the C TCM ticks on its timerfd, the plant hears it and
+    """(Slow: under UML it mostly measures the machine; the lane judges the C TCM in virtual time.)
+    Real time, our plant beside it: the C TCM ticks on its timerfd, the plant hears it and
     drives; once the plant is gone the TCM exits 0 by itself within ~2 s. Under User-mode Linux
     real time is not kept (one CPU, slow system calls): how it drove is judged loosely."""
     if SOCKETCAN_SKIP:
