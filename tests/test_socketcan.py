@@ -11,7 +11,7 @@ the behaviour is tested there, the real-time figures are not).
 - cansend sends malformed frames; both nodes count them and run on;
 - replay-tcm plays a reference drive onto vcan0 into our TCM started as an external command, in
   virtual time (exact) and in real time (slow: under UML it can only be judged on what it reports);
-- in virtual time our TCM as a process on vcan0 gives lockstep's shifts;
+- in virtual time our TCM as a process on vcan0 gives lockstep's shifts (slow);
 - closed loop, plant and TCM as two processes on vcan0 (the full Case 1 is marked slow: under UML
   the two nodes do not keep their deadlines, see the report in bench/realtime.py).
 """
@@ -363,10 +363,12 @@ def _vt_run(out: Path, scenario: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_virtual_time_on_vcan0_as_lockstep(tmp_path):
     """Our TCM as a process on vcan0 in virtual time: the shifts of lockstep within one tick,
-    however slow UML's one CPU runs the two processes. (Byte for byte twice on vcan0: the C TCM's
-    test, tests/test_c_tcm.py; our TCM's twice: tests/test_virtual_time.py on udp_multicast.)"""
+    however slow UML's one CPU runs the two processes. (Slow: in the lane, virtual time on vcan0 is
+    judged by the C TCM's drive twice byte for byte, tests/test_c_tcm.py, and by replay-tcm into our
+    TCM below; our TCM's drive in virtual time by tests/test_virtual_time.py on udp_multicast.)"""
     path = tmp_path / "case1_9s.toml"
     path.write_text(SHORT)
     a = _vt_run(tmp_path / "a", path)
