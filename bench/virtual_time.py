@@ -101,6 +101,7 @@ def main() -> int:
     floor_py = tmp / "floor.py"
     floor_py.write_text(FLOOR, encoding="utf-8")
     scn = load_scenario(args.scenario)
+    run_lockstep(scn)                   # the first run in a process loads numba's cache: not timed
     t = time.perf_counter()
     ls = run_lockstep(scn)
     ls_wall = time.perf_counter() - t
