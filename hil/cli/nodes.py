@@ -185,15 +185,19 @@ def _plant_virtual(args, params, scenario, cfg) -> int:
         raise UsageError(str(e)) from None
     vt = result.virtual_time
     if args.stats_out:
-        _write_json(args.stats_out, {"node": "plant", "frames_sent": result.frames_sent,
-                                     "frames_received": result.frames_received, "errors_total": result.frame_errors,
-                                     "plant_events": [vars(e) for e in result.plant.events], "virtual_time": vt})
+        _write_json(args.stats_out, _plant_stats(result, "virtual_time", vt))
     if scenario is not None:
         from hil.cli.run import write_outputs
         write_outputs(result, params, Path(args.out) if args.out else Path("runs") / scenario.name)
     else:
         print(format_virtual_time(vt))
     return 0
+
+
+def _plant_stats(result, key: str, report) -> dict:
+    """The plant's counters for --stats-out, with the run's real-time or virtual-time report."""
+    return {"node": "plant", "frames_sent": result.frames_sent, "frames_received": result.frames_received,
+            "errors_total": result.frame_errors, "plant_events": [vars(e) for e in result.plant.events], key: report}
 
 
 def _positive(v: float, name: str) -> float:
@@ -236,9 +240,7 @@ def cmd_plant(args) -> int:
         raise UsageError(str(e)) from None
     rt = result.realtime
     if args.stats_out:
-        _write_json(args.stats_out, {"node": "plant", "frames_sent": result.frames_sent,
-                                     "frames_received": result.frames_received, "errors_total": result.frame_errors,
-                                     "plant_events": [vars(e) for e in result.plant.events], "realtime": rt})
+        _write_json(args.stats_out, _plant_stats(result, "realtime", rt))
     if scenario is None:
         print(format_realtime(rt))
         return 0

@@ -61,28 +61,34 @@ class _LeadIn:
             it[3] = (counter + 1) & 0x0F
 
 
+def start_tcm(cfg: dict[str, Any], argv: Sequence[str]):
+    """The replay's bus and the TCM command started on it, as (NodeBus, _TcmChild);
+    ReplayTcmError when either fails (the bus is closed again then)."""
+    from hil.rig.buses import BusError, NodeBus
+    from hil.rig.rt_options import RealtimeError
+    from hil.rig.rt_tcm import _TcmChild
+    try:
+        bus = NodeBus(cfg, "replay-tcm")
+    except BusError as e:
+        raise ReplayTcmError(str(e)) from None
+    try:
+        return bus, _TcmChild(list(argv), cfg, None, None, "external: " + shlex.join(list(argv)))
+    except RealtimeError as e:
+        bus.shutdown()
+        raise ReplayTcmError(str(e)) from None
+
+
 def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], cfg: dict[str, Any],
                     progress: Callable[[str], None] | None = None,
                     lead_in_s: float = LEAD_IN_S) -> tuple[list[can.Message], list[str], float, list[dict]]:
     """Start ``argv`` as the TCM on ``cfg``'s bus, play the plant-side frames in real time,
     return the TCM's frames stamped with log time (arrival), notes on the run, how late the
     latest plant-side frame went out [s], and where the TCM went quiet (:func:`_tcm_silences`)."""
-    from hil.rig.buses import BusError, NodeBus
-    from hil.rig.rt_options import RealtimeError
-    from hil.rig.rt_tcm import _TcmChild
     ids = tcm_frame_ids()
     notes: list[str] = []
-    try:
-        bus = NodeBus(cfg, "replay-tcm")
-    except BusError as e:
-        raise ReplayTcmError(str(e)) from None
-    child = None
+    bus, child = start_tcm(cfg, argv)
     out: list[can.Message] = []
     try:
-        try:
-            child = _TcmChild(list(argv), cfg, None, None, "external: " + shlex.join(list(argv)))
-        except RealtimeError as e:
-            raise ReplayTcmError(str(e)) from None
         t_log = (frames.t[plant_pos] - frames.t0).tolist()
         msgs = [frames.message(int(p)) for p in plant_pos]
         lead = _LeadIn(frames, plant_pos)
@@ -150,8 +156,7 @@ def replay_external(frames: Frames, plant_pos: np.ndarray, argv: Sequence[str], 
             notes.append(f"the TCM went quiet {len(own)} time(s) for more than {SILENCE_CYCLES:g} cycles while the "
                          f"player ran on time (worst: {worst['gap_ms']:.0f} ms after t={worst['t_s']:.2f} s)")
     finally:
-        if child is not None:
-            child.stop(timeout_s=5.0)
+        child.stop(timeout_s=5.0)
         bus.shutdown()
     return out, notes, late, quiet
 

@@ -33,23 +33,13 @@ def replay_virtual(frames: Frames, plant_pos: np.ndarray, tcm_pos: np.ndarray, t
     """The TCM's frames of every replayed cycle, stamped in log time, notes on the run, and whether
     the recording's first cycle was the start-up tick's (a recording made in lockstep or real time:
     its frames at time 0 have no replayed counterpart)."""
-    from hil.rig.buses import BusError, NodeBus
-    from hil.rig.rt_options import RealtimeError
-    from hil.rig.rt_tcm import _TcmChild
     from hil.rig.virtual_time import ACK_ID, AckCheck, SimClock, VirtualTimeError, ack_tick, handshake
+    from hil.testing.replay_external import start_tcm
     ids = tcm_frame_ids() - {ACK_ID}
     notes: list[str] = []
-    try:
-        bus = NodeBus(cfg, "replay-tcm")
-    except BusError as e:
-        raise ReplayTcmError(str(e)) from None
-    child = None
+    bus, child = start_tcm(cfg, argv)
     out: list[can.Message] = []
     try:
-        try:
-            child = _TcmChild(list(argv), cfg, None, None, "external: " + shlex.join(list(argv)))
-        except RealtimeError as e:
-            raise ReplayTcmError(str(e)) from None
         clock, acks = SimClock(), AckCheck()
         try:
             wall, _, dropped = handshake(bus, clock, acks, child.poll, threading.Event(), 60.0)
@@ -103,8 +93,7 @@ def replay_virtual(frames: Frames, plant_pos: np.ndarray, tcm_pos: np.ndarray, t
                      f"{dropped} frames of the TCM before its first acknowledgement not replayed, TCM_SimAck E2E errors "
                      f"{summary['ack_e2e_errors'] or 'none'}, acks of another tick {summary['acks_of_other_ticks']}")
     finally:
-        if child is not None:
-            child.stop(timeout_s=5.0)
+        child.stop(timeout_s=5.0)
         bus.shutdown()
     return out, notes, startup_cycle
 
