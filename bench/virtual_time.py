@@ -51,9 +51,10 @@ while True:
     m = bus.recv(5.0)
     if m is None:
         sys.exit(0)
-    if m.arbitration_id != CLOCK_ID or (tick_of(m) or 0) <= last and last >= 0:
+    n = tick_of(m) if m.arbitration_id == CLOCK_ID else None
+    if n is None or n <= last:
         continue
-    last = tick_of(m)
+    last = n
     for name, s in sig.items():
         bus.send(enc.encode(name, s, 0.0))
     bus.send(enc.encode("TCM_SimAck", {"SimTickAck": last}, 0.0))

@@ -243,14 +243,7 @@ def test_a_tie_up_inside_a_shift_names_the_shift():
 
 def test_the_plant_finder_agrees_with_the_status_finder_on_a_bundled_drive():
     """Kickdown to 6th and back to 3rd: power-on and power-off, up and down, a skip downshift."""
-    sc = load_scenario("kickdown_6th")
-    session = LockstepSession(sc)
-    try:
-        while session.step():
-            pass
-    finally:
-        session.close()
-    r = session.result()
+    r = run_lockstep(load_scenario("kickdown_6th"))
     s = run_summary(r, None)
     found, launches = truth_events(r.trace)
     assert _pairs(found) == _pairs(s["shifts"])

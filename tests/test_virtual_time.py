@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.rig.buses import netns_argv, netns_available
+from hil.rig.buses import netns_argv
 from hil.rig.faults import Fault
 from hil.rig.runner import run_lockstep
 from hil.rig.scenario import load_scenario, parse_scenario
@@ -21,6 +21,7 @@ from hil.rig.virtual_time import VirtualTimeError
 from hil.rig.vt_run import VtOptions, run_virtual_time
 from hil.testing.metrics import summarize
 from plant.params import load_params
+from test_realtime import needs_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -28,19 +29,7 @@ PY = sys.executable
 PATIENT = "60"
 
 
-def _reason() -> str | None:
-    why = netns_available()
-    if why:
-        return f"udp_multicast runs only in a private network namespace here: {why}"
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return 'udp_multicast needs msgpack: pip install "python-can[multicast]"'
-    return None
-
-
-SKIP = _reason()
-pytestmark = pytest.mark.skipif(SKIP is not None, reason=SKIP or "")
+pytestmark = needs_netns          # the same skip logic as the other udp_multicast tests
 
 SHORT = textwrap.dedent("""\
     name = "case1_12s"

@@ -166,7 +166,7 @@ def _tcm_virtual(args, cfg, cal) -> int:
 
 
 def _plant_virtual(args, params, scenario, cfg) -> int:
-    from hil.rig.options import UsageError
+    from hil.rig.options import UsageError, positive_seconds
     from hil.rig.signals import StopSignals
     from hil.rig.virtual_time import VirtualTimeError
     from hil.rig.vt_run import VtOptions, format_virtual_time, run_virtual_time
@@ -174,9 +174,9 @@ def _plant_virtual(args, params, scenario, cfg) -> int:
         raise UsageError("--no-wait: in virtual time the plant waits for the TCM's first acknowledgement")
     opts = VtOptions(out=sys.stderr)
     if args.tcm_timeout is not None:
-        opts.tcm_timeout_s = _positive(args.tcm_timeout, "--tcm-timeout")
+        opts.tcm_timeout_s = positive_seconds(args.tcm_timeout, "--tcm-timeout")
     if args.wait_timeout is not None:
-        opts.wait_tcm_s = _positive(args.wait_timeout, "--wait-timeout")
+        opts.wait_tcm_s = positive_seconds(args.wait_timeout, "--wait-timeout")
     stop = threading.Event()
     try:
         with StopSignals(stop):
@@ -198,13 +198,6 @@ def _plant_stats(result, key: str, report) -> dict:
     """The plant's counters for --stats-out, with the run's real-time or virtual-time report."""
     return {"node": "plant", "frames_sent": result.frames_sent, "frames_received": result.frames_received,
             "errors_total": result.frame_errors, "plant_events": [vars(e) for e in result.plant.events], key: report}
-
-
-def _positive(v: float, name: str) -> float:
-    from hil.rig.options import UsageError
-    if not v > 0:
-        raise UsageError(f"{name} {v:g}: give a positive number of seconds")
-    return v
 
 
 def cmd_plant(args) -> int:

@@ -8,7 +8,7 @@ import os
 import threading
 from pathlib import Path
 
-from hil.rig.options import UsageError, split_overrides
+from hil.rig.options import UsageError, positive_seconds, split_overrides
 from hil.rig.runner import run_lockstep, write_can_log, write_trace_csv
 from hil.rig.scenario import load_scenario
 from hil.testing.metrics import (
@@ -155,9 +155,7 @@ def _run_virtual_time(args, scenario, params):
                          "(-i udp_multicast in a private network namespace, -i socketcan -c vcan0)")
     opts = VtOptions()
     if args.tcm_timeout is not None:
-        if not args.tcm_timeout > 0:
-            raise UsageError(f"--tcm-timeout {args.tcm_timeout:g}: give a positive number of seconds")
-        opts.tcm_timeout_s = args.tcm_timeout
+        opts.tcm_timeout_s = positive_seconds(args.tcm_timeout, "--tcm-timeout")
     tcm_sets = [s for s in (args.set or []) if s.strip().startswith("tcm.")]
     if args.tcm_command and tcm_sets:
         raise UsageError("--set tcm.* calibrates our TCM, not the one of --tcm-command")

@@ -30,3 +30,10 @@ def split_overrides(pairs: Sequence[str]) -> tuple[dict[str, str], dict[str, str
         else:
             raise UsageError(f"--set {key!r}: names start with plant. or tcm. (see `dct-hil params`)")
     return plant, tcm
+
+
+def positive_seconds(value: float, option: str) -> float:
+    """``value`` of a time option, refused unless it is a positive number of seconds."""
+    if not value > 0:
+        raise UsageError(f"{option} {value:g}: give a positive number of seconds")
+    return value

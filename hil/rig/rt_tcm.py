@@ -110,9 +110,12 @@ class _TcmChild:
             return None
 
 
-def tcm_command(cfg: dict[str, Any], stats_path: str, tcm_sets: Sequence[str] = (), lead_s: float | None = None) -> list[str]:
-    argv = [sys.executable, "-m", "hil", "tcm", "--interface", str(cfg["interface"]),
-            "--channel", str(cfg["channel"]), "--stats-out", stats_path, "--status-interval", "0"]
+def tcm_command(cfg: dict[str, Any], stats_path: str, tcm_sets: Sequence[str] = (), lead_s: float | None = None,
+                virtual_time: bool = False) -> list[str]:
+    """Our TCM as a child process (``dct-hil tcm``, in virtual time with ``virtual_time``)."""
+    argv = [sys.executable, "-m", "hil", "tcm", *(["--virtual-time"] if virtual_time else []),
+            "--interface", str(cfg["interface"]), "--channel", str(cfg["channel"]), "--stats-out", stats_path,
+            "--status-interval", "0"]
     if cfg.get("bitrate"):
         argv += ["--bitrate", str(cfg["bitrate"])]
     if cfg.get("allow_network"):

@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -85,12 +84,11 @@ class SimClock:
         return self.encoder.encode(CLOCK, {"SimClockMode": 1, "SimTick": tick}, tick * TICK_S)
 
 
-@dataclass
 class AckCheck:
     """The E2E check of the TCM's acknowledgements (a Receiver of TCM_SimAck) and the protocol's
     own errors: an ack of a tick other than the one awaited, a frame too short to carry a tick."""
 
-    def __post_init__(self) -> None:
+    def __init__(self) -> None:
         self.rx = Receiver(load_database(), messages=(ACK,))
         self.stale: list[dict[str, Any]] = []      # acks of a tick already acknowledged or skipped
         self.ahead: list[dict[str, Any]] = []      # acks of a tick not yet sent

@@ -29,7 +29,7 @@ from plant.params import ParamSet
 
 from hil.rig.buses import BusError, NodeBus, describe
 from hil.rig.injector import FaultInjector
-from hil.rig.rt_tcm import _TcmChild
+from hil.rig.rt_tcm import _TcmChild, tcm_command
 from hil.rig.runner import FOREIGN_KINDS, TICK_S, RunResult, frame_error_counts, initial_status, trace_row
 from hil.rig.scenario import Scenario
 from hil.rig.virtual_time import (
@@ -44,7 +44,7 @@ from hil.rig.virtual_time import (
     handshake,
 )
 
-__all__ = ["VtOptions", "VirtualTimeResult", "run_virtual_time", "format_virtual_time", "tcm_command_virtual"]
+__all__ = ["VtOptions", "VirtualTimeResult", "run_virtual_time", "format_virtual_time"]
 
 
 @dataclass
@@ -57,19 +57,6 @@ class VtOptions:
 @dataclass
 class VirtualTimeResult(RunResult):
     virtual_time: dict[str, Any] = field(default_factory=dict)
-
-
-def tcm_command_virtual(cfg: dict[str, Any], stats_path: str, tcm_sets: Sequence[str] = ()) -> list[str]:
-    """Our TCM as a child process in virtual time (``dct-hil tcm --virtual-time``)."""
-    argv = [sys.executable, "-m", "hil", "tcm", "--virtual-time", "--interface", str(cfg["interface"]),
-            "--channel", str(cfg["channel"]), "--stats-out", stats_path, "--status-interval", "0"]
-    if cfg.get("bitrate"):
-        argv += ["--bitrate", str(cfg["bitrate"])]
-    if cfg.get("allow_network"):
-        argv.append("--allow-network")
-    for s in tcm_sets:
-        argv += ["--set", s]
-    return argv
 
 
 def _refuse_clock_faults(scenario: Scenario | None) -> None:
@@ -128,8 +115,8 @@ class VirtualTimeRun:
             if tcm == "process":
                 fd, self.stats_file = tempfile.mkstemp(prefix="dct-hil-tcm-vt-", suffix=".json")
                 os.close(fd)
-                self.child = _TcmChild(tcm_command_virtual(cfg, self.stats_file, tcm_sets), cfg, self.stats_file,
-                                       None, "ours (process)")
+                self.child = _TcmChild(tcm_command(cfg, self.stats_file, tcm_sets, virtual_time=True), cfg,
+                                       self.stats_file, None, "ours (process)")
             elif tcm is not None:
                 argv = shlex.split(tcm) if isinstance(tcm, str) else list(tcm)
                 self.child = _TcmChild(argv, cfg, None, None, "external: " + shlex.join(argv))
@@ -183,6 +170,8 @@ class VirtualTimeRun:
         if m.arbitration_id == CLOCK_ID and not m.is_extended_id:
             return False           # another rig on the channel: not ours to log or apply
         self.pending.append(self._logged(m, t_s))
+        if m.arbitration_id == self.status_id:      # the rig reads TCM_Status as any receiver would
+            self.monitor.feed(m, t_s)
         return False
 
     def _await_ack(self, n: int, t_s: float) -> None:
@@ -199,8 +188,6 @@ class VirtualTimeRun:
         started = time.perf_counter()
         end = started + self.opts.tcm_timeout_s
         heard = set()
-        if self._child_gone():
-            end = time.perf_counter() + 0.05
         while True:
             left = end - time.perf_counter()
             # in slices: a TCM process that exits while the rig waits is noticed within 0.1 s
@@ -254,16 +241,8 @@ class VirtualTimeRun:
 
     def status(self, n: int) -> dict[str, Any]:
         """TCM_Status as the bus says it after tick ``n`` (as in lockstep: unknown while not heard)."""
-        t_s = n * TICK_S
-        for m in self.log_since_status():
-            self.monitor.feed(m, t_s)
-        st = self.monitor.value("TCM_Status", t_s)
+        st = self.monitor.value("TCM_Status", n * TICK_S)
         return st if st is not None else self.no_status
-
-    def log_since_status(self):
-        i, self._status_pos = getattr(self, "_status_pos", 0), len(self.log)
-        sid = self.status_id
-        return [m for m in self.log[i:] if m.arbitration_id == sid]
 
     # -- the drive --------------------------------------------------------------------------------
 

@@ -165,7 +165,6 @@ def shift_events(tr: dict[str, np.ndarray]) -> list[dict[str, Any]]:
             continue
         g_from, g_to = int(gear[i]), int(tgt[i])
         on = _shaft(g_to)
-        off = _shaft(g_from)
         locked_on = tr[f"locked_c{on}"]
         # the on-coming clutch must first be open (it is, on the free shaft), then lock
         open_idx = _first(locked_on == 0, i)

@@ -52,3 +52,28 @@ def tick_times(frames: Frames, tcm_pos: np.ndarray) -> np.ndarray:
         return np.zeros(0)
     n = int(math.floor((frames.t[-1] - frames.t0) / TICK_S + 1e-9)) + 1
     return frames.t0 + TICK_S * np.arange(n)
+
+
+def recorded_stamps(frames: Frames, tcm_pos: np.ndarray | None, ticks: np.ndarray) -> dict[tuple[int, int], float]:
+    """(id, index of the nearest tick) -> the time of the recorded TCM frame of that message in that
+    cycle: the time a replayed frame takes from its recorded counterpart."""
+    stamps: dict[tuple[int, int], float] = {}
+    if tcm_pos is None or not len(tcm_pos) or not len(ticks):
+        return stamps
+    t_tcm = frames.t[tcm_pos]
+    if len(ticks) > 1:
+        near = np.clip(np.searchsorted(ticks, t_tcm), 1, len(ticks) - 1)
+        near = np.where(np.abs(ticks[near - 1] - t_tcm) <= np.abs(ticks[near] - t_tcm), near - 1, near)
+    else:
+        near = np.zeros(len(t_tcm), int)
+    for fid, k, t in zip(frames.can_id[tcm_pos].tolist(), near.tolist(), t_tcm.tolist()):
+        stamps.setdefault((fid, k), t)
+    return stamps
+
+
+def plant_frames_by_tick(frames: Frames, plant_pos: np.ndarray, ticks: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """The plant-side positions in time order, and for each tick the end of those recorded at or
+    before it (``positions[a:ends[i]]``: what the TCM hears by tick i since the last it heard)."""
+    t_plant = frames.t[plant_pos]
+    order = np.argsort(t_plant, kind="stable")
+    return plant_pos[order], np.searchsorted(t_plant[order], ticks, side="right").tolist()

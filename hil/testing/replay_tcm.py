@@ -50,7 +50,7 @@ import numpy as np
 from hil.logs.io import Frames, frames_from_messages, read_frames
 from hil.testing.replay_compare import _status_shifts_of, compare, match_shifts, status_shifts
 from hil.testing.replay_external import replay_external
-from hil.testing.replay_log import TICK_S, _db, split_log, tick_times
+from hil.testing.replay_log import TICK_S, _db, plant_frames_by_tick, recorded_stamps, split_log, tick_times
 from hil.testing.replay_report import ReplayReport, ReplayTcmError, ShiftEvent, Tolerances, external_tolerances
 from hil.testing.replay_report import format_report  # noqa: F401  (the command line's)
 
@@ -72,22 +72,12 @@ def replay_ours(frames: Frames, plant_pos: np.ndarray, ticks: np.ndarray, cal=No
     from tcm.calibration import load_calibration
     from tcm.node import TcmNode
     tcm = TcmNode(cal or load_calibration())
-    stamps: dict[tuple[int, int], float] = {}
-    if tcm_pos is not None and len(ticks):
-        t_tcm = frames.t[tcm_pos]
-        near = np.clip(np.searchsorted(ticks, t_tcm), 1, len(ticks) - 1) if len(ticks) > 1 else np.zeros(len(t_tcm), int)
-        if len(ticks) > 1:
-            near = np.where(np.abs(ticks[near - 1] - t_tcm) <= np.abs(ticks[near] - t_tcm), near - 1, near)
-        for fid, k, t in zip(frames.can_id[tcm_pos].tolist(), near.tolist(), t_tcm.tolist()):
-            stamps.setdefault((fid, k), t)
-    t_plant = frames.t[plant_pos]
-    order = np.argsort(t_plant, kind="stable")
-    plant_pos, t_plant = plant_pos[order], t_plant[order]
-    ends = np.searchsorted(t_plant, ticks, side="right")
+    stamps = recorded_stamps(frames, tcm_pos, ticks)
+    plant_pos, ends = plant_frames_by_tick(frames, plant_pos, ticks)
     out: list[can.Message] = []
     a = 0
     last_slot = -1
-    for i, (t_tick, b) in enumerate(zip(ticks.tolist(), ends.tolist())):
+    for i, (t_tick, b) in enumerate(zip(ticks.tolist(), ends)):
         slot = int(round((t_tick - ticks[0]) / TICK_S))
         if slot <= last_slot:       # two recorded ticks in one slot (a late tick caught up)
             slot = last_slot + 1

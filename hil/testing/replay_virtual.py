@@ -23,7 +23,7 @@ import can
 import numpy as np
 
 from hil.logs.io import Frames
-from hil.testing.replay_log import TICK_S, tcm_frame_ids
+from hil.testing.replay_log import TICK_S, plant_frames_by_tick, recorded_stamps, tcm_frame_ids
 from hil.testing.replay_report import ReplayTcmError
 
 
@@ -54,15 +54,12 @@ def replay_virtual(frames: Frames, plant_pos: np.ndarray, tcm_pos: np.ndarray, t
             notes.append("a recording made in lockstep or real time: its TCM's first cycle heard the plant's "
                          "frames of time 0; in virtual time that cycle is the start-up tick, which hears none, "
                          "so those frames come with tick 1's and the first cycles may differ (within tolerance)")
-        stamps = _stamps(frames, tcm_pos, ticks)
-        t_plant = frames.t[plant_pos]
-        order = np.argsort(t_plant, kind="stable")
-        plant_pos, t_plant = plant_pos[order], t_plant[order]
-        ends = np.searchsorted(t_plant, ticks, side="right")
+        stamps = recorded_stamps(frames, tcm_pos, ticks)
+        plant_pos, ends = plant_frames_by_tick(frames, plant_pos, ticks)
         a = 0
         last = 0
         missed = 0
-        for i, (t_tick, b) in enumerate(zip(ticks.tolist(), ends.tolist())):
+        for i, (t_tick, b) in enumerate(zip(ticks.tolist(), ends)):
             n = int(round((t_tick - frames.t0) / TICK_S))
             if n < 1 and i == 0:
                 continue            # the start-up tick ran it: its frames go with the next tick's
@@ -97,18 +94,3 @@ def replay_virtual(frames: Frames, plant_pos: np.ndarray, tcm_pos: np.ndarray, t
         bus.shutdown()
     return out, notes, startup_cycle
 
-
-def _stamps(frames: Frames, tcm_pos: np.ndarray, ticks: np.ndarray) -> dict[tuple[int, int], float]:
-    """(id, tick index) -> the time of the recorded TCM frame of that message in that cycle."""
-    stamps: dict[tuple[int, int], float] = {}
-    if not len(tcm_pos) or not len(ticks):
-        return stamps
-    t_tcm = frames.t[tcm_pos]
-    if len(ticks) > 1:
-        near = np.clip(np.searchsorted(ticks, t_tcm), 1, len(ticks) - 1)
-        near = np.where(np.abs(ticks[near - 1] - t_tcm) <= np.abs(ticks[near] - t_tcm), near - 1, near)
-    else:
-        near = np.zeros(len(t_tcm), int)
-    for fid, k, t in zip(frames.can_id[tcm_pos].tolist(), near.tolist(), t_tcm.tolist()):
-        stamps.setdefault((fid, k), t)
-    return stamps
